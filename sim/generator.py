@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from sim.geometry import exit_arc_length
 from sim.spec import Organ, VineSpec, validate_spec
 
 Range = tuple[float, float]
@@ -99,6 +100,10 @@ class CordonSpurStyle:
     """Spur tilt from vertical [deg]."""
     spur_cane_count_weights: tuple[float, float, float] = (0.45, 0.35, 0.2)
     """Relative weights of 1, 2 or 3 canes on a spur."""
+    spur_cane_gap_m: float = 0.012
+    """Least gap along a spur between the surfaces of neighbouring canes [m] (buds of a spur are an internode apart); the spur is lengthened to fit."""
+    spur_cane_fan_deg: Range = (25.0, 45.0)
+    """Angle from the spur's axis at which a cane below the spur's tip leaves it [deg]; it curves back so its base-to-tip direction is kept."""
     arm_length_m: Range = (0.08, 0.25)
     """Arm (3+-year wood) length [m]."""
     arm_radius_m: Range = (0.008, 0.012)
@@ -168,7 +173,7 @@ class CordonSpurStyle:
     internode_m: Range = (0.03, 0.12)
     """Internode length range [m]; internodes grow linearly from the base."""
     first_node_m: Range = (0.015, 0.04)
-    """Arc length of the first node from the cane origin [m]."""
+    """Arc length of the first node from where the cane's centreline leaves its parent's surface [m]."""
     last_node_margin_m: Range = (0.02, 0.08)
     """Length of cane beyond its last node [m]."""
 
@@ -473,6 +478,35 @@ def _attach(parent: Organ, s: float, want: np.ndarray, inset: float = 0.9) -> np
     return c + inset * parent.radius_at(s) * _perp(parent.tangent_at(s), want)
 
 
+def _fan_out(rng: np.random.Generator, st: CordonSpurStyle, plan: _CanePlan, spur_tilt: float, side: float) -> float:
+    """Make a cane below a spur's tip leave the spur at an angle (in place); return its x side (+1/-1).
+
+    The base tilt moves ``spur_cane_fan_deg`` away from the spur's axis, towards
+    ``side`` unless the other side keeps the cane's curvature smaller; the bend is
+    changed so that the chord (base-to-tip direction, tilt + bend / 2 for a
+    constant-curvature arc) stays what the cane's plan drew.
+    """
+    delta = _u(rng, st.spur_cane_fan_deg)
+    chord = plan.tilt + plan.bend / 2.0
+    tilts = {side: spur_tilt + side * delta, -side: spur_tilt - side * delta}
+    if abs(tilts[side] - chord) > 45.0 and abs(tilts[-side] - chord) < abs(tilts[side] - chord):
+        side = -side
+    plan.tilt = tilts[side]
+    plan.bend = 2.0 * (chord - plan.tilt)
+    return side
+
+
+def _shift_nodes(nodes: list[float], offset: float, length: float) -> list[float]:
+    """Nodes moved ``offset`` m along the cane; squeezed (first node kept) if the last would pass ``length`` - 1 cm."""
+    if not nodes or offset == 0:
+        return list(nodes)
+    out = np.asarray(nodes, float) + offset
+    top = length - 0.01
+    if out[-1] > top and len(out) > 1:
+        out = out[0] + (out - out[0]) * max(top - out[0], 0.0) / (out[-1] - out[0])
+    return [float(x) for x in out]
+
+
 def _rigid_organ(origin: np.ndarray, length: float, tilt_x_deg: float, tilt_y_deg: float, up: float, step: float) -> np.ndarray:
     """Straight polyline (N x 3, m) from ``origin`` with the given tilts from the growth vertical."""
     tx, ty = math.radians(tilt_x_deg), math.radians(tilt_y_deg)
@@ -567,18 +601,27 @@ def generate(seed: int, style: str | CordonSpurStyle = "cordon-spur", overrides:
     def add_cane(parent: Organ, s: float, want: np.ndarray, plan: _CanePlan, up: float, tags: list[str]) -> Organ:
         origin = _attach(parent, s, want)
         pts = _grow(origin, plan, up, st.cane_step_m, st.max_abs_y_m)
-        return b.add("cane", parent.id, pts, plan.base_radius, plan.tip_radius, plan.nodes, tags)
+        o = b.add("cane", parent.id, pts, plan.base_radius, plan.tip_radius, plan.nodes, tags)
+        # Buds grow on the cane's own wood: count them from where it leaves the parent.
+        o.nodes = _shift_nodes(o.nodes, exit_arc_length(o, parent), o.length)
+        return o
 
     def add_spur(parent: Organ, s: float, want: np.ndarray, spur: tuple[float, float, float], canes: list[_CanePlan], up: float, tags: list[str]) -> list[Organ]:
         length, radius, tilt = spur
+        n = len(canes)
+        # Canes along the spur, the basal one lowest (closest to the cordon), the last at the tip,
+        # spaced evenly over the outer 65 % but never closer than their radii plus a gap (one bud each).
+        step = max([canes[i].base_radius + canes[i + 1].base_radius + st.spur_cane_gap_m for i in range(n - 1)], default=0.0)
+        length = max(length, (n - 1) * step / 0.65)
+        step = max(step, 0.65 * length / n)
         origin = _attach(parent, s, want)
         so = b.add("spur", parent.id, _rigid_organ(origin, length, tilt, 0.0, up, st.cane_step_m), radius, tags=tags)
         out = []
-        # Canes along the spur, the basal one lowest (closest to the cordon), alternating sides, the last at the tip.
-        n = len(canes)
         for i, plan in enumerate(canes):
-            s_c = so.length * (0.35 + 0.65 * (i + 1) / n) if n > 1 else so.length
+            s_c = so.length - (n - 1 - i) * step
             side = -1.0 if i % 2 == 0 else 1.0
+            if i < n - 1:
+                side = _fan_out(rng, st, plan, tilt, side)
             out.append(add_cane(so, s_c, np.array([side, 0.0, 0.3 * up]), plan, up, tags))
         return [so, *out]
 
@@ -668,7 +711,14 @@ def _make_crossings(rng: np.random.Generator, st: CordonSpurStyle, b: _Builder, 
             continue
         if not _projections_cross(pts, B.points):
             continue
+        parent = b.organs[A.parent - 1]  # ids are 1-based and sequential
+        exit_before, old = exit_arc_length(A, parent), A.points
         A.points = pts
+        exit_after = exit_arc_length(A, parent)
+        if exit_after > max(exit_before, 0.006):  # re-aimed along its spur: it would hide its first bud
+            A.points = old
+            continue
+        A.nodes = _shift_nodes(A.nodes, exit_after - exit_before, A.length)
         A.extra["tags"].append("crossing")
         B.extra["tags"].append("crossing")
 

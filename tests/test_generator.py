@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from sim.generator import STYLES, CordonSpurStyle, StyleError, cane_bend_deg, cane_chord_tilt_deg, generate
+from sim.geometry import exit_arc_length
 from sim.spec import VineSpec, load_spec, validate_spec
 from vinebench.cli import main
 
@@ -90,7 +91,9 @@ def test_cane_lengths_diameters_and_nodes_in_range(vines):
                 assert 0.006 <= d <= 0.013, (v.name, o.id, d)
             assert o.end_radius < o.radius  # tapers
             assert 6 <= len(o.nodes) <= 15, (v.name, o.id, len(o.nodes))
-            assert 0.015 - 1e-6 <= o.nodes[0] <= 0.04 + 1e-6
+            # first_node_m counts from where the cane leaves its parent (1 mm exit sampling)
+            s_exit = exit_arc_length(o, v.organ(o.parent))
+            assert 0.015 - 1e-6 <= o.nodes[0] - s_exit <= 0.04 + 1e-6, (v.name, o.id, o.nodes[0], s_exit)
             assert o.nodes[-1] < o.length
             inter = np.diff(o.nodes)
             assert inter.min() >= 0.03 - 1e-6 and inter.max() <= 0.12 + 1e-6, (v.name, o.id, inter)
@@ -112,11 +115,30 @@ def test_spurs_and_arms_dimensions(vines):
     for v in vines:
         for o in v.organs:
             if o.type == "spur":
-                assert 0.03 - 1e-6 <= o.length <= 0.08 + 1e-6 and 0.006 <= o.radius <= 0.009
-                assert 1 <= len([c for c in v.children(o.id) if c.type == "cane"]) <= 3
+                canes = [c for c in v.children(o.id) if c.type == "cane"]
+                assert 1 <= len(canes) <= 3
+                # lengthened past the range only to fit its canes a bud apart
+                assert 0.03 - 1e-6 <= o.length and (o.length <= 0.08 + 1e-6 or len(canes) > 1)
+                assert 0.006 <= o.radius <= 0.009
             elif o.type == "arm":
                 assert 0.08 - 1e-6 <= o.length <= 0.25 + 1e-6 and 0.008 <= o.radius <= 0.012
                 assert 1 <= len(v.children(o.id)) <= 2
+
+
+def test_canes_on_a_spur_are_spaced_and_leave_it(vines):
+    """Siblings on a spur sit a bud apart and leave the spur at once: their first bud and
+    the room for a parent cut are outside the spur's wood (else no camera sees them)."""
+    n_lower = 0
+    for v in vines:
+        for sp in (o for o in v.organs if o.type == "spur"):
+            canes = sorted((c for c in v.children(sp.id)), key=lambda c: sp.project(c.origin)[0])
+            at = [sp.project(c.origin)[0] for c in canes]
+            for a, b, sa, sb in zip(canes, canes[1:], at, at[1:]):
+                assert sb - sa >= a.radius + b.radius + 0.012 - 1e-6, (v.name, a.id, b.id, sb - sa)
+            for c in canes[:-1]:  # below the tip: fanned out, so the centreline exits within a few mm
+                n_lower += 1
+                assert exit_arc_length(c, sp) <= 0.006, (v.name, c.id, exit_arc_length(c, sp))
+    assert n_lower >= 5
 
 
 def test_regions_per_side_and_spacing(vines):
