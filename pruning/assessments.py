@@ -92,7 +92,22 @@ def is_vertical(origin: np.ndarray, endpoint: np.ndarray, alpha_lateral_deg: flo
     return bool(d[0] / d[2] <= math.tan(math.radians(alpha_lateral_deg)) and d[1] / d[2] <= math.tan(math.radians(alpha_cross_deg)))
 
 
-def vigor(mask: np.ndarray, frame: Frame, origin_px: np.ndarray | None = None, at_m: float | None = None) -> float | None:
+def _local_lean(r: np.ndarray, c: np.ndarray, half_rows: float = 15.0) -> np.ndarray:
+    """Lean [px/row] at each row: slope of a straight fit of the row centres within
+    +-``half_rows`` rows (a 7-row difference jumps where a bud hides part of a row)."""
+    if r.size < 5:
+        return np.zeros(r.size)
+    # Least-squares slope over each window from prefix sums (r is sorted).
+    lo = np.searchsorted(r, r - half_rows, side="left")
+    hi = np.searchsorted(r, r + half_rows, side="right")
+    cs = [np.r_[0.0, np.cumsum(v)] for v in (np.ones_like(r), r, c, r * r, r * c)]
+    n, sr, sc, srr, src = (v[hi] - v[lo] for v in cs)
+    den = n * srr - sr * sr
+    return np.where((n >= 3) & (den > 1e-9), (n * src - sr * sc) / np.where(den > 1e-9, den, 1.0), 0.0)
+
+
+def vigor(mask: np.ndarray, frame: Frame, origin_px: np.ndarray | None = None, at_m: float | None = None,
+          occluders: np.ndarray | None = None) -> float | None:
     """Thickness [m] of an organ from its mask and depth (paper's row-by-row equation).
 
     For each row (columns if the bounding box is wider than tall), the mask's extreme
@@ -110,6 +125,9 @@ def vigor(mask: np.ndarray, frame: Frame, origin_px: np.ndarray | None = None, a
       own sub-pixel phase) instead of the few near the base.
 
     Rows whose mid pixel has no valid depth take it interpolated from their neighbours.
+    Rows that ``occluders`` (a mask of things in front of or on the organ, such as its
+    buds) touches are left out: there the organ's own mask is cut short, and the organ
+    plus the occluder is wider than the organ (a bud sticks out of the cane by ~0.7 r).
     """
     rr, cc = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
     if rr.size == 0:
@@ -124,6 +142,17 @@ def vigor(mask: np.ndarray, frame: Frame, origin_px: np.ndarray | None = None, a
     f = frame.K[0, 0] if not horizontal else frame.K[1, 1]
     order = np.argsort(rows, kind="stable")
     rows, cols = rows[order], cols[order]
+    if occluders is not None and occluders.any():
+        occ = occluders if not horizontal else occluders.T
+        # Occluded lines (+-1 px, for antialiased edges) within the organ's extent.
+        lo, hi = int(rows.min()), int(rows.max())
+        hit = np.zeros(occ.shape[0] + 2, bool)
+        band = occ[lo : hi + 1, max(int(cols.min()) - 2, 0) : int(cols.max()) + 3].any(axis=1)
+        hit[lo + 1 : hi + 2] = band
+        bad = hit[:-2] | hit[1:-1] | hit[2:]
+        keep = ~bad[rows]
+        if np.unique(rows[keep]).size >= 3:
+            rows, cols = rows[keep], cols[keep]
     starts = np.flatnonzero(np.r_[True, np.diff(rows) > 0])
     r = rows[starts]
     cmin = np.minimum.reduceat(cols, starts)
@@ -143,12 +172,7 @@ def vigor(mask: np.ndarray, frame: Frame, origin_px: np.ndarray | None = None, a
         return None
     z = np.interp(r, r[ok], z[ok])
     width = (cmax - cmin + 1).astype(float)
-    if r.size >= 5:
-        k = min(7, r.size if r.size % 2 else r.size - 1)
-        smooth = np.convolve(np.pad(cmean, k // 2, mode="edge"), np.ones(k) / k, mode="valid")
-        slope = np.gradient(smooth, r.astype(float))
-    else:
-        slope = np.zeros(r.size)
+    slope = _local_lean(r.astype(float), cmean)
     thickness = width * z / f / np.sqrt(1.0 + slope**2)
     if origin_px is None or at_m is None or r.size < 8:
         return float(np.mean(thickness))

@@ -12,7 +12,7 @@ region once:
   are (regions may grow 2 cm apart);
 * each group keeps the decision (report and cuts) of the view where it is seen
   best (:func:`view_quality`): its origin at least :data:`BORDER_MARGIN_PX` inside
-  the image, then fewest of its organs touching the image border, then its origin
+  the image, then fewest of its organs touching the image's side borders, then its origin
   farther from the border (up to :data:`FAR_FROM_BORDER_PX`), then the most organ
   pixels; the other views' cuts of that region are dropped;
 * with several views, a group whose best view still has the origin within
@@ -71,21 +71,27 @@ def _border_distance_px(frame: Frame, uv: np.ndarray) -> float:
     return float(min(uv[0], uv[1], frame.width - 1 - uv[0], frame.height - 1 - uv[1]))
 
 
-def _touches_border(frame: Frame, bbox: tuple[int, int, int, int]) -> bool:
-    u0, v0, u1, v1 = bbox
-    return u0 == 0 or v0 == 0 or u1 == frame.width - 1 or v1 == frame.height - 1
+def _touches_side(frame: Frame, bbox: tuple[int, int, int, int]) -> bool:
+    """Whether a bounding box reaches the left or right image border.
+
+    Row views step along x at one height, so an organ leaving the top or bottom of one
+    view (a cane taller than the pruning band) leaves it in every view: only the side
+    borders tell views apart.
+    """
+    u0, _, u1, _ = bbox
+    return u0 == 0 or u1 == frame.width - 1
 
 
 def view_quality(frame: Frame, result: PruningResult, region_item: int) -> tuple[bool, int, float, int]:
     """How well a view sees a region (larger is better): (origin at least BORDER_MARGIN_PX
-    from the border, -organs touching the border, origin's distance from the border capped
-    at FAR_FROM_BORDER_PX (px), organ pixels).
+    from the border, -organs touching the side borders, origin's distance from the border
+    capped at FAR_FROM_BORDER_PX (px), organ pixels).
 
     Organs are the region item and the arms, spurs and canes below it (nodes excluded).
     """
     model = result.model
     organs = [model.item(region_item)] + [it for it in model.subtree(region_item) if it.organ_type != "node"]
-    touching = sum(_touches_border(frame, it.bbox) for it in organs if it.bbox is not None)
+    touching = sum(_touches_side(frame, it.bbox) for it in organs if it.bbox is not None)
     origin = model.item(region_item).origin_px
     border = _border_distance_px(frame, origin) if origin is not None else -1.0
     pixels = sum(len(it.pixels()[0]) for it in organs if it.mask is not None)

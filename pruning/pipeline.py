@@ -120,11 +120,11 @@ def build_model(frame: Frame, instances: list[Instance], policy: Policy) -> tupl
         if it.organ_type == "main_cordon":
             it.thickness_m = vigor(it.mask, frame)
         else:
-            # A cane's buds are instances of their own; put them back for the width.
-            m = it.mask
+            # A cane's buds are instances of their own and occlude it: rows through them are left out.
+            buds = np.zeros_like(it.mask)
             for c in model.children(it.id, "node"):
-                m = m | c.mask
-            it.thickness_m = vigor(m, frame, it.origin_px, policy.vigor_length_m / 2)
+                buds |= c.mask
+            it.thickness_m = vigor(it.mask, frame, it.origin_px, policy.vigor_length_m / 2, occluders=buds)
         half = (it.thickness_m or 0.0) / 2
         it.origin_3d = point_3d(frame, it.mask, it.origin_px, half, policy.depth_window_px)
         it.endpoint_3d = point_3d(frame, it.mask, it.endpoint_px, half, policy.depth_window_px)

@@ -76,6 +76,11 @@ class Policy:
     #: the base) and counted. Off by default: on generated vines (seeds 2000-2019) it
     #: misfired about as often as it helped (a sibling cane's bud at the base).
     hidden_node_ratio: float | None = None
+    #: If set: when an internode among the basal cane's first detected nodes is longer
+    #: than this many times the next one, a bud hidden in it (behind another cane, a
+    #: wire, or its own cane) is counted at its middle: internodes grow from the base,
+    #: so an internode about twice its successor holds two.
+    missing_node_ratio: float | None = 1.6
     #: Paper's user distance d [m] from the origin when nodes are missing.
     fallback_distance_m: float = 0.05
     #: Clean cut distance [m] beyond the organ's visible origin.
@@ -94,6 +99,11 @@ class Policy:
         return dataclasses.asdict(self)
 
 
+def _optional_fields() -> set[str]:
+    """Policy keys typed ``float | None`` (None = off)."""
+    return {f.name for f in dataclasses.fields(Policy) if "None" in str(f.type)}
+
+
 def _coerce(name: str, value: Any, default: Any) -> Any:
     if isinstance(default, bool):
         if not isinstance(value, bool):
@@ -104,12 +114,15 @@ def _coerce(name: str, value: Any, default: Any) -> Any:
             raise PolicyError(f"policy key '{name}': expected a non-negative integer, got {value!r}")
         return value
     if default is None or isinstance(default, float):
-        if value is None and default is None:
-            return None
+        if value is None and (default is None or name in _OPTIONAL):
+            return None  # JSON null turns an optional setting off
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
             raise PolicyError(f"policy key '{name}': expected a non-negative number, got {value!r}")
         return float(value)
     raise PolicyError(f"policy key '{name}': unsupported value {value!r}")
+
+
+_OPTIONAL = _optional_fields()
 
 
 def policy_from_dict(data: dict[str, Any]) -> Policy:

@@ -244,7 +244,26 @@ def _count_nodes(B: GrapevineItem, nodes: list[GrapevineItem], policy: Policy) -
             prev = n
     ratio = policy.hidden_node_ratio
     hidden = ratio is not None and len(kept) >= 2 and _dist(B, kept[0], B.m_per_px) > ratio * _dist(kept[0], kept[1], B.m_per_px)
-    return kept, hidden
+    return _fill_missing(kept, B.m_per_px, policy), hidden
+
+
+def _fill_missing(nodes: list[GrapevineItem], m_per_px: float | None, policy: Policy) -> list[GrapevineItem]:
+    """Nodes with a virtual one (id -1, at the middle) in each of the first ``keep_nodes``
+    internodes longer than ``missing_node_ratio`` times the next internode."""
+    ratio = policy.missing_node_ratio
+    if ratio is None:
+        return nodes
+    out = list(nodes)
+    k = 0
+    while k + 2 < len(out) and k < policy.keep_nodes:
+        a, b, c = out[k], out[k + 1], out[k + 2]
+        if _dist(a, b, m_per_px) > ratio * _dist(b, c, m_per_px):
+            mid = GrapevineItem(id=-1, organ_type="node", origin_3d=(a.origin_3d + b.origin_3d) / 2,
+                                endpoint_3d=(a.origin_3d + b.origin_3d) / 2,
+                                origin_px=None if a.origin_px is None or b.origin_px is None else (a.origin_px + b.origin_px) / 2)
+            out.insert(k + 1, mid)
+        k += 1
+    return out
 
 
 def _node_cut(model: PlantModel, B: GrapevineItem, cut_type: str, region: int, policy: Policy, rep: RegionReport,
@@ -253,6 +272,8 @@ def _node_cut(model: PlantModel, B: GrapevineItem, cut_type: str, region: int, p
     nodes = [n for n in model.nodes(B.id) if n.origin_3d is not None]
     if not nodes_complete and nodes:
         nodes, hidden = _count_nodes(B, nodes, policy)
+        if any(n.id == -1 for n in nodes):
+            rep.reasons.append(f"basal cane {B.id}: an internode about twice the next one: a hidden bud counted in it")
         if hidden:
             rep.reasons.append(f"basal cane {B.id}: first bud taken as hidden (first detected node far from the origin)")
             N -= 1

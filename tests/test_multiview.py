@@ -87,6 +87,18 @@ def test_fusion_keeps_a_region_seen_twice_once_from_its_best_view():
     assert m["pp_precision"] == 1.0 and m["pp_recall"] == 1.0
 
 
+def test_only_the_side_borders_count_against_a_view():
+    """Canes taller than the band leave the top of every row view alike; a region cut by a
+    side border is whole in the next view, so only the sides tell views apart."""
+    from pruning.multiview import _touches_side
+
+    K = np.array([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]])
+    f = Frame(np.zeros((480, 640, 3), np.uint8), np.ones((480, 640), np.float32), K, np.eye(4))
+    assert not _touches_side(f, (300, 0, 340, 300))  # a cane through the top
+    assert not _touches_side(f, (300, 100, 340, 479))
+    assert _touches_side(f, (0, 100, 40, 300)) and _touches_side(f, (600, 100, 639, 300))
+
+
 def test_a_region_at_the_border_of_every_view_is_not_pruned():
     vine = load_spec(VINES / "rules_regions.json")
     # Region 3's origin (x = -0.2 m) is ~12 px from view 0's left border and outside view 1.

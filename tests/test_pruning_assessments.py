@@ -85,6 +85,26 @@ def test_vigor_ignores_depth_holes_and_needs_some_depth():
     assert vigor(m, f) is None
 
 
+def test_vigor_leaves_out_rows_a_bud_occludes():
+    """A bud (its own instance) hides part of its cane's rows and sticks out of it: those
+    rows tell nothing about the diameter, neither with nor without the bud's pixels."""
+    m = np.zeros((200, 200), bool)
+    buds = np.zeros((200, 200), bool)
+    for r in range(20, 180):  # 20 deg lean, 9 px across each row
+        c = int(round(100 + math.tan(math.radians(20)) * (180 - r)))
+        m[r, c - 4 : c + 5] = True
+    for r0 in (150, 110, 70):  # buds 9 rows tall, covering the left part and 4 px beyond
+        for r in range(r0, r0 + 9):
+            c = int(round(100 + math.tan(math.radians(20)) * (180 - r)))
+            buds[r, c - 8 : c + 2] = True
+            m[r, c - 4 : c + 2] = False
+    truth = 9 * math.cos(math.radians(20)) / F
+    origin = np.array([100.0, 180.0])
+    v = vigor(m, flat_frame(), origin, 0.03, occluders=buds)
+    assert v == pytest.approx(truth, rel=0.04)
+    assert abs(vigor(m | buds, flat_frame(), origin, 0.03) - truth) > abs(v - truth)
+
+
 def _tree() -> PlantModel:
     items = {i: GrapevineItem(i, t) for i, t in [(0, "main_cordon"), (1, "arm"), (2, "spur"), (3, "cane"), (4, "cane"), (5, "cane")]}
     m = PlantModel(items, 0)

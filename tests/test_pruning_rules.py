@@ -1,6 +1,7 @@
 """Each policy rule on a small hand-written vine (assets/vines/rules_*.json) with its expected cuts,
 on the exact model (ground truth) and through the whole image pipeline on a pinhole rendering."""
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -75,3 +76,22 @@ def test_policy_files_toml_and_json(tmp_path):
         with pytest.raises(PolicyError, match=word):
             load_policy(tmp_path / "bad.json")
     assert Policy().to_dict()["organ_connections"]["n_slots"] == 3
+
+
+def test_a_bud_hidden_in_an_internode_twice_the_next_is_counted():
+    """Internodes grow from the base: a gap about twice its successor holds a hidden bud."""
+    from pruning.model import GrapevineItem
+    from pruning.rules import _fill_missing
+
+    def node(z):
+        p = np.array([0.0, 0.0, z])
+        return GrapevineItem(id=int(z * 1000), organ_type="node", origin_3d=p, endpoint_3d=p)
+
+    policy = Policy()
+    seen = [node(z) for z in (0.02, 0.11, 0.16, 0.215)]  # the bud at ~0.065 is hidden
+    filled = _fill_missing(seen, None, policy)
+    assert [n.id for n in filled] == [20, -1, 110, 160, 215]
+    assert filled[1].origin_3d[2] == pytest.approx(0.065)
+    regular = [node(z) for z in (0.02, 0.06, 0.105, 0.155)]
+    assert _fill_missing(regular, None, policy) == regular
+    assert _fill_missing(seen, None, dataclasses.replace(policy, missing_node_ratio=None)) == seen
