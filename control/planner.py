@@ -45,6 +45,9 @@ class CutTarget:
     touch_ok: tuple[int, ...] = ()  # other organs the shear may brush (e.g. the parent at a spur cut)
     #: (organ id, s [m]): that organ's part beyond arc length s may be touched (the plan removes it anyway)
     touch_beyond: tuple[tuple[int, float], ...] = ()
+    #: Other cutting points [m, world] on the same organ that the pruning side accepts, in order of
+    #: preference: tried (same orientation) when every pose at ``position`` collides.
+    alternatives: tuple[tuple[float, float, float], ...] = ()
 
     def pose(self) -> np.ndarray:
         """4x4 world pose of the requested tool frame."""
@@ -227,7 +230,9 @@ class Planner:
 
         The requested pose first; when it is refused, the blade plane tilted by each of
         :attr:`tilt_deg` about the tool's y axis (approach leaning along the organ) and z axis (blade
-        turned in its plane), both ways: the cut stays within that angle of square to the organ."""
+        turned in its plane), both ways: the cut stays within that angle of square to the organ.
+        When all of those collide, the target's :attr:`CutTarget.alternatives` (the cut moved along
+        its organ, square) in turn."""
         robot = self.robot
         base_from_world = np.linalg.inv(self.mount.world_from_base(base_x))
         T = base_from_world @ target.pose()
@@ -246,6 +251,12 @@ class Planner:
                     res = self._plan_pose(target, Tt, base_x, angles=TILT_ANGLES)
                     if isinstance(res, PlannedCut):
                         return res
+        if first.reason == COLLISION:
+            for p in target.alternatives:
+                alt = dataclasses.replace(target, position=np.asarray(p, float), alternatives=())
+                res = self._plan_pose(alt, base_from_world @ alt.pose(), base_x, angles=TILT_ANGLES)
+                if isinstance(res, PlannedCut):
+                    return res
         return first
 
     def _plan_pose(self, target: CutTarget, T: np.ndarray, base_x: float, **ik_kw) -> PlannedCut | Refusal:

@@ -137,6 +137,28 @@ def test_refused_square_cut_is_planned_with_the_blade_plane_tilted_within_the_li
     assert np.linalg.norm(cut.tool_pose[:3, 3] - t.position) < 1e-3
 
 
+def test_a_target_blocked_where_asked_is_cut_at_its_first_clear_alternative():
+    """Wood around the requested point (x < 5 mm here): the planner falls back on the points
+    the pruning side accepts along the organ, in order, and keeps the orientation."""
+    import dataclasses
+
+    robot = load_robot_model("panda")
+    t = target_from_axes("t", [0.0, 0.0, 1.1], [1, 0, 0], [0, 1, 0], 0.01)
+    base = robot.info.mount.world_from_base(0.0)
+
+    def blocked_near_origin(q, base_x, target):
+        p = (base @ robot.tool_pose(q))[:3, 3]
+        return "shear would touch vine/o3/s0" if target is not None and p[0] < 0.005 else None
+
+    assert Planner(robot, collision_check=blocked_near_origin).plan_at(t, 0.0).reason == COLLISION
+    alt = dataclasses.replace(t, alternatives=((0.004, 0.0, 1.1), (0.008, 0.0, 1.1), (0.012, 0.0, 1.1)))
+    cut = Planner(robot, collision_check=blocked_near_origin).plan_at(alt, 0.0)
+    assert np.linalg.norm(cut.tool_pose[:3, 3] - [0.008, 0.0, 1.1]) < 1e-3
+    assert abs(cut.tool_pose[:3, 0] @ np.array([1.0, 0.0, 0.0])) > np.cos(np.deg2rad(1.0))
+    unreachable = dataclasses.replace(t, position=np.array([3.0, 0.0, 1.1]), alternatives=((0.008, 0.0, 1.1),))
+    assert Planner(robot).plan_at(unreachable, 0.0).reason != COLLISION  # only collisions fall back
+
+
 def test_base_moves_along_the_row_between_groups_of_cuts():
     robot = load_robot_model("panda")
     xs = [-1.0, -0.9, 0.6, 0.7]

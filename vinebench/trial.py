@@ -24,6 +24,7 @@ Wall times live under keys named ``wall_*`` or in ``stage_wall_time_s``; the res
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from contextlib import contextmanager
@@ -115,6 +116,19 @@ JAW_SHIFTS_M = {
     "parent": (0.01, 0.02, 0.03),
     "node": (0.005, -0.005, 0.01, -0.01, 0.015),
     "origin": (0.005, 0.01, 0.015),
+}
+
+
+#: Moves [m] along the organ (towards its tip) of the cutting points the planner may fall back on
+#: (:attr:`control.planner.CutTarget.alternatives`) when every pose at the pruning point collides,
+#: each inside the cut's acceptable window for a point within ~2 mm of where it should be: a node
+#: cut sits mid-internode (internodes >= 3 cm, window to 5 mm of each node), a parent cut
+#: ~13-15 mm above the basal cane (>= 12 mm of room to the next organ on the parent), an origin
+#: cut 8-12 mm from the origin (window 30 mm).
+SLIDES_M = {
+    "parent": (0.004, 0.008),
+    "node": (0.005, -0.005, 0.01, -0.01),
+    "origin": (0.005, 0.01),
 }
 
 
@@ -210,10 +224,13 @@ def _targets(cuts: list[dict], models: list, frames: list, instances: list[list]
         if np.linalg.norm(along) > 1e-6:
             rule = str(c.get("rule", ""))
             kind = "parent" if rule.endswith(":parent") else "node" if rule.endswith(":node") else "origin"
-            clear = jaw_clear_target(world, target, along / np.linalg.norm(along), JAW_SHIFTS_M[kind])
+            unit = along / np.linalg.norm(along)
+            clear = jaw_clear_target(world, target, unit, JAW_SHIFTS_M[kind])
             if clear is not None and clear is not target:
                 moved[tid] = round(float(np.linalg.norm(clear.position - target.position)), 4)
                 target = clear
+            target = dataclasses.replace(target, alternatives=tuple(
+                tuple(float(v) for v in target.position + d * unit) for d in SLIDES_M[kind]))
         targets.append(target)
     return targets, refused, moved
 
@@ -341,6 +358,11 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
                           order_key=removal_order(vine, cuts) if removed_first else None,
                           **(approach.planner_kwargs() if approach is not None else {}))
         plan = planner.plan(targets, x_centre)
+        origin_of = {t.id: np.asarray(t.position, float) for t in targets}
+        for c in plan.cuts:  # a fallback point (alternatives) counts as a move
+            d = float(np.linalg.norm(np.asarray(c.target.position) - origin_of[c.target.id]))
+            if d > 1e-9:
+                moved[c.target.id] = round(moved.get(c.target.id, 0.0) + d, 4)
 
     writer = None
     on_frame = None
