@@ -26,17 +26,25 @@ class FrameError(ValueError):
     """A frame folder or mask file that cannot be used; the message says which file and why."""
 
 
-def load_camera(path: str | Path) -> dict:
-    path = Path(path)
+def read_json(path: Path, missing: str, fields: tuple[str, ...], field_hint: str = "") -> dict:
+    """The JSON object in ``path``; :class:`FrameError` naming the file when it is absent
+    (``missing`` says what it should be), not JSON, or lacks one of ``fields``."""
     try:
-        cam = json.loads(path.read_text())
+        data = json.loads(path.read_text())
     except FileNotFoundError:
-        raise FrameError(f"{path}: missing (camera.json with K, width, height, depth_scale, world_from_camera)") from None
+        raise FrameError(f"{path}: missing ({missing})") from None
     except json.JSONDecodeError as exc:
         raise FrameError(f"{path}: not valid JSON ({exc.msg})") from None
-    for key in ("K", "width", "height", "depth_scale", "world_from_camera"):
-        if key not in cam:
-            raise FrameError(f"{path}: field '{key}' missing")
+    for key in fields:
+        if key not in data:
+            raise FrameError(f"{path}: field '{key}' missing{field_hint}")
+    return data
+
+
+def load_camera(path: str | Path) -> dict:
+    path = Path(path)
+    cam = read_json(path, "camera.json with K, width, height, depth_scale, world_from_camera",
+                    ("K", "width", "height", "depth_scale", "world_from_camera"))
     K = np.asarray(cam["K"], dtype=float)
     T = np.asarray(cam["world_from_camera"], dtype=float)
     if K.shape != (3, 3) or T.shape != (4, 4):

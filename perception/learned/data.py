@@ -9,7 +9,6 @@ and holes, scale changes and flips on top, so the model is not fitted to one ren
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,7 +16,7 @@ import cv2
 import numpy as np
 
 from perception.base import CATEGORIES
-from perception.io import FrameError, decode_annotation
+from perception.io import FrameError, decode_annotation, read_json
 from perception.learned.model import OFFSET_SCALE_PX, STRIDE
 
 SPLITS: tuple[str, ...] = ("train", "val")
@@ -47,16 +46,8 @@ def read_split(data_dir: str | Path, split: str | None) -> dict:
     parts = []
     for name in names:
         path = data_dir / f"{name}.json"
-        try:
-            coco = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise FrameError(f"{path}: missing (a folder written by `vinebench dataset` holds train.json and val.json)") from None
-        except json.JSONDecodeError as exc:
-            raise FrameError(f"{path}: not valid JSON ({exc.msg})") from None
-        for key in ("images", "annotations", "categories"):
-            if key not in coco:
-                raise FrameError(f"{path}: field '{key}' missing (not a COCO file)")
-        parts.append(coco)
+        parts.append(read_json(path, "a folder written by `vinebench dataset` holds train.json and val.json",
+                               ("images", "annotations", "categories"), " (not a COCO file)"))
     if len(parts) == 1:
         return parts[0]
     image_ids = [im["id"] for p in parts for im in p["images"]]
