@@ -358,11 +358,7 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
                           order_key=removal_order(vine, cuts) if removed_first else None,
                           **(approach.planner_kwargs() if approach is not None else {}))
         plan = planner.plan(targets, x_centre)
-        origin_of = {t.id: np.asarray(t.position, float) for t in targets}
-        for c in plan.cuts:  # a fallback point (alternatives) counts as a move
-            d = float(np.linalg.norm(np.asarray(c.target.position) - origin_of[c.target.id]))
-            if d > 1e-9:
-                moved[c.target.id] = round(moved.get(c.target.id, 0.0) + d, 4)
+        requested = {t.id: np.asarray(t.position, float) for t in targets}
 
     writer = None
     on_frame = None
@@ -403,6 +399,11 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
         attempts = [a for a in attempts if not (a["status"] == "refused" and a["target"]["id"] in retried)] + again
     with clock("execution"):
         attempts = sorted(attempts + damaging_refusals, key=lambda a: a["index"])
+        for c in plan.cuts + (retry_plan.cuts if retry_plan is not None else []):
+            # a fallback point (CutTarget.alternatives) counts as a move, in either pass
+            d = float(np.linalg.norm(np.asarray(c.target.position) - requested[c.target.id]))
+            if d > 1e-9:
+                moved[c.target.id] = round(moved.get(c.target.id, 0.0) + d, 4)
         for a in attempts:
             a["target"]["moved_m"] = moved.get(a["target"]["id"], 0.0)
         sim_time = world.sim.time() - t_sim0
