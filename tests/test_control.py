@@ -155,8 +155,10 @@ def test_a_target_blocked_where_asked_is_cut_at_its_first_clear_alternative():
     cut = Planner(robot, collision_check=blocked_near_origin).plan_at(alt, 0.0)
     assert np.linalg.norm(cut.tool_pose[:3, 3] - [0.008, 0.0, 1.1]) < 1e-3
     assert abs(cut.tool_pose[:3, 0] @ np.array([1.0, 0.0, 0.0])) > np.cos(np.deg2rad(1.0))
-    unreachable = dataclasses.replace(t, position=np.array([3.0, 0.0, 1.1]), alternatives=((0.008, 0.0, 1.1),))
-    assert Planner(robot).plan_at(unreachable, 0.0).reason != COLLISION  # only collisions fall back
+    # Blocked at every point: refused as a collision, reported at the requested point.
+    none_clear = dataclasses.replace(t, alternatives=((0.002, 0.0, 1.1), (0.004, 0.0, 1.1)))
+    refusal = Planner(robot, collision_check=blocked_near_origin).plan_at(none_clear, 0.0)
+    assert refusal.reason == COLLISION and np.allclose(refusal.target.position, t.position)
 
 
 def test_base_moves_along_the_row_between_groups_of_cuts():
