@@ -106,6 +106,39 @@ def _local_lean(r: np.ndarray, c: np.ndarray, half_rows: float = 15.0) -> np.nda
     return np.where((n >= 3) & (den > 1e-9), (n * src - sr * sc) / np.where(den > 1e-9, den, 1.0), 0.0)
 
 
+def _one_run_per_row(rows: np.ndarray, cols: np.ndarray, row0: float, col0: float, max_gap_px: int = 2) -> np.ndarray:
+    """Pixels of one run per row (True), followed from the origin's row outwards.
+
+    ``rows`` sorted, ``cols`` ascending within a row. A run is a stretch of the row with
+    gaps of at most ``max_gap_px`` (a wire in front). In each row the run nearest to the
+    previous row's run centre (the origin's column at the start) is kept: a mask that
+    also holds another organ beside this one (a merged instance, or this organ's own far
+    part curving back) would otherwise count both in the row's width.
+    """
+    keep = np.zeros(rows.size, bool)
+    starts = np.flatnonzero(np.r_[True, np.diff(rows) > 0])
+    ends = np.r_[starts[1:], rows.size]
+    urows = rows[starts]
+    runs = []
+    for a, b in zip(starts, ends):
+        c = cols[a:b]
+        cut = np.flatnonzero(np.diff(c) > max_gap_px + 1) + 1
+        runs.append([(a + i, a + j) for i, j in zip(np.r_[0, cut], np.r_[cut, b - a])])
+    def pick(k: int, centre: float) -> float:
+        i, j = min(runs[k], key=lambda ij: abs(0.5 * (cols[ij[0]] + cols[ij[1] - 1]) - centre))
+        keep[i:j] = True
+        return 0.5 * (cols[i] + cols[j - 1])
+
+    first = int(np.argmin(np.abs(urows - row0)))
+    c_first = centre = pick(first, col0)
+    for k in range(first + 1, urows.size):
+        centre = pick(k, centre)
+    centre = c_first
+    for k in range(first - 1, -1, -1):
+        centre = pick(k, centre)
+    return keep
+
+
 def vigor(mask: np.ndarray, frame: Frame, origin_px: np.ndarray | None = None, at_m: float | None = None,
           occluders: np.ndarray | None = None) -> float | None:
     """Thickness [m] of an organ from its mask and depth (paper's row-by-row equation).
@@ -152,6 +185,11 @@ def vigor(mask: np.ndarray, frame: Frame, origin_px: np.ndarray | None = None, a
         bad = hit[:-2] | hit[1:-1] | hit[2:]
         keep = ~bad[rows]
         if np.unique(rows[keep]).size >= 3:
+            rows, cols = rows[keep], cols[keep]
+    if origin_px is not None:
+        o = np.asarray(origin_px, float)
+        keep = _one_run_per_row(rows, cols, *((o[1], o[0]) if not horizontal else (o[0], o[1])))
+        if keep.sum() >= 3:
             rows, cols = rows[keep], cols[keep]
     starts = np.flatnonzero(np.r_[True, np.diff(rows) > 0])
     r = rows[starts]

@@ -105,6 +105,17 @@ def test_vigor_leaves_out_rows_a_bud_occludes():
     assert abs(vigor(m | buds, flat_frame(), origin, 0.03) - truth) > abs(v - truth)
 
 
+def test_vigor_follows_its_organ_through_a_mask_that_holds_another_beside_it():
+    """A segmenter that merges two canes into one instance: each row's width is that of
+    the run followed up from the origin, not the span of both canes."""
+    m = np.zeros((200, 200), bool)
+    m[20:181, 98:103] = True  # the cane from the origin: 5 px at 1 m -> 10 mm
+    m[20:150, 120:131] = True  # another, 11 px, 17 px to its right
+    origin = np.array([100.0, 180.0])
+    assert vigor(m, flat_frame(), origin, 0.03) == pytest.approx(0.010, rel=0.02)
+    assert vigor(m, flat_frame()) > 0.015  # the paper's row span, without an origin, takes both
+
+
 def _tree() -> PlantModel:
     items = {i: GrapevineItem(i, t) for i, t in [(0, "main_cordon"), (1, "arm"), (2, "spur"), (3, "cane"), (4, "cane"), (5, "cane")]}
     m = PlantModel(items, 0)
