@@ -100,8 +100,11 @@ class CordonSpurStyle:
     """Spur tilt from vertical [deg]."""
     spur_cane_count_weights: tuple[float, float, float] = (0.45, 0.35, 0.2)
     """Relative weights of 1, 2 or 3 canes on a spur."""
-    spur_cane_gap_m: float = 0.012
-    """Least gap along a spur between the surfaces of neighbouring canes [m] (buds of a spur are an internode apart); the spur is lengthened to fit."""
+    spur_cane_gap_m: float = 0.035
+    """Least gap along a spur between the surfaces of neighbouring canes [m]; the spur is lengthened to fit.
+    A spur is last year's cane cut to its base buds, so its canes grow an internode apart (centres
+    4.5-6 cm here, within ``internode_m``), which also leaves room above the basal cane for a parent cut
+    whose blades clear it (with 12 mm, 10 of 42 such cuts on seeds 2000-2009 could be made at all)."""
     spur_cane_fan_deg: Range = (25.0, 45.0)
     """Angle from the spur's axis at which a cane below the spur's tip leaves it [deg]; it curves back so its base-to-tip direction is kept."""
     arm_length_m: Range = (0.08, 0.25)

@@ -134,7 +134,7 @@ def test_canes_on_a_spur_are_spaced_and_leave_it(vines):
             canes = sorted((c for c in v.children(sp.id)), key=lambda c: sp.project(c.origin)[0])
             at = [sp.project(c.origin)[0] for c in canes]
             for a, b, sa, sb in zip(canes, canes[1:], at, at[1:]):
-                assert sb - sa >= a.radius + b.radius + 0.012 - 1e-6, (v.name, a.id, b.id, sb - sa)
+                assert sb - sa >= a.radius + b.radius + CordonSpurStyle().spur_cane_gap_m - 2e-4, (v.name, a.id, b.id, sb - sa)
             for c in canes[:-1]:  # below the tip: fanned out, so the centreline exits within a few mm
                 n_lower += 1
                 assert exit_arc_length(c, sp) <= 0.006, (v.name, c.id, exit_arc_length(c, sp))
