@@ -32,12 +32,8 @@ from pruning.geometry import exit_arc_length, project_points
 from pruning.model import GrapevineItem, PlantModel
 from pruning.policy import Policy
 from pruning.pose import quat_wxyz, tool_rotation
-from pruning.rules import CutPlan, RegionReport, plan_cuts
+from pruning.rules import NODE_MARGIN_M, ORIGIN_WINDOW_M, PARENT_WINDOW_M, CutPlan, RegionReport, plan_cuts
 from sim.spec import VineSpec
-
-NODE_MARGIN_M = 0.005
-ORIGIN_WINDOW_M = 0.03
-PARENT_WINDOW_M = 0.04
 #: Approach used for ground-truth orientations when no camera is given: toward +y
 #: (camera and robot stand on the y < 0 side).
 DEFAULT_APPROACH = np.array([0.0, 1.0, 0.0])

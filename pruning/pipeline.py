@@ -174,7 +174,7 @@ def place_cut(frame: Frame, model: PlantModel, plan: CutPlan, policy: Policy) ->
     if pose is None:
         return None, f"cut on {it.organ_type} {it.id}: no valid depth near the pruning point"
     pos, q = pose
-    return {
+    cut = {
         "organ": None, "cut_type": plan.cut_type,
         "position": [round(float(x), 5) for x in pos],
         "orientation": [round(float(x), 6) for x in q],
@@ -182,7 +182,11 @@ def place_cut(frame: Frame, model: PlantModel, plan: CutPlan, policy: Policy) ->
         "region": model.item(plan.region).organ_id, "rule": plan.rule,
         "item": it.id, "item_type": it.organ_type, "region_item": plan.region,
         "alpha_rad": round(orientation_angle(uv1, uv2), 5), "moved_px": int(n_moved),
-    }, None
+    }
+    if plan.room is not None:
+        # [m] how far the cut may move back (negative) or on along p1 -> p2 and stay in its estimated window
+        cut["room_m"] = [round(plan.room[0] - plan.d_placed, 4), round(plan.room[1] - plan.d_placed, 4)]
+    return cut, None
 
 
 def run_pruning(frame: Frame, instances: list[Instance], policy: Policy | None = None) -> PruningResult:

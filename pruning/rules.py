@@ -34,6 +34,14 @@ from pruning.model import GrapevineItem, PlantModel
 from pruning.points import pruning_point
 from pruning.policy import Policy
 
+#: Extents of a cut's acceptable window (docs/pruning.md, "Ground truth"), shared by the
+#: ground-truth windows and the estimated room a cut leaves the robot (:attr:`CutPlan.room`):
+#: a node cut stays this far [m] from both nodes; an origin cut within this [m] of the origin;
+#: a parent cut within this [m] beyond the basal cane's surface.
+NODE_MARGIN_M = 0.005
+ORIGIN_WINDOW_M = 0.03
+PARENT_WINDOW_M = 0.04
+
 
 @dataclass
 class CutPlan:
@@ -60,6 +68,15 @@ class CutPlan:
     #: If set, the cut is at this fraction of the segment (d = fraction x D, in the
     #: image or in 3D alike) instead of at distance d: "midway between two nodes".
     fraction: float | None = None
+    #: Estimated acceptable range of d [m] from p1 along the segment (the same extents as the
+    #: ground-truth window, from what the model sees), or None: where else the cut may go.
+    room: tuple[float, float] | None = None
+
+    @property
+    def d_placed(self) -> float:
+        """d [m] of the pruning point from p1, clamped to the segment (paper's equation)."""
+        D = float(np.linalg.norm(self.p2 - self.p1))
+        return self.fraction * D if self.fraction is not None else min(max(self.d, 0.0), D)
 
     @property
     def point(self) -> np.ndarray:
@@ -111,7 +128,8 @@ def _origin_cut(model: PlantModel, it: GrapevineItem, cut_type: str, region: int
     if it.origin_3d is None or it.endpoint_3d is None:
         return None
     p2, p2_px = _toward(model, it)
-    return CutPlan(it.id, cut_type, region, rule, it.origin_3d, p2, d, {"kind": "origin"}, it.origin_px, p2_px)
+    room = (0.0, min(ORIGIN_WINDOW_M, float(np.linalg.norm(p2 - it.origin_3d))))
+    return CutPlan(it.id, cut_type, region, rule, it.origin_3d, p2, d, {"kind": "origin"}, it.origin_px, p2_px, room=room)
 
 
 def _along(P: GrapevineItem, X: GrapevineItem) -> float:
@@ -279,15 +297,18 @@ def _node_cut(model: PlantModel, B: GrapevineItem, cut_type: str, region: int, p
             N -= 1
     if N == 0 and nodes:
         # The hidden first bud is node N: cut between the origin side and the first seen node.
+        D = float(np.linalg.norm(nodes[0].origin_3d - B.origin_3d))
         return CutPlan(B.id, cut_type, region, f"{cut_type}:node", B.origin_3d, nodes[0].origin_3d,
-                       float(np.linalg.norm(nodes[0].origin_3d - B.origin_3d)) / 2, {"kind": "node", "n": policy.keep_nodes},
-                       B.origin_px, nodes[0].origin_px, 0.5)
+                       D / 2, {"kind": "node", "n": policy.keep_nodes},
+                       B.origin_px, nodes[0].origin_px, 0.5, room=(D / 2, max(D - NODE_MARGIN_M, D / 2)))
     if len(nodes) >= N + 1:
         p1, p2 = nodes[N - 1].origin_3d, nodes[N].origin_3d
         mid = policy.node_cut_distance_m is None
-        d = float(np.linalg.norm(p2 - p1)) / 2 if mid else policy.node_cut_distance_m
+        D = float(np.linalg.norm(p2 - p1))
+        d = D / 2 if mid else policy.node_cut_distance_m
+        room = (min(NODE_MARGIN_M, D / 2), max(D - NODE_MARGIN_M, D / 2))
         return CutPlan(B.id, cut_type, region, f"{cut_type}:node", p1, p2, d, {"kind": "node", "n": policy.keep_nodes},
-                       nodes[N - 1].origin_px, nodes[N].origin_px, 0.5 if mid else None)
+                       nodes[N - 1].origin_px, nodes[N].origin_px, 0.5 if mid else None, room=room)
     rep.reasons.append(f"basal cane {B.id}: {len(nodes)} nodes detected, fewer than {N + 1}: cut at d = {policy.fallback_distance_m} m from its origin")
     return CutPlan(B.id, cut_type, region, f"{cut_type}:fallback", B.origin_3d, B.endpoint_3d, policy.fallback_distance_m,
                    {"kind": "fallback"}, B.origin_px, B.endpoint_px)
@@ -312,12 +333,15 @@ def _parent_cut(model: PlantModel, B: GrapevineItem, region: int, policy: Policy
     attach_px = None if P.origin_px is None else P.origin_px + (P.endpoint_px - P.origin_px) * t
     # Beyond the basal cane, but before the next organ on the parent (else it would be kept on a stub).
     d = half + policy.parent_cut_distance_m
+    top = min(half + PARENT_WINDOW_M, L - max(s_b, 0.0))  # [m] from the basal cane's axis, along the parent
     if beyond:
-        s_next = min(_along(P, c) for c in beyond)
-        d = min(d, max((s_next - max(s_b, 0.0)) / 2, half))
+        nxt = min(beyond, key=lambda c: _along(P, c))
+        gap = _along(P, nxt) - max(s_b, 0.0)
+        d = min(d, max(gap / 2, half))
+        top = min(top, gap - (nxt.thickness_m or 0.0) / 2)
     cut_type = "spur" if P.organ_type == "spur" else "replacement"
     plans.append(CutPlan(P.id, cut_type, region, f"{cut_type}:parent", attach, P.endpoint_3d, d, {"kind": "parent", "child": B.id},
-                         attach_px, P.endpoint_px))
+                         attach_px, P.endpoint_px, room=(half, max(top, half))))
     removed: set[int] = set()
     for c in beyond:
         removed.add(c.id)

@@ -35,6 +35,32 @@ def test_oracle_pipeline_on_generated_vines(seed):
     assert m["matched_same_type"] == m["n_matched"]
 
 
+def test_room_of_each_cut_lies_in_its_ground_truth_window():
+    """``room_m`` (how far a cut may move along its organ) is estimated with the ground truth's
+    window extents: its ends fall near the true window's ends (whole-vine view, 2-4 px per cm:
+    measured median 5.5 mm, worst 17 mm, a base-bud cut whose origin the model places 2 cm out)."""
+    from sim.generator import generate
+    from sim.render import render_vine
+
+    vine = generate(3)
+    r = render_vine(vine, np.random.default_rng(3))
+    frame = Frame(r.rgb, r.depth_m, r.camera.K, r.camera.world_from_camera)
+    res = run_pruning(frame, OracleSegmenter(r.coco).segment(frame))
+    gt = gt_cuts(vine, None, frame)
+    label_cuts(res.cuts, vine)
+    score(res.cuts, gt)
+    errors = []
+    for c in res.cuts:
+        if c.get("match") is None or c["rule"].endswith(":fallback"):
+            continue
+        w = gt[c["match"]]["window"]
+        back, on = c["room_m"]
+        assert back <= 0.0 <= on, c
+        errors += [abs(c["s"] + back - w["s_min"]), abs(c["s"] + on - w["s_max"])]
+    assert len(errors) >= 10
+    assert np.median(errors) <= 0.008 and np.percentile(errors, 90) <= 0.02
+
+
 def _run(*argv) -> int:
     return main(list(argv))
 
