@@ -303,6 +303,11 @@ class Planner:
                     break
                 q_back.append(res.q)
                 q_prev = res.q
+            # Every transfer may route through home (:meth:`connect`), so a pose reachable from home is
+            # reachable from any other cut of the stop; one that is not would be refused there.
+            if self.connect(robot.q_home, (), path.q[0], tuple(q_back), base_x, target) is None:
+                refusal = refusal or Refusal(target, COLLISION, "no collision-free transfer from home to the pre-cut pose")
+                continue
             return PlannedCut(target, base_x, world_pose, sol.angle + (np.pi if sol.flip else 0.0),
                               path.q[0].copy(), path.q[-1].copy(), path, tuple(q_back))
         return refusal

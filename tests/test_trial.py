@@ -151,3 +151,19 @@ def test_second_pass_replans_only_collision_refusals_of_a_plan_that_cut():
     assert replan_targets(CutPlan([], refusals, 0.0)) == []
     made = CutPlan([BaseStop(0.0, cuts=[object()])], refusals, 0.0)
     assert [x.id for x in replan_targets(made)] == ["cut0"]
+
+
+def test_fallback_moves_spread_over_the_estimated_room_and_stay_inside_it():
+    from vinebench.trial import JAW_SHIFTS_M, ROOM_MARGIN_M, SLIDES_M, jaw_shifts, slides
+
+    # a parent cut 12 mm above its basal cane's surface, 30 mm below the next organ
+    moves = slides("parent", [-0.012, 0.030])
+    assert len(moves) == 5 and moves == tuple(sorted(moves, key=abs))
+    assert max(moves) == pytest.approx(0.030 - ROOM_MARGIN_M) and min(moves) == pytest.approx(-0.012 + ROOM_MARGIN_M)
+    assert all(-0.012 + ROOM_MARGIN_M - 1e-12 <= d <= 0.030 - ROOM_MARGIN_M + 1e-12 for d in moves)
+    on = 0.03 - ROOM_MARGIN_M
+    assert slides("origin", [0.0, 0.03]) == pytest.approx((on / 3, 2 * on / 3, on))  # nothing behind an origin cut
+    assert slides("node", [-0.004, 0.004]) == ()  # no room: no fallback point
+    assert slides("node", None) == SLIDES_M["node"]  # ground-truth targets carry no room
+    assert jaw_shifts("parent", [-0.01, 0.018]) == (0.01,)
+    assert jaw_shifts("parent", None) == JAW_SHIFTS_M["parent"]

@@ -131,6 +131,35 @@ SLIDES_M = {
     "origin": (0.005, 0.01),
 }
 
+#: [m] kept inside each end of a cut's estimated room (``room_m`` of a pruning cut) when the cut
+#: is moved: the room is estimated from the images, a few mm off. Seeds 2000-2009: 2 mm gave
+#: cut_success_rate 0.738 with 3 of 147 cuts 0.2-4.1 mm past the far end of their window;
+#: 5 mm gave 0.729 (fewer clear points) with 2 such cuts, 0.5-1.1 mm past.
+ROOM_MARGIN_M = 0.002
+
+
+def slides(kind: str, room_m: list[float] | None) -> tuple[float, ...]:
+    """Moves [m] along the organ of a cut's fallback points, nearest first.
+
+    With the cut's estimated room (``[back, on]`` [m] from the pruning point, the pruning stage's
+    ``room_m``), three moves spread over the room ahead and two over the room behind, each
+    :data:`ROOM_MARGIN_M` inside it: a parent cut just above a basal cane that fans out of its
+    spur is clear of that cane only near the far end of its window. Without one, :data:`SLIDES_M`."""
+    if room_m is None:
+        return SLIDES_M[kind]
+    back, on = float(room_m[0]) + ROOM_MARGIN_M, float(room_m[1]) - ROOM_MARGIN_M
+    moves = [on * f for f in (1 / 3, 2 / 3, 1.0)] if on > 0.003 else []
+    moves += [back * f for f in (0.5, 1.0)] if back < -0.003 else []
+    return tuple(sorted(moves, key=abs))
+
+
+def jaw_shifts(kind: str, room_m: list[float] | None) -> tuple[float, ...]:
+    """:data:`JAW_SHIFTS_M` of ``kind``, without the moves that leave the cut's estimated room."""
+    if room_m is None:
+        return JAW_SHIFTS_M[kind]
+    back, on = float(room_m[0]) + ROOM_MARGIN_M, float(room_m[1]) - ROOM_MARGIN_M
+    return tuple(d for d in JAW_SHIFTS_M[kind] if back <= d <= on)
+
 
 def plan_removal(vine: VineSpec, cuts: list[dict]) -> tuple[set[int], dict[int, float]]:
     """What the planned cuts remove: (organs removed whole, organ id -> arc length [m] beyond which it goes).
@@ -191,6 +220,7 @@ def _targets(cuts: list[dict], models: list, frames: list, instances: list[list]
     stays, and the planner's jaw check refuses it.
     """
     from control.planner import CutTarget
+    from sim.cutting import removed_by_cut
     from vinebench.execute import jaw_clear_target
 
     view = [int(c["view"]) if c.get("view") is not None else _view_of(c["position"], frames) for c in cuts]
@@ -209,8 +239,15 @@ def _targets(cuts: list[dict], models: list, frames: list, instances: list[list]
         pos = np.asarray(c["position"], float)
         tid = f"cut{i}"
         own = c.get("organ")
+        rule = str(c.get("rule", ""))
+        kind = "parent" if rule.endswith(":parent") else "node" if rule.endswith(":node") else "origin"
+        ok = {o for o in clean if o != own}
+        if kind == "parent" and own is not None and not on_main[i]:
+            # what this very cut takes off (the organs beyond it on the parent) may be in its jaw
+            organ = world.scene.vine.organ(int(own))
+            ok |= removed_by_cut(world.scene.vine, organ.id, float(organ.project(pos)[0]))[0] - {own}
         target = CutTarget(tid, pos, np.asarray(c["orientation"], float), diameter, organ_id=own,
-                           touch_ok=tuple(sorted(o for o in clean if o != own)),
+                           touch_ok=tuple(sorted(ok)),
                            touch_beyond=tuple((o, s) for o, s in near if o != own))
         if on_main[i]:
             refused.append({"index": i, "target": {"id": tid, "organ": c.get("organ"), "point": [round(float(v), 5) for v in pos],
@@ -222,15 +259,17 @@ def _targets(cuts: list[dict], models: list, frames: list, instances: list[list]
         if item is not None and item.origin_3d is not None and item.endpoint_3d is not None:
             along = np.asarray(item.endpoint_3d, float) - np.asarray(item.origin_3d, float)
         if np.linalg.norm(along) > 1e-6:
-            rule = str(c.get("rule", ""))
-            kind = "parent" if rule.endswith(":parent") else "node" if rule.endswith(":node") else "origin"
             unit = along / np.linalg.norm(along)
-            clear = jaw_clear_target(world, target, unit, JAW_SHIFTS_M[kind])
+            room = c.get("room_m")
+            clear = jaw_clear_target(world, target, unit, jaw_shifts(kind, room))
+            shift = 0.0
             if clear is not None and clear is not target:
-                moved[tid] = round(float(np.linalg.norm(clear.position - target.position)), 4)
+                shift = float(np.dot(clear.position - target.position, unit))
+                moved[tid] = round(abs(shift), 4)
                 target = clear
+            room = None if room is None else [room[0] - shift, room[1] - shift]
             target = dataclasses.replace(target, alternatives=tuple(
-                tuple(float(v) for v in target.position + d * unit) for d in SLIDES_M[kind]))
+                tuple(float(v) for v in target.position + d * unit) for d in slides(kind, room)))
         targets.append(target)
     return targets, refused, moved
 
