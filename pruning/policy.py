@@ -81,8 +81,11 @@ class Policy:
     #: wire, or its own cane) is counted at its middle: internodes grow from the base,
     #: so an internode about twice its successor holds two.
     missing_node_ratio: float | None = 1.6
-    #: Paper's user distance d [m] from the origin when nodes are missing.
-    fallback_distance_m: float = 0.05
+    #: Paper's user distance d [m] from the origin when nodes are missing (at least 15 mm past the
+    #: farthest node seen). On generated canes (seeds 3000-3059, 1022 canes) 0.05 m lies short of
+    #: node 2 (a kept bud removed) on 100 % of them; 0.085 m lies between node 2 and 3 on 64 %,
+    #: short of node 2 on 26 %.
+    fallback_distance_m: float = 0.085
     #: Clean cut distance [m] beyond the organ's visible origin.
     clean_cut_distance_m: float = 0.008
     #: Base-bud cut distance [m] beyond the basal cane's origin.

@@ -41,6 +41,8 @@ from pruning.policy import Policy
 NODE_MARGIN_M = 0.005
 ORIGIN_WINDOW_M = 0.03
 PARENT_WINDOW_M = 0.04
+#: [m] a fallback cut (too few nodes seen) stays at least this far beyond the farthest seen node.
+FALLBACK_PAST_NODE_M = 0.015
 
 
 @dataclass
@@ -309,8 +311,13 @@ def _node_cut(model: PlantModel, B: GrapevineItem, cut_type: str, region: int, p
         room = (min(NODE_MARGIN_M, D / 2), max(D - NODE_MARGIN_M, D / 2))
         return CutPlan(B.id, cut_type, region, f"{cut_type}:node", p1, p2, d, {"kind": "node", "n": policy.keep_nodes},
                        nodes[N - 1].origin_px, nodes[N].origin_px, 0.5 if mid else None, room=room)
-    rep.reasons.append(f"basal cane {B.id}: {len(nodes)} nodes detected, fewer than {N + 1}: cut at d = {policy.fallback_distance_m} m from its origin")
-    return CutPlan(B.id, cut_type, region, f"{cut_type}:fallback", B.origin_3d, B.endpoint_3d, policy.fallback_distance_m,
+    d = policy.fallback_distance_m
+    if nodes:
+        # Never below a bud that is seen: cutting short of it would take a bud the rule keeps,
+        # one bud too many is the lesser error.
+        d = max(d, max(float(np.linalg.norm(n.origin_3d - B.origin_3d)) for n in nodes) + FALLBACK_PAST_NODE_M)
+    rep.reasons.append(f"basal cane {B.id}: {len(nodes)} nodes detected, fewer than {N + 1}: cut at d = {d:.3f} m from its origin")
+    return CutPlan(B.id, cut_type, region, f"{cut_type}:fallback", B.origin_3d, B.endpoint_3d, d,
                    {"kind": "fallback"}, B.origin_px, B.endpoint_px)
 
 

@@ -95,3 +95,25 @@ def test_a_bud_hidden_in_an_internode_twice_the_next_is_counted():
     regular = [node(z) for z in (0.02, 0.06, 0.105, 0.155)]
     assert _fill_missing(regular, None, policy) == regular
     assert _fill_missing(seen, None, dataclasses.replace(policy, missing_node_ratio=None)) == seen
+
+
+def test_fallback_cut_never_lies_short_of_a_seen_node():
+    """Too few nodes seen: the paper's user distance d from the origin, but at least 15 mm past the
+    farthest seen bud (cutting short of it would take a bud the rule keeps)."""
+    from pruning.model import GrapevineItem, PlantModel
+    from pruning.rules import FALLBACK_PAST_NODE_M, RegionReport, _node_cut
+
+    def cane_with_node_at(z: float) -> tuple[PlantModel, GrapevineItem]:
+        cane = GrapevineItem(id=1, organ_type="cane", origin_3d=np.zeros(3), endpoint_3d=np.array([0.0, 0.0, 0.5]))
+        bud = GrapevineItem(id=2, organ_type="node", origin_3d=np.array([0.0, 0.0, z]), endpoint_3d=np.array([0.0, 0.0, z]))
+        model = PlantModel({1: cane, 2: bud}, None)
+        model.link(1, 2)
+        return model, cane
+
+    policy = Policy()
+    model, cane = cane_with_node_at(0.03)
+    plan = _node_cut(model, cane, "spur", 1, policy, RegionReport(1, "cane"))
+    assert plan.rule == "spur:fallback" and plan.d == pytest.approx(policy.fallback_distance_m)
+    model, cane = cane_with_node_at(0.11)
+    plan = _node_cut(model, cane, "spur", 1, policy, RegionReport(1, "cane"))
+    assert plan.d == pytest.approx(0.11 + FALLBACK_PAST_NODE_M) and plan.point[2] > 0.11
