@@ -376,7 +376,7 @@ class Planner:
         return CutPlan(ordered, refusals, base_x0)
 
     def segment_collision(self, qa: np.ndarray, qb: np.ndarray, base_x: float, target: CutTarget | None,
-                          step: float = 0.05) -> str | None:
+                          step: float = 0.02) -> str | None:
         """First collision along the joint-space segment qa -> qb (checked every ``step`` [rad]), or None."""
         n = max(1, int(np.ceil(np.max(np.abs(qb - qa)) / step)))
         for k in range(1, n + 1):

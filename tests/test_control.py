@@ -147,8 +147,10 @@ def test_a_target_blocked_where_asked_is_cut_at_its_first_clear_alternative():
     base = robot.info.mount.world_from_base(0.0)
 
     def blocked_near_origin(q, base_x, target):
+        # wood at x < 5 mm within 3 cm of the requested point (transfers from home stay clear of it)
         p = (base @ robot.tool_pose(q))[:3, 3]
-        return "shear would touch vine/o3/s0" if target is not None and p[0] < 0.005 else None
+        near = np.linalg.norm(p - t.position) < 0.03
+        return "shear would touch vine/o3/s0" if target is not None and near and p[0] < 0.005 else None
 
     assert Planner(robot, collision_check=blocked_near_origin).plan_at(t, 0.0).reason == COLLISION
     alt = dataclasses.replace(t, alternatives=((0.004, 0.0, 1.1), (0.008, 0.0, 1.1), (0.012, 0.0, 1.1)))
