@@ -300,6 +300,7 @@ def _node_cut(model: PlantModel, B: GrapevineItem, cut_type: str, region: int, p
     if N == 0 and nodes:
         # The hidden first bud is node N: cut between the origin side and the first seen node.
         D = float(np.linalg.norm(nodes[0].origin_3d - B.origin_3d))
+        # The hidden bud lies somewhere below the midpoint: the room reaches only forwards.
         return CutPlan(B.id, cut_type, region, f"{cut_type}:node", B.origin_3d, nodes[0].origin_3d,
                        D / 2, {"kind": "node", "n": policy.keep_nodes},
                        B.origin_px, nodes[0].origin_px, 0.5, room=(D / 2, max(D - NODE_MARGIN_M, D / 2)))
