@@ -2,14 +2,15 @@
 
     python benchmarks/parent_cut_room.py [--seeds 2000:2010] [--set key=value ...]
 
-For each spur with two or more canes, the parent cut's ground-truth window (from the basal
-cane's surface to 4 cm beyond or the next cane's surface) is sampled at 6 points. At each, the
+For each ground-truth parent cut on a spur (pruning.ground_truth: the spur cut above its
+basal cane), its window (from the basal cane's surface to 4 cm beyond or the next cane's
+surface) is sampled at 6 points. At each, the
 shear alone (no arm) is placed with its blade plane square to the spur (or tilted 15 or 25
 degrees about the tool's y and z axes), turned about the spur by -90..90 degrees from the
 approach along world +y (the camera and robot side), and checked against the kept basal cane
 (its first 15 cm as spheres along the centreline): a position is clear when no blade or the
 housing comes within 1 mm of it and none of it lies between the open blades. Prints, per
-spur, which of the 6 points have a clear position, and how many spurs have one anywhere.
+cut, which of the 6 points have a clear position, and how many cuts have one anywhere.
 The shear's boxes come from :class:`control.description.ShearSpec`; the robot arm, the other
 wood and the approach path are left out, so this is an upper bound on what the planner finds.
 """
@@ -21,27 +22,26 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from control.description import SHEAR, ShearSpec  # noqa: E402
-from pruning.rules import PARENT_WINDOW_M  # noqa: E402
+from pruning.ground_truth import gt_cuts_and_regions  # noqa: E402
 from sim.generator import generate  # noqa: E402
-from sim.geometry import exit_arc_length, project_points  # noqa: E402
 from vinebench.io import parse_seed_range  # noqa: E402
 
 
 def shear_boxes(shear: ShearSpec) -> list[tuple[np.ndarray, np.ndarray]]:
     """(centre, half-size) [m] of the fixed blade, the open moving blade and the housing, in the tool frame
     (x blade-plane normal, y closing direction, z approach; origin at the cutting point)."""
-    half_gap = shear.jaw_opening / 2.0
-    bx, by, bz = shear.blade_size
-    blade_z = shear.pivot_z + bz / 2.0 - shear.tool_offset
-    hx, hy, hz = shear.housing_size
+    to_tool = np.array([0.0, 0.0, -shear.tool_offset])
+    pivot = np.array([0.0, 0.0, shear.pivot_z])
+    blade_half = np.asarray(shear.blade_size) / 2
     return [
-        (np.array([-bx / 2 - 0.0005, -(half_gap + by / 2), blade_z]), np.array([bx, by, bz]) / 2),
-        (np.array([bx / 2 + 0.0005, half_gap + by / 2, blade_z]), np.array([bx, by, bz]) / 2),
-        (np.array([0.0, 0.0, hz / 2 - shear.tool_offset]), np.array([hx, hy, hz]) / 2),
+        (np.asarray(shear.fixed_blade_centre) + to_tool, blade_half),
+        (np.asarray(shear.moving_blade_centre) + pivot + to_tool, blade_half),
+        (np.asarray(shear.housing_centre) + to_tool, np.asarray(shear.housing_size) / 2),
     ]
 
 
@@ -50,33 +50,26 @@ def _box_distance(p: np.ndarray, centre: np.ndarray, half: np.ndarray) -> np.nda
     return np.linalg.norm(np.maximum(d, 0.0), axis=-1) + np.minimum(d.max(axis=-1), 0.0)
 
 
-def _rot(axis: np.ndarray, angle: float) -> np.ndarray:
-    """Rotation matrix about unit ``axis`` by ``angle`` [rad] (Rodrigues)."""
-    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
-
-
 def clear_poses(centre: np.ndarray, axis: np.ndarray, pts: np.ndarray, radii: np.ndarray, shear: ShearSpec,
                 turns_deg=range(-90, 91, 15), tilts_deg=(0.0, 15.0, 25.0), margin_m: float = 0.001) -> int:
     """Number of shear placements at ``centre`` (blade-plane normal ``axis``) clear of the wood ``pts``, ``radii``."""
     boxes = shear_boxes(shear)
+    jaw_lo = shear.pivot_z - shear.tool_offset  # [m] the jaw along z, pivot to blade tips
+    jaw_hi = jaw_lo + shear.blade_size[2]
     z0 = np.array([0.0, 1.0, 0.0]) - axis[1] * axis
     z0 /= np.linalg.norm(z0)
     n = 0
     for turn in turns_deg:
-        z = _rot(axis, np.deg2rad(turn)) @ z0
+        z = pin.exp3(axis * np.deg2rad(turn)) @ z0
         R0 = np.stack([axis, np.cross(z, axis), z], axis=1)
         for tilt in tilts_deg:
             for tilt_axis in (np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])):
                 for sign in ((1.0, -1.0) if tilt else (1.0,)):
-                    R = R0 @ _rot(tilt_axis, np.deg2rad(sign * tilt))
-                    p = (pts - centre) @ R
+                    p = (pts - centre) @ (R0 @ pin.exp3(tilt_axis * np.deg2rad(sign * tilt)))
                     if min((_box_distance(p, c, h) - radii).min() for c, h in boxes) <= margin_m:
                         continue
-                    lo_z = shear.pivot_z - shear.tool_offset
-                    hi_z = lo_z + shear.blade_size[2]
                     in_jaw = ((np.abs(p[:, 0]) < shear.blade_size[0] + radii) & (np.abs(p[:, 1]) < shear.jaw_opening / 2)
-                              & (p[:, 2] > lo_z) & (p[:, 2] < hi_z))
+                              & (p[:, 2] > jaw_lo) & (p[:, 2] < jaw_hi))
                     n += not in_jaw.any()
     return n
 
@@ -90,23 +83,23 @@ def main() -> int:
     total = clear = 0
     for seed in parse_seed_range(args.seeds):
         vine = generate(seed, overrides=overrides)
-        for spur in (o for o in vine.organs if o.type == "spur"):
-            canes = sorted(vine.children(spur.id), key=lambda c: spur.project(c.origin)[0])
-            if len(canes) < 2:
+        cuts, regions = gt_cuts_and_regions(vine)
+        basal = {r.region: r.basal_cane for r in regions}
+        for cut in cuts:
+            spur = vine.organ(cut["organ"])
+            if not cut["rule"].endswith(":parent") or spur.type != "spur":
                 continue
-            basal, nxt = canes[0], canes[1]
-            s_b = float(project_points(spur, basal.point_at(exit_arc_length(basal, spur)))[0][0])
-            s_n = float(project_points(spur, nxt.point_at(exit_arc_length(nxt, spur)))[0][0])
-            lo, hi = s_b + basal.radius, min(s_b + basal.radius + PARENT_WINDOW_M, s_n - nxt.radius, spur.length)
-            s_kept = np.linspace(0.0, min(basal.length, 0.15), 150)
-            pts = np.array([basal.point_at(s) for s in s_kept])
-            radii = np.array([basal.radius_at(s) for s in s_kept])
+            kept = vine.organ(basal[cut["region"]])
+            lo, hi = cut["window"]["s_min"], cut["window"]["s_max"]
+            s_kept = np.linspace(0.0, min(kept.length, 0.15), 150)
+            pts = np.array([kept.point_at(s) for s in s_kept])
+            radii = np.array([kept.radius_at(s) for s in s_kept])
             marks = "".join("x" if clear_poses(spur.point_at(s), spur.tangent_at(s), pts, radii, SHEAR) else "."
                             for s in np.linspace(lo, hi, 6))
             total += 1
             clear += "x" in marks
             print(f"seed {seed} spur {spur.id}: window [{lo:.3f}, {hi:.3f}] m  {marks}")
-    print(f"spurs with a clear shear position somewhere in the parent-cut window: {clear} / {total}")
+    print(f"parent cuts with a clear shear position somewhere in their window: {clear} / {total}")
     return 0
 
 

@@ -54,6 +54,24 @@ class ShearSpec:
         """[kg] the whole shear (about 0.4 kg with the fixed blade in the housing mass)."""
         return self.housing_mass + self.blade_mass
 
+    # Bypass shear: the blades sit side by side in x, one thickness apart, inner edges +-jaw_opening/2 in y.
+    @property
+    def fixed_blade_centre(self) -> tuple[float, float, float]:
+        """[m] centre of the fixed blade's box in the shear frame."""
+        bx, by, bz = self.blade_size
+        return (-bx / 2.0 - 0.0005, -(self.jaw_opening / 2.0 + by / 2.0), self.pivot_z + bz / 2.0)
+
+    @property
+    def moving_blade_centre(self) -> tuple[float, float, float]:
+        """[m] centre of the moving blade's box in its own frame (at the pivot; open at 0 rad)."""
+        bx, by, bz = self.blade_size
+        return (bx / 2.0 + 0.0005, self.jaw_opening / 2.0 + by / 2.0, bz / 2.0)
+
+    @property
+    def housing_centre(self) -> tuple[float, float, float]:
+        """[m] centre of the housing box in the shear frame (the box starts at the flange)."""
+        return (0.0, 0.0, self.housing_size[2] / 2.0)
+
 
 SHEAR = ShearSpec()
 
@@ -83,17 +101,11 @@ def _add_box(link: ET.Element, centre, size, tag: str = "collision") -> None:
 
 def shear_elements(flange: str, shear: ShearSpec = SHEAR) -> list[ET.Element]:
     """URDF links and joints of the shear, attached to the ``flange`` link."""
-    half_gap = shear.jaw_opening / 2.0
-    bx, by, bz = shear.blade_size
-    blade_len_z = bz / 2.0  # blade centre above the pivot
-    # Bypass shear: the blades sit side by side in x, one thickness apart, inner edges +-half_gap in y.
-    fixed_centre = (-bx / 2.0 - 0.0005, -(half_gap + by / 2.0), shear.pivot_z + blade_len_z)
-    moving_centre = (bx / 2.0 + 0.0005, half_gap + by / 2.0, blade_len_z)  # in the blade frame (pivot)
-    hx, hy, hz = shear.housing_size
+    fixed_centre, moving_centre = shear.fixed_blade_centre, shear.moving_blade_centre
 
     housing = ET.Element("link", name="shear")
-    _add_inertial(housing, shear.housing_mass, (0.0, 0.0, hz / 2.0), shear.housing_size)
-    _add_box(housing, (0.0, 0.0, hz / 2.0), shear.housing_size)
+    _add_inertial(housing, shear.housing_mass, shear.housing_centre, shear.housing_size)
+    _add_box(housing, shear.housing_centre, shear.housing_size)
     _add_box(housing, fixed_centre, shear.blade_size)
     mount = ET.Element("joint", name="shear_mount", type="fixed")
     ET.SubElement(mount, "parent", link=flange)

@@ -82,9 +82,7 @@ class CutPlan:
 
     @property
     def point(self) -> np.ndarray:
-        if self.fraction is not None:
-            return pruning_point(self.p1, self.p2, self.fraction * float(np.linalg.norm(self.p2 - self.p1)))
-        return pruning_point(self.p1, self.p2, self.d)
+        return pruning_point(self.p1, self.p2, self.d_placed)
 
     @property
     def axis(self) -> np.ndarray:

@@ -104,7 +104,8 @@ class CordonSpurStyle:
     """Least gap along a spur between the surfaces of neighbouring canes [m]; the spur is lengthened to fit.
     A spur is last year's cane cut to its base buds, so its canes grow an internode apart (centres
     4.5-6 cm here, within ``internode_m``), which also leaves room above the basal cane for a parent cut
-    whose blades clear it (with 12 mm, 10 of 42 such cuts on seeds 2000-2009 could be made at all)."""
+    whose blades clear it (with 12 mm, 9 of 34 ground-truth parent cuts on spurs of seeds 2000-2009 had
+    any clear shear position, 29 of 33 with 35 mm: benchmarks/parent_cut_room.py)."""
     spur_cane_fan_deg: Range = (25.0, 45.0)
     """Angle from the spur's axis at which a cane below the spur's tip leaves it [deg]; it curves back so its base-to-tip direction is kept."""
     arm_length_m: Range = (0.08, 0.25)

@@ -138,6 +138,11 @@ SLIDES_M = {
 ROOM_MARGIN_M = 0.002
 
 
+def _inside(room_m: list[float]) -> tuple[float, float]:
+    """The cut's room ``[back, on]`` [m], :data:`ROOM_MARGIN_M` inside each end."""
+    return float(room_m[0]) + ROOM_MARGIN_M, float(room_m[1]) - ROOM_MARGIN_M
+
+
 def slides(kind: str, room_m: list[float] | None) -> tuple[float, ...]:
     """Moves [m] along the organ of a cut's fallback points, nearest first.
 
@@ -149,7 +154,7 @@ def slides(kind: str, room_m: list[float] | None) -> tuple[float, ...]:
     Without a room, :data:`SLIDES_M`."""
     if room_m is None:
         return SLIDES_M[kind]
-    back, on = float(room_m[0]) + ROOM_MARGIN_M, float(room_m[1]) - ROOM_MARGIN_M
+    back, on = _inside(room_m)
     if kind == "node":  # bud positions are the least sure part of the model: stay within SLIDES_M's reach
         reach = max(abs(d) for d in SLIDES_M["node"])
         back, on = max(back, -reach), min(on, reach)
@@ -162,7 +167,7 @@ def jaw_shifts(kind: str, room_m: list[float] | None) -> tuple[float, ...]:
     """:data:`JAW_SHIFTS_M` of ``kind``, without the moves that leave the cut's estimated room."""
     if room_m is None:
         return JAW_SHIFTS_M[kind]
-    back, on = float(room_m[0]) + ROOM_MARGIN_M, float(room_m[1]) - ROOM_MARGIN_M
+    back, on = _inside(room_m)
     return tuple(d for d in JAW_SHIFTS_M[kind] if back <= d <= on)
 
 
