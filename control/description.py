@@ -42,10 +42,13 @@ class ShearSpec:
     jaw_opening: float = 0.025  # [m] gap between the blade edges at the cutting point, open
     capacity: float = 0.020  # [m] largest organ diameter the shear cuts
     tool_offset: float = 0.15  # [m] flange to cutting point along z
-    pivot_z: float = 0.105  # [m] moving-blade pivot along z
+    # Blades of a hand pruning shear of this capacity: the pivot 30 mm behind the cutting point and the
+    # tips 15 mm past it (5 mm beyond a 20 mm organ centred in the jaw), so the jaw reaches no
+    # further into the vine than it must (the cuts beside a spur's kept cane have 2-4 cm of room).
+    pivot_z: float = 0.12  # [m] moving-blade pivot along z
     housing_size: tuple[float, float, float] = (0.06, 0.05, 0.10)  # [m] box from z = 0
     housing_mass: float = 0.30  # [kg] housing, motor and fixed blade
-    blade_size: tuple[float, float, float] = (0.004, 0.008, 0.08)  # [m] x thickness, y width, z length
+    blade_size: tuple[float, float, float] = (0.004, 0.008, 0.045)  # [m] x thickness, y width, z length
     blade_mass: float = 0.06  # [kg] moving blade
     close_angle: float = 0.56  # [rad] moving blade's edge passes the fixed one at the cutting point
 
