@@ -16,6 +16,13 @@ joints, so a detached part is made inert instead: its geoms lose all contact bit
 the kinematic tree, hanging from the stub, without touching anything. The images
 of the pruned vine are rendered from :func:`prune_spec`, which removes the part
 for real.
+
+The kerf: the stub's last capsule keeps its round end cap, which reaches up to a
+radius past the capsule's end, into the plane the blades have just cut through. A
+real stub ends flat at the cut, and the blade that made the kerf does not press on
+it. So the stub capsules whose cap reaches within :data:`KERF_M` of the cut lose
+their contacts until :meth:`ShearCutter.release_kerf` (the next closing): the
+blades finish closing and open through the kerf, as they would on wood.
 """
 
 from __future__ import annotations
@@ -27,6 +34,8 @@ import numpy as np
 
 from sim.spec import Organ, VineSpec
 
+#: [m] how far either blade reaches from the cutting plane: a 4 mm blade 0.5 mm off it (control.description).
+KERF_M = 0.005
 #: A cut closer than this to an organ's base removes the whole organ [m].
 MIN_STUB_M = 1e-3
 
@@ -144,6 +153,7 @@ class ShearCutter:
     jaw_radius_m: float = 0.0125
     detached_organs: set[int] = field(default_factory=set)
     cut_at: dict[int, float] = field(default_factory=dict)  # organ id -> shortest cut s [m]
+    kerf: dict[int, tuple[int, int]] = field(default_factory=dict)  # stub geom id -> its (contype, conaffinity)
 
     @classmethod
     def from_scene(cls, scene, jaw_radius_m: float = 0.0125) -> "ShearCutter":
@@ -212,16 +222,29 @@ class ShearCutter:
             self._detach(model, seg.organ_id, float(s))
         return events
 
+    def release_kerf(self, model) -> None:
+        """Give the stub ends of the last closing their contacts back (the blades have left the kerf)."""
+        for g, (contype, conaffinity) in self.kerf.items():
+            if model.geom_contype[g] == 0 and model.geom_conaffinity[g] == 0 and model.geom_rgba[g, 3] > 0:
+                model.geom_contype[g], model.geom_conaffinity[g] = contype, conaffinity
+        self.kerf.clear()
+
     def _detach(self, model, organ_id: int, s: float) -> None:
         organs, buds = removed_by_cut(self.vine, organ_id, s)
         self.detached_organs |= organs
         if organ_id not in organs:
             self.cut_at[organ_id] = min(s, self.cut_at.get(organ_id, math.inf))
+        organ = self.vine.organ(organ_id)
         for seg in self.segments:
             # the capsule the blade crossed goes too: its stub is shorter than the capsule
             beyond = seg.organ_id == organ_id and seg.s1 > s
             if seg.organ_id in organs or beyond:
                 _make_inert(model, seg.geom_id)
+            elif seg.organ_id == organ_id and seg.s1 + organ.radius_at(seg.s1) > s - KERF_M:
+                g = seg.geom_id
+                if model.geom_contype[g] or model.geom_conaffinity[g]:
+                    self.kerf[g] = (int(model.geom_contype[g]), int(model.geom_conaffinity[g]))
+                    model.geom_contype[g] = model.geom_conaffinity[g] = 0
         for o, j in buds:
             geoms = self.node_geoms.get(o, [])
             if j < len(geoms):

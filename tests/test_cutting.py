@@ -68,3 +68,34 @@ def test_pruned_spec_keeps_the_stub():
     assert 7 not in [o.id for o in pruned.organs]
     assert pruned.organ(3).length == pytest.approx(0.1)
     assert pruned.organ(3).nodes == [0.03, 0.075]
+
+
+def test_stub_end_in_the_kerf_loses_contacts_until_released(scene):
+    """Just past a capsule joint, the stub's last capsule's round cap reaches into the cut plane: it
+    touches nothing while the blades finish (as a flat-cut stub would), and gets its contacts back
+    on release; the capsules farther down keep theirs throughout."""
+    from sim.cutting import KERF_M
+
+    fresh = build_scene(scene.vine, np.random.default_rng(0))
+    model = fresh.model
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    cutter = ShearCutter.from_scene(fresh)
+    cane = fresh.vine.organ(3)
+    segs = fresh.organ_segments[3]
+    _, g_end, _, s_joint = segs[1]  # the joint between the 2nd and 3rd capsules
+    s = s_joint + 0.002
+    before = {g: (int(model.geom_contype[g]), int(model.geom_conaffinity[g])) for _, g, _, _ in segs}
+    assert [e.organ for e in cutter.close(model, data, cane.point_at(s), cane.tangent_at(s))] == [3]
+    for _, g, s0, s1 in segs:
+        if s1 > s:
+            continue  # gone with the cut
+        in_kerf = s1 + cane.radius_at(s1) > s - KERF_M
+        assert (model.geom_contype[g] == 0 and model.geom_conaffinity[g] == 0) == in_kerf
+        assert model.geom_rgba[g, 3] > 0  # still seen
+    assert g_end in cutter.kerf
+    cutter.release_kerf(model)
+    assert not cutter.kerf
+    for _, g, _, s1 in segs:
+        if s1 <= s:
+            assert (int(model.geom_contype[g]), int(model.geom_conaffinity[g])) == before[g]

@@ -150,7 +150,8 @@ class CutTrigger:
     events: list[CutEvent] = field(default_factory=list)
     fired: bool = False
 
-    def arm(self) -> None:
+    def arm(self, model: mujoco.MjModel) -> None:
+        self.cutter.release_kerf(model)  # the last cut's blades have left its kerf
         self.events, self.fired = [], False
 
     def step(self, model: mujoco.MjModel, data: mujoco.MjData, closed: bool) -> None:
@@ -228,7 +229,7 @@ def jaw_others(world: SimWorld, point: np.ndarray, normal: np.ndarray, own: set,
 
 
 #: Fractions of the closing angle at which the moving blade's sweep is checked at the cut pose.
-CLOSE_SWEEP = (0.5, 1.0)
+CLOSE_SWEEP = (0.25, 0.5, 0.75, 1.0)
 
 
 def jaw_clear_check(world: SimWorld, base_check, soft_depth_m: float = 0.0, tol_m: float = 0.003,
@@ -244,7 +245,7 @@ def jaw_clear_check(world: SimWorld, base_check, soft_depth_m: float = 0.0, tol_
       when another organ lies between the blades (:func:`jaw_others`): closing would cut it too.
       The target's own organ and its ``touch_ok`` organs do not count there.
     * With ``close_sweep`` (``base_check`` then takes ``blade=`` [rad], as :func:`sim.robot.collision_checker`
-      does) the moving blade is also checked half and fully closed at the cut pose: its sweep must not
+      does) the moving blade is also checked at each of :data:`CLOSE_SWEEP` at the cut pose: its sweep must not
       strike a structure or kept wood beside the jaw.
     """
     import dataclasses
@@ -386,6 +387,7 @@ class _AttemptLog:
                 self.pending["contacts"] += w.monitor.take()
             self.attempts.append(self.pending)
             self.pending = self._empty()
+            w.cutter.release_kerf(w.model)  # the last cut's blades have left its kerf
         elif info.phase == "base" and self.phase != "base" and self.attempts:
             self.attempts[-1]["contacts"] += w.monitor.take()  # the way home belongs to the last cut
         current = self.attempts[-1] if self.attempts and info.phase != "base" else self.pending
@@ -393,7 +395,7 @@ class _AttemptLog:
         w.monitor.step(w.data, info.phase)
         if info.phase == "close":
             if self.phase != "close":
-                w.trigger.arm()
+                w.trigger.arm(w.model)
             w.trigger.step(w.model, w.data, w.sim.shear_closed())
         elif self.phase == "close" and self.attempts:
             self.attempts[-1]["cuts"] = [e.to_dict() for e in w.trigger.events]

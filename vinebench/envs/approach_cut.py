@@ -355,7 +355,7 @@ class ApproachCutEnv(gym.Env):
         from vinebench.scoring import score_trial
 
         w = self.world.sim_world
-        w.trigger.arm()
+        w.trigger.arm(w.model)
         w.sim.command_shear(True)
         zero = np.zeros(self.robot.nq)
         for _ in range(int(round(0.5 / PHYSICS_DT_S))):
