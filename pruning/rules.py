@@ -229,7 +229,11 @@ def plan_cuts(model: PlantModel, policy: Policy, nodes_complete: bool = False) -
                 rep.decision = f"basal cane has only {n_nodes} nodes: kept whole"
             else:
                 rep.decision = f"{cut_type} cut above node {policy.keep_nodes}"
-                _add(plans, rep, _node_cut(model, B, cut_type, r.id, policy, rep, nodes_complete))
+                plan = _node_cut(model, B, cut_type, r.id, policy, rep, nodes_complete)
+                if plan is None:
+                    rep.decision = f"{cut_type} cut dropped: the cane is not seen far enough"
+                else:
+                    plans.append(plan)
         if rep.origin in ("spur", "replacement"):
             removed = _parent_cut(model, B, r.id, policy, plans, rep)
         for c in [r] + model.subtree(r.id):
@@ -285,7 +289,9 @@ def _fill_missing(nodes: list[GrapevineItem], m_per_px: float | None, policy: Po
 
 
 def _node_cut(model: PlantModel, B: GrapevineItem, cut_type: str, region: int, policy: Policy, rep: RegionReport,
-              nodes_complete: bool = False) -> CutPlan:
+              nodes_complete: bool = False) -> CutPlan | None:
+    """The cut above node N of basal cane B; None (reason in ``rep``) when too few nodes are seen
+    and the cane is seen for less than the fallback distance."""
     N = policy.keep_nodes
     nodes = [n for n in model.nodes(B.id) if n.origin_3d is not None]
     if not nodes_complete and nodes:
@@ -315,6 +321,14 @@ def _node_cut(model: PlantModel, B: GrapevineItem, cut_type: str, region: int, p
         # Never below a bud that is seen: cutting short of it would take a bud the rule keeps,
         # one bud too many is the lesser error.
         d = max(d, max(float(np.linalg.norm(n.origin_3d - B.origin_3d)) for n in nodes) + FALLBACK_PAST_NODE_M)
+    seen = _length(B)
+    if d > seen:
+        # The pruning point would be clamped to the end of what is seen, short of d: on a cane
+        # whose mask stops early (occluded, or split by perception) that cut takes the buds the
+        # rule keeps, a damaging cut. Leaving the cane uncut is the lesser error.
+        rep.reasons.append(f"basal cane {B.id}: {len(nodes)} nodes detected, fewer than {N + 1}, and seen for "
+                           f"{seen:.3f} m, short of the cut distance d = {d:.3f} m: cut dropped")
+        return None
     rep.reasons.append(f"basal cane {B.id}: {len(nodes)} nodes detected, fewer than {N + 1}: cut at d = {d:.3f} m from its origin")
     return CutPlan(B.id, cut_type, region, f"{cut_type}:fallback", B.origin_3d, B.endpoint_3d, d,
                    {"kind": "fallback"}, B.origin_px, B.endpoint_px)

@@ -117,3 +117,22 @@ def test_fallback_cut_never_lies_short_of_a_seen_node():
     model, cane = cane_with_node_at(0.11)
     plan = _node_cut(model, cane, "spur", 1, policy, RegionReport(1, "cane"))
     assert plan.d == pytest.approx(0.11 + FALLBACK_PAST_NODE_M) and plan.point[2] > 0.11
+
+
+def test_fallback_cut_is_dropped_when_the_cane_is_seen_shorter_than_d():
+    """The pruning point would be clamped to the end of the seen cane, short of d: on a cane whose
+    mask stops early that takes buds the rule keeps, so no cut, with the reason."""
+    from pruning.model import GrapevineItem, PlantModel
+    from pruning.rules import RegionReport, _node_cut
+
+    policy = Policy()
+    for length, cut in ((0.05, False), (policy.fallback_distance_m + 0.01, True)):
+        cane = GrapevineItem(id=1, organ_type="cane", origin_3d=np.zeros(3), endpoint_3d=np.array([0.0, 0.0, length]))
+        bud = GrapevineItem(id=2, organ_type="node", origin_3d=np.array([0.0, 0.0, 0.02]), endpoint_3d=np.array([0.0, 0.0, 0.02]))
+        model = PlantModel({1: cane, 2: bud}, None)
+        model.link(1, 2)
+        rep = RegionReport(1, "cane")
+        plan = _node_cut(model, cane, "spur", 1, policy, rep)
+        assert (plan is not None) == cut
+        if not cut:
+            assert "short of the cut distance" in rep.reasons[-1] and "cut dropped" in rep.reasons[-1]
