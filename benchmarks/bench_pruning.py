@@ -1,12 +1,15 @@
-"""Pruning-stage benchmark: oracle perception with depth noise on generated vines.
+"""Pruning-stage benchmark: oracle (or learned) perception with depth noise on generated vines.
 
-    python benchmarks/bench_pruning.py [--seeds 1000:1020] [--views N|auto] [--policy FILE] [--no-noise] [--size WxH] [--verbose]
+    python benchmarks/bench_pruning.py [--seeds 1000:1020] [--views N|auto] [--policy FILE] [--no-noise] [--size WxH]
+                                       [--perception oracle|learned] [--weights W] [--verbose]
 
 Seeds 1000 and up are not used by the tests. ``--views 1`` is the single whole-vine
 view; ``auto`` (default) the close row views of ``sim.camera.row_views`` fused by
 ``pruning.multiview``. Prints pp_precision, pp_recall and pp_median_error_mm pooled
 over all vines, views per vine, and the pruning stage's time per view (model + cuts,
-rendering and scoring excluded; fusion reported apart) on this machine.
+rendering and scoring excluded; fusion reported apart) on this machine. With
+``--perception learned`` the masks come from the learned segmenter (shipped weights unless
+``--weights``; its inference time is not in the pruning time).
 """
 
 from __future__ import annotations
@@ -38,7 +41,13 @@ def main() -> int:
     ap.add_argument("--no-noise", action="store_true", help="exact depth (to separate depth noise from the rest)")
     ap.add_argument("--size", default="640x480", help="image size WxH (the targets are for 640x480)")
     ap.add_argument("--views", default="auto", help="views per vine: N or auto (row views); 1 = the whole-vine view")
+    ap.add_argument("--perception", choices=("oracle", "learned"), default="oracle")
+    ap.add_argument("--weights", default=None, help="with --perception learned: weights file (default: shipped)")
     args = ap.parse_args()
+    learned = None
+    if args.perception == "learned":
+        from perception.learned import LearnedSegmenter
+        learned = LearnedSegmenter(args.weights, threads=1)  # one thread: other jobs share the two cores
     policy = load_policy(args.policy) if args.policy else Policy()
     width, height = (int(x) for x in args.size.lower().split("x"))
     n_est = n_gt = n_match = 0
@@ -55,7 +64,8 @@ def main() -> int:
         pairs = []
         for r in rendered:
             frame = Frame(r.rgb, r.depth_m, r.camera.K, r.camera.world_from_camera)
-            pairs.append((frame, OracleSegmenter(r.coco).segment(frame)))
+            segmenter = learned if learned is not None else OracleSegmenter(r.coco)
+            pairs.append((frame, segmenter.segment(frame)))
         res = run_multiview(pairs, policy)
         n_views.append(len(pairs))
         times += [res.timings_s[f"view{k}_model_s"] + res.timings_s[f"view{k}_cuts_s"] for k in range(len(pairs))]
@@ -78,7 +88,7 @@ def main() -> int:
                     print(f"seed {seed} spurious est organ {c['organ']} {c['rule']} s={c.get('s')} d={c.get('label_distance_m')} "
                           f"region {c['region']} view {c['view']} px {c['image_xy']}", file=sys.stderr)
     print(f"vines: {len(n_views)} (seeds {args.seeds}), views {args.views}: {statistics.mean(n_views):.2f} per vine "
-          f"({min(n_views)}-{max(n_views)}), oracle perception, depth noise {'off' if args.no_noise else 'on'}, {width}x{height}")
+          f"({min(n_views)}-{max(n_views)}), {args.perception} perception, depth noise {'off' if args.no_noise else 'on'}, {width}x{height}")
     print(f"pp_precision: {n_match / max(n_est, 1):.4f}  ({n_match}/{n_est})")
     print(f"pp_recall: {n_match / max(n_gt, 1):.4f}  ({n_match}/{n_gt})")
     print(f"pp_median_error_mm: {statistics.median(errors):.2f}" if errors else "pp_median_error_mm: n/a")
