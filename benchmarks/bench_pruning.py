@@ -35,7 +35,7 @@ from vinebench.io import parse_seed_range
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", default="1000:1020")
+    ap.add_argument("--seeds", default="1000:1020", help="A:B (seeds A to B-1) or a list a,b,c")
     ap.add_argument("--policy", default=None)
     ap.add_argument("--verbose", action="store_true", help="list every unmatched cut")
     ap.add_argument("--no-noise", action="store_true", help="exact depth (to separate depth noise from the rest)")
@@ -58,7 +58,8 @@ def main() -> int:
     views = parse_views(args.views)
     missed = collections.Counter()
     spurious = collections.Counter()
-    for seed in tqdm(parse_seed_range(args.seeds), file=sys.stderr, desc="vines"):
+    seeds = [int(x) for x in args.seeds.split(",")] if "," in args.seeds else parse_seed_range(args.seeds)
+    for seed in tqdm(seeds, file=sys.stderr, desc="vines"):
         vine = generate(seed)
         rendered = render_views(vine, np.random.default_rng(seed), views, noise=not args.no_noise, width=width, height=height)
         pairs = []

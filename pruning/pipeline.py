@@ -74,7 +74,11 @@ def build_model(frame: Frame, instances: list[Instance], policy: Policy) -> tupl
     issues: list[str] = []
     items: dict[int, GrapevineItem] = {}
     H, W = frame.depth_m.shape
+    unsure = 0
     for k, inst in enumerate(instances):
+        if inst.category == "node" and inst.score < policy.min_node_score:
+            unsure += 1
+            continue
         if inst.mask is None or inst.mask.shape != (H, W):
             issues.append(f"instance {k} ({inst.category}): mask missing or not {W}x{H}: ignored")
             continue
@@ -87,6 +91,8 @@ def build_model(frame: Frame, instances: list[Instance], policy: Policy) -> tupl
         if it.organ_type != "node" and (u0 == 0 or v0 == 0 or u1 == W - 1 or v1 == H - 1):
             it.issues.append(f"{it.organ_type} {k} touches the image border: it may continue out of view")
         items[k] = it
+    if unsure:
+        issues.append(f"{unsure} detected node(s) scored below min_node_score {policy.min_node_score}: not used")
     cordons = [it for it in items.values() if it.organ_type == "main_cordon"]
     if not cordons:
         issues.append("no main cordon detected: no pruning regions")

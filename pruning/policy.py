@@ -81,6 +81,11 @@ class Policy:
     #: wire, or its own cane) is counted at its middle: internodes grow from the base,
     #: so an internode about twice its successor holds two.
     missing_node_ratio: float | None = 1.6
+    #: Detected nodes scoring below this (the segmenter's confidence, 0-1) are not used. A false
+    #: bud shifts the count and the cut lands an internode short, taking a kept bud; a missed
+    #: one is often restored by ``missing_node_ratio``. The oracle's scores are 1. Chosen with the
+    #: learned segmenter on the val vines of its training seeds (docs/pruning.md).
+    min_node_score: float = 0.8
     #: Paper's user distance d [m] from the origin when nodes are missing (at least 15 mm past the
     #: farthest node seen). On generated canes (seeds 3000-3059, 1022 canes) 0.05 m lies short of
     #: node 2 (a kept bud removed) on 100 % of them; 0.085 m lies between node 2 and 3 on 64 %,

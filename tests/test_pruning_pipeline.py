@@ -51,6 +51,22 @@ def test_no_nodes_falls_back_on_the_user_distance(view):
     assert cut["cut_type"] == "spur" and "nodes detected" in reasons(res)
 
 
+def test_unsure_nodes_are_not_used(view):
+    """Nodes scoring below min_node_score count as not detected: the same cuts as without them."""
+    import dataclasses
+
+    frame, inst = view
+    unsure = [dataclasses.replace(i, score=0.5) if i.category == "node" else i for i in inst]
+    res = run_pruning(frame, unsure)
+    without = run_pruning(frame, [i for i in inst if i.category != "node"])
+    assert [c["rule"] for c in res.cuts] == [c["rule"] for c in without.cuts]
+    assert any(c["rule"].endswith(":fallback") for c in res.cuts)
+    n = sum(1 for i in inst if i.category == "node")
+    assert f"{n} detected node(s) scored below min_node_score 0.8: not used" in reasons(res)
+    sure = run_pruning(frame, unsure, dataclasses.replace(Policy(), min_node_score=0.5))
+    assert [c["rule"] for c in sure.cuts] == [c["rule"] for c in run_pruning(frame, inst).cuts]
+
+
 def test_zero_depth_drops_regions_with_reasons(view):
     frame, inst = view
     frame = type(frame)(frame.rgb, np.zeros_like(frame.depth_m), frame.K, frame.world_from_camera)
