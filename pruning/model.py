@@ -143,6 +143,13 @@ class PlantModel:
         if child_id not in parent.children:
             parent.children.append(child_id)
 
+    def unlink(self, child_id: int) -> None:
+        """Disconnect a child from its parent (it becomes an orphan)."""
+        child = self.items[child_id]
+        if child.parent is not None:
+            self.items[child.parent].children.remove(child_id)
+            child.parent = None
+
     def sort_children(self) -> None:
         """Set distance_from_parent and sort every child list by it (paper, section "Plant Model Structure")."""
         for it in self.items.values():

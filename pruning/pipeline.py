@@ -17,6 +17,7 @@ import numpy as np
 
 from perception.base import Frame, Instance
 from pruning.assessments import region_location, vigor
+from pruning.cane_path import off_path
 from pruning.connections import connect_model
 from pruning.depth import point_3d
 from pruning.model import GrapevineItem, PlantModel
@@ -69,6 +70,25 @@ def _near(it: GrapevineItem, p: np.ndarray) -> np.ndarray:
     return np.array([cols[k], rows[k]], float)
 
 
+def _drop_off_path_buds(model: PlantModel, policy: Policy) -> dict[int, int]:
+    """Unlink the buds that lie off their cane's main path (pruning.cane_path); {node id: cane id}."""
+    off: dict[int, int] = {}
+    if policy.bud_path_tol_px is None:
+        return off
+    for it in list(model.items.values()):
+        buds = model.children(it.id, "node")
+        if it.organ_type != "cane" or len(buds) < 2 or it.origin_px is None:
+            continue
+        mask = it.mask.copy()
+        for b in buds:
+            mask |= b.mask
+        for b, away in zip(buds, off_path(mask, it.origin_px, [b.origin_px for b in buds], policy.bud_path_tol_px)):
+            if away:
+                model.unlink(b.id)
+                off[b.id] = it.id
+    return off
+
+
 def build_model(frame: Frame, instances: list[Instance], policy: Policy) -> tuple[PlantModel, list[str]]:
     """The plant model of one view (seed paper, section "Grapevine Plant Modeling Algorithm")."""
     issues: list[str] = []
@@ -119,6 +139,7 @@ def build_model(frame: Frame, instances: list[Instance], policy: Policy) -> tupl
                 it.origin_px = np.array([cols[k], rows[k]], float)
                 it.issues.append(f"{it.organ_type} {it.id}: no parent found (orphan)")
             it.endpoint_px = _far_from(it, it.origin_px)
+    off = _drop_off_path_buds(model, policy)
     # Vigor (all organs: it also gives the centreline offset for depth) and 3D points.
     for it in items.values():
         if it.organ_type == "node":
@@ -128,7 +149,7 @@ def build_model(frame: Frame, instances: list[Instance], policy: Policy) -> tupl
         else:
             # A cane's buds are instances of their own and occlude it: rows through them are left out.
             buds = np.zeros_like(it.mask)
-            for c in model.children(it.id, "node"):
+            for c in model.children(it.id, "node") + [items[k] for k, cane in off.items() if cane == it.id]:
                 buds |= c.mask
             it.thickness_m = vigor(it.mask, frame, it.origin_px, policy.vigor_length_m / 2, occluders=buds)
         half = (it.thickness_m or 0.0) / 2
@@ -155,7 +176,11 @@ def build_model(frame: Frame, instances: list[Instance], policy: Policy) -> tupl
         for r in model.children(root):
             r.location = region_location(r.origin_px, items[root].mask, policy.alpha_dorsal_deg, policy.alpha_ventral_deg)
     model.sort_children()
+    for k, cane in off.items():
+        issues.append(f"node {k}: off the main path of cane {cane} (a second cane merged into its mask?): not counted")
     for it in model.orphans():
+        if it.id in off:
+            continue
         issues.append(f"{it.organ_type} {it.id}: orphan (no parent within {policy.organ_connections.max_iter} dilations): not pruned")
     return model, issues
 

@@ -86,6 +86,10 @@ class Policy:
     #: one is often restored by ``missing_node_ratio``. The oracle's scores are 1. Chosen with the
     #: learned segmenter on the val vines of its training seeds (docs/pruning.md).
     min_node_score: float = 0.8
+    #: If set: a detected bud farther [px] than its cane's half-width plus this from the cane's main
+    #: path in the image (origin to the farthest end, pruning.cane_path) is not counted on it: two
+    #: canes merged into one mask (siblings leaving a spur side by side) interleave their buds.
+    bud_path_tol_px: float | None = 3.0
     #: Paper's user distance d [m] from the origin when nodes are missing (at least 15 mm past the
     #: farthest node seen). On generated canes (seeds 3000-3059, 1022 canes) 0.05 m lies short of
     #: node 2 (a kept bud removed) on 100 % of them; 0.085 m lies between node 2 and 3 on 64 %,
