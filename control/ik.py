@@ -56,9 +56,15 @@ def solve_pose(
     posture_cost: float = 1e-6,  # [cost]/[rad] keeps a redundant arm near q0 without biasing the tool
     position_tol: float = POSITION_TOL,
     rotation_tol: float = ROTATION_TOL,
-    stall_iter: int = 100,
+    stall_iter: int = 40,
 ) -> IKResult:
-    """Drive the tool frame to ``target`` from ``q0`` by differential IK with joint limits."""
+    """Drive the tool frame to ``target`` from ``q0`` by differential IK with joint limits.
+
+    Stops when the pose error has not fallen by 1 % in ``stall_iter`` iterations: at a joint
+    limit or in a local minimum. In one trial's planning (vine 2006, 6083 solves, 3917 of them
+    successful) the successful solves took at most 59 iterations, while the failing ones ran to
+    the stall test and took 89 % of all iterations with a stall of 100: 40 gives the same
+    successes in 52 % of the iterations (that trial's wall time 63 -> 39 s)."""
     conf = pink.Configuration(robot.model, robot.data, np.clip(q0, robot.q_lower, robot.q_upper))
     task = FrameTask(TOOL_LINK, position_cost=1.0, orientation_cost=0.3)
     task.set_target(pin.SE3(target[:3, :3].copy(), target[:3, 3].copy()))

@@ -232,7 +232,7 @@ class Planner:
         :attr:`tilt_deg` about the tool's y axis (approach leaning along the organ) and z axis (blade
         turned in its plane), both ways: the cut stays within that angle of square to the organ.
         When all of those collide, the target's :attr:`CutTarget.alternatives` (the cut moved along
-        its organ, square) in turn."""
+        its organ) in turn, each square and then tilted the same ways."""
         robot = self.robot
         base_from_world = np.linalg.inv(self.mount.world_from_base(base_x))
         T = base_from_world @ target.pose()
@@ -243,6 +243,23 @@ class Planner:
         first = self._plan_pose(target, T, base_x)
         if isinstance(first, PlannedCut):
             return first
+        res = self._plan_tilted(target, T, base_x, square=False)
+        if isinstance(res, PlannedCut):
+            return res
+        if first.reason == COLLISION:
+            for p in target.alternatives:
+                alt = dataclasses.replace(target, position=np.asarray(p, float), alternatives=())
+                res = self._plan_tilted(alt, base_from_world @ alt.pose(), base_x, square=True)
+                if isinstance(res, PlannedCut):
+                    return res
+        return first
+
+    def _plan_tilted(self, target: CutTarget, T: np.ndarray, base_x: float, square: bool) -> PlannedCut | Refusal | None:
+        """The cut at ``T`` (square first when ``square``), then tilted by each of :attr:`tilt_deg`
+        about the tool's y and z axes, both ways; the first plan found, else the last refusal."""
+        res = self._plan_pose(target, T, base_x, angles=TILT_ANGLES) if square else None
+        if isinstance(res, PlannedCut):
+            return res
         for deg in self.tilt_deg:
             for axis in ((0.0, 1.0, 0.0), (0.0, 0.0, 1.0)):
                 for sign in (1.0, -1.0):
@@ -251,13 +268,7 @@ class Planner:
                     res = self._plan_pose(target, Tt, base_x, angles=TILT_ANGLES)
                     if isinstance(res, PlannedCut):
                         return res
-        if first.reason == COLLISION:
-            for p in target.alternatives:
-                alt = dataclasses.replace(target, position=np.asarray(p, float), alternatives=())
-                res = self._plan_pose(alt, base_from_world @ alt.pose(), base_x, angles=TILT_ANGLES)
-                if isinstance(res, PlannedCut):
-                    return res
-        return first
+        return res
 
     def _plan_pose(self, target: CutTarget, T: np.ndarray, base_x: float, **ik_kw) -> PlannedCut | Refusal:
         robot = self.robot

@@ -163,6 +163,31 @@ def test_a_target_blocked_where_asked_is_cut_at_its_first_clear_alternative():
     assert refusal.reason == COLLISION and np.allclose(refusal.target.position, t.position)
 
 
+def test_a_blocked_target_is_cut_tilted_at_an_alternative_when_square_ones_collide_there():
+    """Blocked at the requested point at every angle, and square at the alternatives: the planner
+    tilts the blade plane at an alternative (a parent cut beside a fanning cane needs both)."""
+    import dataclasses
+
+    robot = load_robot_model("panda")
+    t = target_from_axes("t", [0.0, 0.0, 1.1], [1, 0, 0], [0, 1, 0], 0.01)
+    base = robot.info.mount.world_from_base(0.0)
+
+    def blocked(q, base_x, target):
+        T = base @ robot.tool_pose(q)
+        near = np.linalg.norm(T[:3, 3] - t.position) < 0.03
+        square = abs(T[0, 0]) > np.cos(np.deg2rad(10.0))
+        if target is not None and near and (T[0, 3] < 0.005 or square):
+            return "shear would touch vine/o3/s0"
+        return None
+
+    alt = dataclasses.replace(t, alternatives=((0.008, 0.0, 1.1),))
+    assert Planner(robot, collision_check=blocked, tilt_deg=(15.0,)).plan_at(t, 0.0).reason == COLLISION
+    cut = Planner(robot, collision_check=blocked, tilt_deg=(15.0,)).plan_at(alt, 0.0)
+    assert np.linalg.norm(cut.tool_pose[:3, 3] - [0.008, 0.0, 1.1]) < 1e-3
+    tilt = np.rad2deg(np.arccos(abs(cut.tool_pose[:3, 0] @ np.array([1.0, 0.0, 0.0]))))
+    assert tilt == pytest.approx(15.0, abs=0.2)
+
+
 def test_base_moves_along_the_row_between_groups_of_cuts():
     robot = load_robot_model("panda")
     xs = [-1.0, -0.9, 0.6, 0.7]
