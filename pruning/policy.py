@@ -62,6 +62,10 @@ class Policy:
     vigor_length_m: float = 0.06
     min_vigor_m: float = 0.006
     max_vigor_m: float = 0.014
+    #: [m] a vigor measured from images this little under ``min_vigor_m`` still counts as in range
+    #: (the exact model keeps the threshold): a base-bud cut on a cane the rule keeps takes its
+    #: kept buds, a spur left on a thin cane takes nothing (docs/pruning.md).
+    vigor_doubt_m: float = 0.0002
     #: New regions whose origins lie closer than this [m] to an adjacent region compete.
     min_region_distance_m: float = 0.08
     #: Nodes kept on the basal cane (spur and replacement cuts).

@@ -217,9 +217,12 @@ def plan_cuts(model: PlantModel, policy: Policy, nodes_complete: bool = False) -
         removed: set[int] = set()
         if B.thickness_m is None:
             rep.reasons.append(f"basal cane {B.id}: vigor unknown (no valid depth): treated as in range")
-        weak = B.thickness_m is not None and not (policy.min_vigor_m <= B.thickness_m <= policy.max_vigor_m)
+        # A measured vigor just under the minimum keeps the cane as a spur: a base-bud cut on a cane
+        # the rule keeps takes its kept buds, a spur left on a thin one takes nothing (exact model: 0).
+        low = policy.min_vigor_m - (0.0 if nodes_complete else policy.vigor_doubt_m)
+        weak = B.thickness_m is not None and not (low <= B.thickness_m <= policy.max_vigor_m)
         if weak or not rep.vertical:
-            why = "too thin" if weak and B.thickness_m < policy.min_vigor_m else "too thick" if weak else "not vertical"
+            why = "too thin" if weak and B.thickness_m < low else "too thick" if weak else "not vertical"
             rep.decision = f"basal cane {why}: base-bud cut"
             _add(plans, rep, _origin_cut(model, B, "base_bud", r.id, f"base_bud:{why.replace(' ', '_')}", policy.base_bud_distance_m))
         else:

@@ -64,6 +64,20 @@ def test_policy_changes_the_cuts():
     assert 0.105 <= c2["s"] <= 0.135  # between nodes 3 (0.10) and 4 (0.14)
 
 
+def test_a_vigor_measured_just_under_the_minimum_keeps_the_spur_the_exact_one_does_not():
+    """vigor_doubt_m: from images (nodes_complete False) a cane within the margin under
+    min_vigor_m is pruned as a spur; on the exact model the threshold stays where it is."""
+    from pruning.rules import plan_cuts
+
+    vine = load_spec(ASSETS[0].parent / "rules_regions.json")
+    policy = policy_from_dict({"min_vigor_m": 0.0041, "vigor_doubt_m": 0.0002})  # organ 4: 4.0 mm
+    exact = {p.item: p.rule for p in plan_cuts(plant_model_from_spec(vine), policy, nodes_complete=True)[0]}
+    seen = {p.item: p.rule for p in plan_cuts(plant_model_from_spec(vine), policy)[0]}
+    assert exact[4] == "base_bud:too_thin" and seen[4] == "spur:node"
+    strict = policy_from_dict({"min_vigor_m": 0.0041, "vigor_doubt_m": 0.0})
+    assert {p.item: p.rule for p in plan_cuts(plant_model_from_spec(vine), strict)[0]}[4] == "base_bud:too_thin"
+
+
 def test_policy_files_toml_and_json(tmp_path):
     (tmp_path / "p.toml").write_text("keep_nodes = 3\n[organ_connections]\nmax_iter = 4\n")
     p = load_policy(tmp_path / "p.toml")
