@@ -72,8 +72,10 @@ def test_a_vigor_measured_just_under_the_minimum_keeps_the_spur_the_exact_one_do
     vine = load_spec(ASSETS[0].parent / "rules_regions.json")
     policy = policy_from_dict({"min_vigor_m": 0.0041, "vigor_doubt_m": 0.0002})  # organ 4: 4.0 mm
     exact = {p.item: p.rule for p in plan_cuts(plant_model_from_spec(vine), policy, nodes_complete=True)[0]}
-    seen = {p.item: p.rule for p in plan_cuts(plant_model_from_spec(vine), policy)[0]}
+    plans, reports = plan_cuts(plant_model_from_spec(vine), policy)
+    seen = {p.item: p.rule for p in plans}
     assert exact[4] == "base_bud:too_thin" and seen[4] == "spur:node"
+    assert any("benefit of the doubt" in r for rep in reports for r in rep.reasons)
     strict = policy_from_dict({"min_vigor_m": 0.0041, "vigor_doubt_m": 0.0})
     assert {p.item: p.rule for p in plan_cuts(plant_model_from_spec(vine), strict)[0]}[4] == "base_bud:too_thin"
 
