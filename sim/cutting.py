@@ -21,8 +21,8 @@ The kerf: the stub's last capsule keeps its round end cap, which reaches up to a
 radius past the capsule's end, into the plane the blades have just cut through. A
 real stub ends flat at the cut, and the blade that made the kerf does not press on
 it. So the stub capsules whose cap reaches within :data:`KERF_M` of the cut lose
-their contacts until :meth:`ShearCutter.release_kerf` (the next closing): the
-blades finish closing and open through the kerf, as they would on wood.
+their contacts until :meth:`ShearCutter.release_kerf` (the trial calls it when the next
+attempt starts): the blades finish closing and open through the kerf, as they would on wood.
 """
 
 from __future__ import annotations

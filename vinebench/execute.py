@@ -404,6 +404,7 @@ class _AttemptLog:
     def finish(self) -> None:
         if self.attempts:
             self.attempts[-1]["contacts"] += self.world.monitor.take()
+        self.world.cutter.release_kerf(self.world.model)  # a second plan sees the last stub whole
 
 
 def execute_plan(world: SimWorld, plan, *, params: MotionParams = MotionParams(),
