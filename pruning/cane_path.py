@@ -15,6 +15,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
+
 def main_path(mask: np.ndarray, origin_uv: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(n, 2) pixels (u, v) of the path from the origin to the geodesically farthest mask pixel,
     the mask's half-width there (n,) [px: distance to the background], and the mask pixels the
