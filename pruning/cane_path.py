@@ -58,24 +58,30 @@ def main_path(mask: np.ndarray, origin_uv: np.ndarray) -> tuple[np.ndarray, np.n
     return np.stack([cc[path] - 1 + c0, rr[path] - 1 + r0], axis=1), depth[rr[path], cc[path]], reached
 
 
-def off_path(mask: np.ndarray, origin_uv: np.ndarray, buds_uv: list[np.ndarray], tol_px: float) -> list[bool]:
-    """Per bud (u, v): True when it lies farther from the cane's main path than the cane's
-    half-width there plus ``tol_px`` (a bud on the cane sits about a radius off its middle).
-
-    Only buds on mask pixels the origin reaches are judged: a piece of the cane beyond an
-    occluding organ is not on the path, yet its buds are the cane's. ``mask`` should include
-    the buds' own pixels (they occlude the cane and cut its mask).
+def path_offsets(mask: np.ndarray, origin_uv: np.ndarray, buds_uv: list[np.ndarray]) -> list[float | None]:
+    """Per bud (u, v): its distance [px] from the cane's main path less the cane's half-width
+    there (a bud on the cane sits about a radius off its middle: about 0), or None where the
+    bud lies on mask pixels the origin does not reach (a piece of the cane beyond an occluding
+    organ is not on the path, yet its buds are the cane's). ``mask`` should include the buds'
+    own pixels (they occlude the cane and cut its mask).
     """
     if not buds_uv:
         return []
     path, half, reached = main_path(mask, origin_uv)
     if len(path) == 0:
-        return [False] * len(buds_uv)
+        return [None] * len(buds_uv)
     H, W = mask.shape
-    out = []
+    out: list[float | None] = []
     for b in buds_uv:
         u, v = int(np.clip(round(float(b[0])), 0, W - 1)), int(np.clip(round(float(b[1])), 0, H - 1))
         d = np.hypot(path[:, 0] - float(b[0]), path[:, 1] - float(b[1]))
         k = int(np.argmin(d))
-        out.append(bool(reached[v, u] and d[k] > half[k] + tol_px))
+        out.append(float(d[k] - half[k]) if reached[v, u] else None)
     return out
+
+
+def off_path(mask: np.ndarray, origin_uv: np.ndarray, buds_uv: list[np.ndarray], tol_px: float) -> list[bool]:
+    """Per bud (u, v): True when it lies farther from the cane's main path than the cane's
+    half-width there plus ``tol_px`` (:func:`path_offsets`; buds the origin does not reach are
+    never off it)."""
+    return [o is not None and o > tol_px for o in path_offsets(mask, origin_uv, buds_uv)]

@@ -60,6 +60,9 @@ class GrapevineItem:
     #: Spec organ id / node index when the segmenter knows them (oracle), else None.
     organ_id: int | None = None
     node_index: int | None = None
+    #: Node: distance [px] of its centre from its cane's main path less the cane's half-width there
+    #: (pruning.cane_path.path_offsets; about 0 on the cane), None when not measured.
+    path_offset_px: float | None = None
     #: Why a measurement is missing (empty depth, border, ...), for the report.
     issues: list[str] = field(default_factory=list)
     _pixels: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False, compare=False)

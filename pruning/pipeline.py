@@ -17,7 +17,7 @@ import numpy as np
 
 from perception.base import Frame, Instance
 from pruning.assessments import region_location, vigor
-from pruning.cane_path import off_path
+from pruning.cane_path import path_offsets
 from pruning.connections import connect_model
 from pruning.depth import point_3d
 from pruning.model import GrapevineItem, PlantModel
@@ -82,8 +82,9 @@ def _drop_off_path_buds(model: PlantModel, policy: Policy) -> dict[int, int]:
         mask = it.mask.copy()
         for b in buds:
             mask |= b.mask
-        for b, away in zip(buds, off_path(mask, it.origin_px, [b.origin_px for b in buds], policy.bud_path_tol_px)):
-            if away:
+        for b, offset in zip(buds, path_offsets(mask, it.origin_px, [b.origin_px for b in buds])):
+            b.path_offset_px = offset
+            if offset is not None and offset > policy.bud_path_tol_px:
                 model.unlink(b.id)
                 off[b.id] = it.id
     return off

@@ -72,9 +72,12 @@ class Policy:
     keep_nodes: int = 2
     #: Cut above node N at this distance [m] from node N; None = midway to node N+1.
     node_cut_distance_m: float | None = None
-    #: Detected nodes closer than this [m] to the previous one are duplicates (or a
-    #: neighbouring cane's bud) and are skipped when counting nodes.
-    min_internode_m: float = 0.015
+    #: Detected nodes closer than this [m] (in the image, at the cane's depth) to the previous one
+    #: are duplicates or a neighbouring cane's bud: of the two, the one nearer the cane's main path
+    #: is counted. Generated internodes are 3-12 cm; 2 cm leaves room for a cane leaning towards the
+    #: camera. Chosen on oracle seeds 3000-3039 (0.015: 569/594 cuts found, 0.02 and 0.025: 571) and
+    #: learned val vines (0.015: 123/156, 0.02: 124/156).
+    min_internode_m: float = 0.02
     #: If set: when the first detected node lies farther from the origin than this
     #: many times the next internode, the first bud is taken as hidden (occluded at
     #: the base) and counted. Off by default: on generated vines (seeds 2000-2019) it

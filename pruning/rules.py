@@ -265,14 +265,22 @@ def _dist(a: GrapevineItem, b: GrapevineItem, m_per_px: float | None) -> float:
 def _count_nodes(B: GrapevineItem, nodes: list[GrapevineItem], policy: Policy) -> tuple[list[GrapevineItem], bool]:
     """Detected nodes of a cane with duplicates dropped, and whether the first bud is hidden."""
     kept: list[GrapevineItem] = []
-    prev: GrapevineItem = B
     for n in nodes:
-        if _dist(prev, n, B.m_per_px) >= policy.min_internode_m or prev is B:
+        prev = kept[-1] if kept else B
+        if prev is B or _dist(prev, n, B.m_per_px) >= policy.min_internode_m:
             kept.append(n)
-            prev = n
+        elif _nearer_path(n, prev) and (len(kept) < 2 or _dist(kept[-2], n, B.m_per_px) >= policy.min_internode_m):
+            # Of two buds too close to both be the cane's, the one nearer its middle is: the
+            # other is a sibling's bud where two canes overlap (or a duplicate detection).
+            kept[-1] = n
     ratio = policy.hidden_node_ratio
     hidden = ratio is not None and len(kept) >= 2 and _dist(B, kept[0], B.m_per_px) > ratio * _dist(kept[0], kept[1], B.m_per_px)
     return _fill_missing(kept, B.m_per_px, policy), hidden
+
+
+def _nearer_path(a: GrapevineItem, b: GrapevineItem, margin_px: float = 1.0) -> bool:
+    """Whether bud ``a`` lies nearer its cane's main path than bud ``b`` by more than ``margin_px``."""
+    return a.path_offset_px is not None and b.path_offset_px is not None and a.path_offset_px < b.path_offset_px - margin_px
 
 
 def _fill_missing(nodes: list[GrapevineItem], m_per_px: float | None, policy: Policy) -> list[GrapevineItem]:

@@ -152,3 +152,25 @@ def test_fallback_cut_is_dropped_when_the_cane_is_seen_shorter_than_d():
         assert (plan is not None) == cut
         if not cut:
             assert "short of the cut distance" in rep.reasons[-1] and "cut dropped" in rep.reasons[-1]
+
+
+def test_of_two_buds_too_close_the_one_nearer_the_canes_middle_is_counted():
+    """Two canes overlap near their base: a sibling's bud lands between the cane's own two. Of the
+    two too close to both be the cane's, the one nearer its main path counts (vine 2000, organ 9)."""
+    from pruning.model import GrapevineItem
+    from pruning.rules import _count_nodes
+
+    cane = GrapevineItem(id=1, organ_type="cane", origin_px=np.array([0.0, 0.0]), m_per_px=0.001)
+
+    def node(id, v, offset):
+        return GrapevineItem(id=id, organ_type="node", origin_px=np.array([0.0, v]), path_offset_px=offset)
+
+    policy = Policy()
+    own, foreign = node(2, 16.0, 0.5), node(3, 30.0, 4.0)  # 14 px = 1.4 cm apart
+    nodes = [own, foreign, node(4, 50.0, 0.0), node(5, 85.0, 0.3)]
+    assert [n.id for n in _count_nodes(cane, nodes, policy)[0]] == [2, 4, 5]
+    own, foreign = node(2, 30.0, 0.5), node(3, 16.0, 4.0)  # the sibling's bud comes first
+    assert [n.id for n in _count_nodes(cane, [foreign, own, nodes[2], nodes[3]], policy)[0]] == [2, 4, 5]
+    # Unmeasured offsets (no main path): the first one seen stays, as before.
+    a, b = node(2, 16.0, None), node(3, 30.0, None)
+    assert [n.id for n in _count_nodes(cane, [a, b, nodes[2], nodes[3]], policy)[0]] == [2, 4, 5]
