@@ -126,6 +126,8 @@ class CutPoseSolution:
     target: np.ndarray  # 4x4 tool pose actually used (base frame)
     ik: IKResult
     score: float
+    #: [m] what ``clearance`` gave (None without one)
+    clearance: float | None = None
 
 
 def cut_pose_candidates(
@@ -136,13 +138,15 @@ def cut_pose_candidates(
     angles: Sequence[float] = tuple(np.deg2rad([0.0, -20.0, 20.0, -40.0, 40.0, -60.0, 60.0])),
     clearance: Callable[[np.ndarray, np.ndarray], float | None] | None = None,
     seeds: Sequence[np.ndarray] = (),
+    roomy_m: float | None = None,
 ) -> list[CutPoseSolution]:
     """IK solutions over the free rotation about the target's x axis, best score first.
 
     ``angles`` [rad] stay within +-60 deg of the requested approach (beyond that the shear would come
     at the vine from the side or from behind). ``clearance(q, T)`` may return a distance-like score [m]
     (None: in collision, rejected). The score favours manipulability, joint-limit margin and small joint
-    travel from ``q0``.
+    travel from ``q0``. With ``roomy_m`` [m], candidates whose clearance is below it rank after all
+    those at or above it (a pose that grazes a kept cane pushes it on the way in).
     """
     out: list[CutPoseSolution] = []
     for flip in (False, True):
@@ -153,13 +157,14 @@ def cut_pose_candidates(
                 continue
             margin = float(np.min(np.minimum(ik.q - robot.q_lower, robot.q_upper - ik.q)))
             score = 10.0 * robot.manipulability(ik.q) + 0.5 * min(margin, 0.5) - 0.05 * float(np.linalg.norm(ik.q - q0))
+            c = None
             if clearance is not None:
                 c = clearance(ik.q, T)
                 if c is None:
                     continue
                 score += min(c, 0.1)
-            out.append(CutPoseSolution(angle=float(a), flip=flip, target=T, ik=ik, score=score))
-    out.sort(key=lambda c: -c.score)
+            out.append(CutPoseSolution(angle=float(a), flip=flip, target=T, ik=ik, score=score, clearance=c))
+    out.sort(key=lambda c: (roomy_m is not None and c.clearance is not None and c.clearance < roomy_m, -c.score))
     return out
 
 

@@ -202,7 +202,9 @@ class Planner:
                  collision_check: CollisionCheck | None = None, rng: np.random.Generator | None = None,
                  n_seeds: int = 4, clear_back: tuple[float, ...] = (0.12, 0.25),
                  self_collision: bool = True, tilt_deg: tuple[float, ...] = (),
-                 order_key: Callable[[CutTarget], float] | None = None) -> None:
+                 order_key: Callable[[CutTarget], float] | None = None,
+                 clearance: Callable[[np.ndarray, float, CutTarget], float] | None = None,
+                 roomy_m: float = 0.006) -> None:
         if standoff <= 0:
             raise ValueError(f"standoff {standoff} m: must be positive")
         self.robot = robot
@@ -211,6 +213,8 @@ class Planner:
         self.clear_back = clear_back  # [m] extra draw-backs used to route around the vine between cuts
         self.tilt_deg = tilt_deg  # [deg] blade-plane tilts tried when the square pose is refused
         self.order_key = order_key
+        self.clearance = clearance  # [m] distance from the robot to what it must not touch (e.g. sim.robot.clearance_meter)
+        self.roomy_m = roomy_m  # [m] cut poses with less clearance are tried after the roomier ones
         world_check = collision_check or joint_limits_check(robot)
         if self_collision:
             own = SelfCollision(robot)
@@ -279,14 +283,16 @@ class Planner:
             if msg is not None:
                 collisions.append(msg)
                 return None
-            return 0.0
+            return self.clearance(q, base_x, target) if self.clearance is not None else 0.0
 
-        cands = cut_pose_candidates(robot, T, robot.q_home, clearance=clearance, seeds=self.seeds[1:], **ik_kw)
+        cands = cut_pose_candidates(robot, T, robot.q_home, clearance=clearance, seeds=self.seeds[1:],
+                                    roomy_m=self.roomy_m if self.clearance is not None else None, **ik_kw)
         if not cands:
             if collisions:
                 return Refusal(target, COLLISION, f"every reachable cut pose collides ({collisions[0]})")
             return Refusal(target, UNREACHABLE, f"no joint configuration reaches the cut from base x = {base_x:.2f} m")
         refusal: Refusal | None = None
+        tight: PlannedCut | None = None  # the first plan whose approach passes closer than roomy_m
         for sol in cands:  # best first; a later angle may have a reachable, clear approach
             T_pre = sol.target.copy()
             T_pre[:3, 3] -= self.standoff * sol.target[:3, 2]
@@ -319,9 +325,17 @@ class Planner:
             if self.connect(robot.q_home, (), path.q[0], tuple(q_back), base_x, target) is None:
                 refusal = refusal or Refusal(target, COLLISION, "no collision-free transfer from home to the pre-cut pose")
                 continue
-            return PlannedCut(target, base_x, world_pose, sol.angle + (np.pi if sol.flip else 0.0),
-                              path.q[0].copy(), path.q[-1].copy(), path, tuple(q_back))
-        return refusal
+            planned = PlannedCut(target, base_x, world_pose, sol.angle + (np.pi if sol.flip else 0.0),
+                                 path.q[0].copy(), path.q[-1].copy(), path, tuple(q_back))
+            if self.clearance is None or self._approach_room(path, base_x, target) >= self.roomy_m:
+                return planned
+            tight = tight or planned
+        return tight or refusal
+
+    def _approach_room(self, path: LinePath, base_x: float, target: CutTarget) -> float:
+        """[m] the least :attr:`clearance` along the straight approach (every other waypoint and the cut pose)."""
+        qs = list(path.q[::2]) + [path.q[-1]]
+        return min(self.clearance(q, base_x, target) for q in qs)
 
     def plan(self, targets: Iterable[CutTarget], base_x0: float = 0.0) -> CutPlan:
         """Stops along the row (platform reach window :attr:`RobotInfo.reach`), cuts per stop in a

@@ -235,6 +235,49 @@ def collision_checker(robot_sim: MujocoRobot, scene=None) -> Callable[[np.ndarra
     return check
 
 
+def clearance_meter(robot_sim: MujocoRobot, scene=None, reach_m: float = 0.02) -> Callable[[np.ndarray, float, object], float]:
+    """A planner ``clearance(q, base_x, target)``: the smallest distance [m] between the robot and
+    anything :func:`collision_checker` would report (the target's organ, its ``touch_ok`` organs and
+    the wood beyond its ``touch_beyond`` cuts do not count), capped at ``reach_m``; negative when
+    they overlap. Canes sway and tracking errs by a few mm, so of two clear poses the planner
+    prefers the roomier one."""
+    from sim.scene import geom_maps
+
+    model = robot_sim.model
+    scratch = mujoco.MjData(model)
+    geom_organ, _ = geom_maps(model)
+    robot_geoms = robot_sim.robot_geoms()
+    on_platform = model.body_rootid[model.geom_bodyid] == model.body_rootid[robot_sim.platform_body]
+    others = np.flatnonzero(~on_platform & (model.geom_type != mujoco.mjtGeom.mjGEOM_PLANE))
+    geom_s = geom_arc_lengths(scene, model.ngeom) if scene is not None else None
+
+    def clearance(q: np.ndarray, base_x: float, target) -> float:
+        scratch.qpos[:] = robot_sim.data.qpos
+        scratch.qpos[robot_sim.qadr] = q
+        scratch.qpos[robot_sim.blade_qadr] = 0.0
+        scratch.qpos[robot_sim.base_qadr] = base_x - robot_sim.base_x0
+        mujoco.mj_kinematics(model, scratch)
+        organ = getattr(target, "organ_id", None)
+        allowed = set(getattr(target, "touch_ok", ()) or ())
+        if organ is not None:
+            allowed.add(int(organ))
+        beyond = getattr(target, "touch_beyond", ()) or ()
+        # Broad phase by bounding spheres, then exact distances for the few pairs within reach.
+        pa, ra = scratch.geom_xpos[robot_geoms], model.geom_rbound[robot_geoms]
+        pb, rb = scratch.geom_xpos[others], model.geom_rbound[others]
+        gap = np.linalg.norm(pa[:, None] - pb[None], axis=2) - ra[:, None] - rb[None]
+        best = reach_m
+        for i, j in zip(*np.nonzero(gap < reach_m)):
+            g = int(others[j])
+            o = int(geom_organ[g])
+            if o >= 0 and (o in allowed or (geom_s is not None and beyond_ok(beyond, o, geom_s[g]))):
+                continue
+            best = min(best, mujoco.mj_geomDistance(model, scratch, int(robot_geoms[i]), g, reach_m, None))
+        return float(best)
+
+    return clearance
+
+
 def geom_arc_lengths(scene, ngeom: int) -> np.ndarray:
     """Per geom the arc length [m] on its organ where it starts (capsule) or sits (bud); NaN if not vine.
 
@@ -256,5 +299,5 @@ def beyond_ok(beyond, organ_id: int, s: float) -> bool:
     return any(o == organ_id and s >= s_cut for o, s_cut in beyond)
 
 
-__all__ = ["DEFAULT_PREFIX", "MujocoRobot", "PLATFORM_MASS", "attach_robot", "beyond_ok", "collision_checker",
+__all__ = ["DEFAULT_PREFIX", "MujocoRobot", "PLATFORM_MASS", "attach_robot", "beyond_ok", "clearance_meter", "collision_checker",
            "geom_arc_lengths"]

@@ -137,6 +137,25 @@ def test_refused_square_cut_is_planned_with_the_blade_plane_tilted_within_the_li
     assert np.linalg.norm(cut.tool_pose[:3, 3] - t.position) < 1e-3
 
 
+def test_the_planner_prefers_a_roomy_cut_pose_and_falls_back_on_a_tight_one():
+    """``clearance`` [m] below ``roomy_m`` wherever the approach axis points down (the shear coming
+    from above): the planner takes a level or rising approach instead; when every pose is tight it
+    still plans the cut."""
+    robot = load_robot_model("panda")
+    t = target_from_axes("t", [0.0, 0.0, 1.1], [1, 0, 0], [0, 1, 0], 0.01)
+    base = robot.info.mount.world_from_base(0.0)
+    z_of = lambda q: (base @ robot.tool_pose(q))[:3, 2]  # noqa: E731 - approach axis in the world
+
+    plain = Planner(robot).plan_at(t, 0.0)
+    assert plain.tool_pose[2, 2] < 0.0, "the test needs the unweighted choice to come from above"
+    down_is_tight = Planner(robot, clearance=lambda q, x, tg: 0.002 if z_of(q)[2] < 0.0 else 0.02)
+    cut = down_is_tight.plan_at(t, 0.0)
+    assert cut.tool_pose[2, 2] >= 0.0
+    assert all(z_of(q)[2] >= 0.0 for q in cut.approach.q)
+    all_tight = Planner(robot, clearance=lambda q, x, tg: 0.002).plan_at(t, 0.0)
+    assert np.linalg.norm(all_tight.tool_pose[:3, 3] - t.position) < 1e-3
+
+
 def test_a_target_blocked_where_asked_is_cut_at_its_first_clear_alternative():
     """Wood around the requested point (x < 5 mm here): the planner falls back on the points
     the pruning side accepts along the organ, in order, and keeps the orientation."""

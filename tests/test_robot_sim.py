@@ -248,3 +248,29 @@ def test_collision_checker_sees_the_closing_blade_sweep():
     check = collision_checker(sim)
     assert check(robot.q_home, 0.0, None) is None
     assert "shear_blade would touch arena/post/probe" in check(robot.q_home, 0.0, None, blade=robot.shear.close_angle)
+
+
+def test_clearance_meter_measures_the_gap_to_what_the_shear_must_not_touch():
+    """A 2 mm probe 3 cm past the cutting point on the approach axis, between the blade planes:
+    the blade tips reach 15 mm past it, their inner edges 12.5 mm either side, so the gap is
+    sqrt(15^2 + 12.5^2) - 2 = 17.5 mm. Capped at ``reach_m``; nothing when the probe is the
+    target's own organ."""
+    from control.planner import target_from_axes
+    from sim.robot import clearance_meter
+    from sim.scene import TIMESTEP_S
+
+    robot = load_robot_model("panda")
+    T = robot.info.mount.world_from_base(0.0) @ robot.tool_pose(robot.q_home)
+    world = mujoco.MjSpec()
+    world.option.timestep = TIMESTEP_S
+    world.worldbody.add_geom(name="vine/o7/s0", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.002, 0, 0],
+                             pos=(T[:3, 3] + 0.03 * T[:3, 2]).tolist())
+    attach_robot(world, "panda", 0.0)
+    model = world.compile()
+    sim = MujocoRobot(model, mujoco.MjData(model), robot)
+    sim.reset(robot.q_home, 0.0)
+    other = target_from_axes("t", T[:3, 3], T[:3, 0], T[:3, 2], 0.01, organ_id=3)
+    own = target_from_axes("t", T[:3, 3], T[:3, 0], T[:3, 2], 0.01, organ_id=7)
+    assert clearance_meter(sim, reach_m=0.05)(robot.q_home, 0.0, other) == pytest.approx(0.0175, abs=1e-3)
+    assert clearance_meter(sim, reach_m=0.01)(robot.q_home, 0.0, other) == 0.01
+    assert clearance_meter(sim, reach_m=0.05)(robot.q_home, 0.0, own) == 0.05

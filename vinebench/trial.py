@@ -329,7 +329,7 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     from sim.camera import camera_for_vine, row_views
     from sim.cutting import prune_spec
     from sim.render import SceneRenderer
-    from sim.robot import collision_checker
+    from sim.robot import clearance_meter, collision_checker
     from vinebench.approach import ApproachParams
     from vinebench.execute import MotionParams, build_sim_world, execute_plan, hidden_robot, jaw_clear_check
     from vinebench.io import write_json
@@ -405,6 +405,7 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
                                   close_sweep=close_sweep)
         planner = Planner(world.robot, collision_check=checker, rng=rng_plan, tilt_deg=TILT_DEG,
                           order_key=removal_order(vine, cuts) if removed_first else None,
+                          clearance=clearance_meter(world.sim, scene=world.scene),
                           **(approach.planner_kwargs() if approach is not None else {}))
         plan = planner.plan(targets, x_centre)
         requested = {t.id: np.asarray(t.position, float) for t in targets}
