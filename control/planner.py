@@ -294,6 +294,8 @@ class Planner:
         refusal: Refusal | None = None
         tight: PlannedCut | None = None  # the first plan whose approach passes closer than roomy_m
         for sol in cands:  # best first; a later angle may have a reachable, clear approach
+            if tight is not None and sol.clearance is not None and sol.clearance < self.roomy_m:
+                break  # roomy cut poses come first, and no approach has more room than its cut pose
             T_pre = sol.target.copy()
             T_pre[:3, 3] -= self.standoff * sol.target[:3, 2]
             pre = solve_pose(robot, T_pre, sol.ik.q)
