@@ -188,6 +188,31 @@ class MujocoRobot:
         return np.array(ids, int)
 
 
+def _place(robot_sim: MujocoRobot, scratch: mujoco.MjData, q: np.ndarray, base_x: float, blade: float = 0.0) -> None:
+    """Put the arm at ``q`` [rad], the moving blade at ``blade`` [rad] and the platform at ``base_x`` [m] in
+    ``scratch`` (the rest of the scene as it is now) and run the kinematics."""
+    scratch.qpos[:] = robot_sim.data.qpos
+    scratch.qpos[robot_sim.qadr] = q
+    scratch.qpos[robot_sim.blade_qadr] = blade
+    scratch.qpos[robot_sim.base_qadr] = base_x - robot_sim.base_x0
+    mujoco.mj_kinematics(robot_sim.model, scratch)
+
+
+def _excused(target, geom_organ: np.ndarray, geom_s: np.ndarray | None) -> Callable[[int], bool]:
+    """``excused(geom)``: True when the robot may touch that geom at ``target``: its organ is the target's
+    or in ``touch_ok``, or (with arc lengths ``geom_s``) it lies beyond one of the ``touch_beyond`` cuts."""
+    allowed = set(getattr(target, "touch_ok", ()) or ())
+    if getattr(target, "organ_id", None) is not None:
+        allowed.add(int(target.organ_id))
+    beyond = getattr(target, "touch_beyond", ()) or ()
+
+    def excused(g: int) -> bool:
+        o = int(geom_organ[g])
+        return o >= 0 and (o in allowed or (geom_s is not None and beyond_ok(beyond, o, geom_s[g])))
+
+    return excused
+
+
 def collision_checker(robot_sim: MujocoRobot, scene=None) -> Callable[[np.ndarray, float, object], str | None]:
     """A planner ``collision_check(q, base_x, target)`` that places the robot in a scratch copy of the
     scene and reports the first robot contact with anything but the target's organ (vine geoms named
@@ -206,26 +231,16 @@ def collision_checker(robot_sim: MujocoRobot, scene=None) -> Callable[[np.ndarra
     geom_s = geom_arc_lengths(scene, model.ngeom) if scene is not None else None
 
     def check(q: np.ndarray, base_x: float, target, blade: float = 0.0) -> str | None:
-        scratch.qpos[:] = robot_sim.data.qpos
-        scratch.qpos[robot_sim.qadr] = q
-        scratch.qpos[robot_sim.blade_qadr] = blade
-        scratch.qpos[robot_sim.base_qadr] = base_x - robot_sim.base_x0
-        mujoco.mj_kinematics(model, scratch)
+        _place(robot_sim, scratch, q, base_x, blade)
         mujoco.mj_collision(model, scratch)
-        organ = getattr(target, "organ_id", None)
-        beyond = getattr(target, "touch_beyond", ()) or ()
-        allowed = set(getattr(target, "touch_ok", ()) or ())
-        if organ is not None:
-            allowed.add(int(organ))
+        excused = _excused(target, geom_organ, geom_s)
         for c in scratch.contact[: scratch.ncon]:
             g1, g2 = int(c.geom1), int(c.geom2)
             if (g1 in robot_geoms) == (g2 in robot_geoms):
                 continue
             other = g2 if g1 in robot_geoms else g1
             mine = g1 if g1 in robot_geoms else g2
-            if geom_organ[other] >= 0 and int(geom_organ[other]) in allowed:
-                continue
-            if geom_s is not None and geom_organ[other] >= 0 and beyond_ok(beyond, int(geom_organ[other]), geom_s[other]):
+            if excused(other):
                 continue
             name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, other) or f"geom {other}"
             body = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.geom_bodyid[mine])
@@ -252,16 +267,8 @@ def clearance_meter(robot_sim: MujocoRobot, scene=None, reach_m: float = 0.02) -
     geom_s = geom_arc_lengths(scene, model.ngeom) if scene is not None else None
 
     def clearance(q: np.ndarray, base_x: float, target) -> float:
-        scratch.qpos[:] = robot_sim.data.qpos
-        scratch.qpos[robot_sim.qadr] = q
-        scratch.qpos[robot_sim.blade_qadr] = 0.0
-        scratch.qpos[robot_sim.base_qadr] = base_x - robot_sim.base_x0
-        mujoco.mj_kinematics(model, scratch)
-        organ = getattr(target, "organ_id", None)
-        allowed = set(getattr(target, "touch_ok", ()) or ())
-        if organ is not None:
-            allowed.add(int(organ))
-        beyond = getattr(target, "touch_beyond", ()) or ()
+        _place(robot_sim, scratch, q, base_x)
+        excused = _excused(target, geom_organ, geom_s)
         # Broad phase by bounding spheres, then exact distances for the few pairs within reach.
         pa, ra = scratch.geom_xpos[robot_geoms], model.geom_rbound[robot_geoms]
         pb, rb = scratch.geom_xpos[others], model.geom_rbound[others]
@@ -269,10 +276,8 @@ def clearance_meter(robot_sim: MujocoRobot, scene=None, reach_m: float = 0.02) -
         best = reach_m
         for i, j in zip(*np.nonzero(gap < reach_m)):
             g = int(others[j])
-            o = int(geom_organ[g])
-            if o >= 0 and (o in allowed or (geom_s is not None and beyond_ok(beyond, o, geom_s[g]))):
-                continue
-            best = min(best, mujoco.mj_geomDistance(model, scratch, int(robot_geoms[i]), g, reach_m, None))
+            if not excused(g):
+                best = min(best, mujoco.mj_geomDistance(model, scratch, int(robot_geoms[i]), g, reach_m, None))
         return float(best)
 
     return clearance
