@@ -48,6 +48,9 @@ class CutTarget:
     #: Other cutting points [m, world] on the same organ that the pruning side accepts, in order of
     #: preference: tried (same orientation) when every pose at ``position`` collides.
     alternatives: tuple[tuple[float, float, float], ...] = ()
+    #: Rotations about the organ axis [rad] (as :attr:`PlannedCut.angle`) not to use: an approach
+    #: there pushed a neighbour into the jaw (a second attempt comes in another way).
+    avoid_angles: tuple[float, ...] = ()
 
     def pose(self) -> np.ndarray:
         """4x4 world pose of the requested tool frame."""
@@ -133,6 +136,11 @@ class CutPlan:
 
 
 CollisionCheck = Callable[[np.ndarray, float, CutTarget], "str | None"]
+
+
+def _same_angle(a: float, b: float, tol: float = 1e-3) -> bool:
+    """Whether two angles [rad] agree modulo 2 pi."""
+    return abs((a - b + np.pi) % (2 * np.pi) - np.pi) < tol
 
 
 def joint_limits_check(robot: RobotModel) -> CollisionCheck:
@@ -287,6 +295,8 @@ class Planner:
 
         cands = cut_pose_candidates(robot, T, robot.q_home, clearance=clearance, seeds=self.seeds[1:],
                                     roomy_m=self.roomy_m if self.clearance is not None else None, **ik_kw)
+        cands = [c for c in cands if not any(_same_angle(c.angle + (np.pi if c.flip else 0.0), a)
+                                             for a in target.avoid_angles)]
         if not cands:
             if collisions:
                 return Refusal(target, COLLISION, f"every reachable cut pose collides ({collisions[0]})")

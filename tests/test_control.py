@@ -156,6 +156,17 @@ def test_the_planner_prefers_a_roomy_cut_pose_and_falls_back_on_a_tight_one():
     assert np.linalg.norm(all_tight.tool_pose[:3, 3] - t.position) < 1e-3
 
 
+def test_avoided_rotations_about_the_organ_are_not_planned():
+    import dataclasses
+
+    robot = load_robot_model("panda")
+    t = target_from_axes("t", [0.0, 0.0, 1.1], [1, 0, 0], [0, 1, 0], 0.01)
+    first = Planner(robot).plan_at(t, 0.0)
+    second = Planner(robot).plan_at(dataclasses.replace(t, avoid_angles=(first.angle + 2 * np.pi,)), 0.0)
+    assert abs(np.angle(np.exp(1j * (second.angle - first.angle)))) > 0.1
+    assert np.linalg.norm(second.tool_pose[:3, 3] - t.position) < 1e-3
+
+
 def test_a_target_blocked_where_asked_is_cut_at_its_first_clear_alternative():
     """Wood around the requested point (x < 5 mm here): the planner falls back on the points
     the pruning side accepts along the organ, in order, and keeps the orientation."""

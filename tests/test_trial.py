@@ -153,6 +153,40 @@ def test_second_pass_replans_only_collision_refusals_of_a_plan_that_cut():
     assert [x.id for x in replan_targets(made)] == ["cut0"]
 
 
+def test_a_withheld_cut_comes_back_from_another_angle_and_both_approaches_are_scored():
+    """Withheld (a neighbour pushed into the jaw) with contacts under the force limit: retried, with the
+    requested target's fallback points and the first rotation about the organ avoided. Over the limit:
+    failed already, not retried. The merged record keeps the first approach's contacts and time."""
+    import dataclasses
+
+    from control.planner import BaseStop, CutPlan, PlannedCut, target_from_axes
+    from vinebench.trial import merge_retry, withheld_targets
+
+    asked = [dataclasses.replace(target_from_axes(f"cut{i}", [0.0, 0.0, 1.0], [1, 0, 0], [0, 1, 0], 0.01),
+                                 alternatives=((0.004, 0.0, 1.0),)) for i in range(3)]
+    cuts = [PlannedCut(dataclasses.replace(t, alternatives=()), 0.0, np.eye(4), 0.7 + i, None, None, None)
+            for i, t in enumerate(asked)]
+    plan = CutPlan([BaseStop(0.0, cuts=cuts)], [], 0.0)
+    soft = [{"peak_force_n": 2.5}]
+    attempts = [
+        {"target": {"id": "cut0"}, "status": "executed", "contacts": soft, "withheld": "not closed: organ(s) [19] pushed into the jaw",
+         "phase_time_s": {"approach": 1.1}, "sim_time_s": 3.0},
+        {"target": {"id": "cut1"}, "status": "executed", "contacts": [{"peak_force_n": 30.0}], "withheld": "not closed: ..."},
+        {"target": {"id": "cut2"}, "status": "executed", "contacts": soft},
+    ]
+    retry = withheld_targets(asked, plan, attempts, 5.0)
+    assert [t.id for t in retry] == ["cut0"]
+    assert retry[0].avoid_angles == (0.7,) and retry[0].alternatives == asked[0].alternatives
+    again = {"target": {"id": "cut0"}, "status": "executed", "contacts": [{"peak_force_n": 0.4}],
+             "phase_time_s": {"approach": 1.1, "close": 0.05}, "sim_time_s": 2.5, "cuts": [{"organ": 21}]}
+    merged = merge_retry(attempts[0], again)
+    assert merged["cuts"] == again["cuts"] and merged["contacts"] == soft + again["contacts"]
+    assert merged["sim_time_s"] == 5.5 and merged["phase_time_s"] == {"approach": 2.2, "close": 0.05}
+    assert "withheld" not in merged and "pushed into the jaw" in merged["retry"]
+    refused = merge_retry(attempts[0], {"status": "refused", "reason": "collision", "detail": "every pose"})
+    assert refused["withheld"] == attempts[0]["withheld"] and refused["retry"].startswith("refused: collision")
+
+
 def test_fallback_moves_spread_over_the_estimated_room_and_stay_inside_it():
     from vinebench.trial import JAW_SHIFTS_M, ROOM_MARGIN_M, SLIDES_M, jaw_shifts, slides
 

@@ -293,6 +293,39 @@ def replan_targets(plan) -> list:
     return [r.target for r in plan.refusals if r.reason == COLLISION and "arena/" not in r.detail] if plan.cuts else []
 
 
+def withheld_targets(targets: list, plan, attempts: list[dict], force_limit_n: float) -> list:
+    """Of the requested ``targets``, those whose attempt in ``plan`` was withheld (a neighbour pushed
+    into the jaw, the shear left open) without touching anything harder than ``force_limit_n`` [N]:
+    worth a second approach from another rotation about the organ (``CutTarget.avoid_angles``), with
+    their fallback points. One that pressed harder has failed already (vinebench.scoring), and
+    coming back would only hide that."""
+    import dataclasses
+
+    planned = {c.target.id: c for c in plan.cuts}
+    by_id = {t.id: t for t in targets}
+    out = []
+    for a in attempts:
+        cut = planned.get(a["target"]["id"])
+        if cut is None or "withheld" not in a or any(c["peak_force_n"] > force_limit_n for c in a["contacts"]):
+            continue
+        t = by_id[cut.target.id]
+        out.append(dataclasses.replace(t, avoid_angles=(*t.avoid_angles, cut.angle)))
+    return out
+
+
+def merge_retry(first: dict, again: dict) -> dict:
+    """One attempt record for a target tried twice: the second approach's record with the first one's
+    contacts and time added (the scoring judges both approaches), or the first one with the reason the
+    second was refused."""
+    if again["status"] != "executed":
+        return {**first, "retry": f"refused: {again['reason']}: {again.get('detail', '')}"}
+    phases = dict(first.get("phase_time_s", {}))
+    for k, v in again.get("phase_time_s", {}).items():
+        phases[k] = round(phases.get(k, 0.0) + v, 3)
+    return {**again, "contacts": first["contacts"] + again["contacts"], "phase_time_s": dict(sorted(phases.items())),
+            "sim_time_s": round(first["sim_time_s"] + again["sim_time_s"], 4), "retry": f"first approach {first['withheld']}"}
+
+
 def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle", robot: str = "panda",
               video: bool = False, extra_targets: list[dict] | None = None, motion=None,
               targets_from: str = "pipeline", soft_depth_m: float = 0.0, replan: bool = True,
@@ -334,7 +367,7 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     from vinebench.execute import MotionParams, build_sim_world, execute_plan, hidden_robot, jaw_clear_check
     from vinebench.io import write_json
     from vinebench.report import draw_outcomes, render_report
-    from vinebench.scoring import score_trial
+    from vinebench.scoring import ScoringParams, score_trial
 
     check_options({"perception": perception, "robot": robot})
     if not (views == "auto" or (isinstance(views, int) and not isinstance(views, bool) and views >= 1)):
@@ -436,21 +469,24 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     index_of = {t.id: int(t.id[3:]) for t in targets}
     with clock("execution"):
         attempts = execute_plan(world, plan, params=motion, on_frame=on_frame, index_of=index_of)
-    retry = replan_targets(plan) if replan else []
+    retry = replan_targets(plan) + withheld_targets(targets, plan, attempts, ScoringParams().force_limit_n) if replan else []
     retry_plan = None
     if retry:
         # Second pass on the vine as the first left it: the removed wood is inert now (sim.cutting),
-        # so cuts it blocked (jaw, shear body) may be clear.
+        # so cuts it blocked (jaw, shear body) may be clear; a withheld cut comes in another way.
         with clock("planning"):
             retry_plan = planner.plan(retry, world.sim.base_x())
         with clock("execution"):
-            again = execute_plan(world, retry_plan, params=motion, on_frame=on_frame, index_of=index_of)
-        retried = {t.id for t in retry}
-        attempts = [a for a in attempts if not (a["status"] == "refused" and a["target"]["id"] in retried)] + again
+            again = {a["target"]["id"]: a for a in execute_plan(world, retry_plan, params=motion, on_frame=on_frame,
+                                                                index_of=index_of)}
+        firsts = {a["target"]["id"]: a for a in attempts}
+        attempts = [a for a in attempts if a["target"]["id"] not in again]
+        attempts += [merge_retry(firsts[i], a) if firsts[i]["status"] == "executed" else a for i, a in again.items()]
     with clock("execution"):
         attempts = sorted(attempts + damaging_refusals, key=lambda a: a["index"])
-        for c in plan.cuts + (retry_plan.cuts if retry_plan is not None else []):
-            # a fallback point (CutTarget.alternatives) counts as a move, in either pass
+        final = {c.target.id: c for c in plan.cuts + (retry_plan.cuts if retry_plan is not None else [])}
+        for c in final.values():
+            # a fallback point (CutTarget.alternatives) counts as a move, in either pass (the last one made)
             d = float(np.linalg.norm(np.asarray(c.target.position) - requested[c.target.id]))
             if d > 1e-9:
                 moved[c.target.id] = round(moved.get(c.target.id, 0.0) + d, 4)
