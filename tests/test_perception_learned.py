@@ -224,8 +224,6 @@ def test_learned_segmenter_contract(tiny_dataset, tmp_path):
         assert 0.0 <= inst.score <= 1.0 and inst.organ_id is None
 
 
-@pytest.mark.xfail(strict=True, reason="shipped organs.pt finds the cordon (IoU 0.96) but 7 of the 12 canes, short of 60 % "
-                                      "(held-out cane AP 0.239, see MODEL_CARD.md); remove this marker once weights pass")
 def test_shipped_weights_find_the_cordon_and_most_canes_on_the_test_view():
     from perception.learned import LearnedSegmenter
 
