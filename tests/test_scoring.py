@@ -94,7 +94,9 @@ def test_wrong_organ_missed_and_refusals():
     wrong = score_trial(vine, GT[:1], [attempt(0, 2, [cut(1, 0.03)])])
     assert wrong["gt"][0]["reason"] == "wrong_organ"
     missed = score_trial(vine, GT[:1], [attempt(0, 2, [])])
-    assert missed["gt"][0]["reason"] == "missed"
+    assert missed["gt"][0]["reason"] == "missed" and missed["gt"][0]["detail"] == "the shear closed without cutting"
+    withheld = score_trial(vine, GT[:1], [{**attempt(0, 2, []), "withheld": "not closed: organ(s) [3] pushed into the jaw"}])
+    assert withheld["gt"][0]["reason"] == "missed" and "pushed into the jaw" in withheld["gt"][0]["detail"]
     unplanned = score_trial(vine, GT[:1], [])
     assert unplanned["gt"][0]["reason"] == "missed" and unplanned["metrics"]["cut_success_rate"] == 0.0
     for reason in ("unreachable", "too_thick"):

@@ -201,8 +201,9 @@ def score_gt_cut(vine: VineSpec, g: dict, attempts: list[dict], kept: set[int], 
         return {**result, "success": False, "reason": a.get("reason") or "unreachable", "attempt": a["index"],
                 "detail": a.get("detail", "")}
     if executed:
-        return {**result, "success": False, "reason": "missed", "attempt": executed[0]["index"],
-                "detail": "the shear closed without cutting"}
+        a = executed[0]
+        return {**result, "success": False, "reason": "missed", "attempt": a["index"],
+                "detail": f"the shear was {a['withheld']}" if a.get("withheld") else "the shear closed without cutting"}
     return {**result, "success": False, "reason": "missed", "attempt": None, "detail": "no cut was planned here"}
 
 
