@@ -401,7 +401,8 @@ class Planner:
                 q, q_back = cut.q_pre, cut.q_back
             while stop.cuts:
                 last = stop.cuts[-1]
-                exit_via = self.connect(last.q_pre, last.q_back, robot.q_home, (), x, None)
+                # The way out may touch what the way in to this cut may (its organ), as transfers between cuts do.
+                exit_via = self.connect(last.q_pre, last.q_back, robot.q_home, (), x, last.target)
                 if exit_via is not None:
                     stop.exit_via = exit_via
                     break

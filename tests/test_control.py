@@ -167,6 +167,22 @@ def test_avoided_rotations_about_the_organ_are_not_planned():
     assert np.linalg.norm(second.tool_pose[:3, 3] - t.position) < 1e-3
 
 
+def test_the_way_home_from_the_last_cut_may_touch_that_cuts_organ_as_the_way_in_may():
+    """Wood of the target's organ within 12 cm of the cut (the pre-cut pose stands 8 cm back): an
+    obstacle unless the check is for that target. The stop's last cut is planned, not refused for
+    want of a way home."""
+    robot = load_robot_model("panda")
+    t = target_from_axes("t", [0.0, 0.0, 1.1], [1, 0, 0], [0, 1, 0], 0.01, organ_id=5)
+
+    def organ_near_the_cut(q, base_x, target):
+        p = (robot.info.mount.world_from_base(base_x) @ robot.tool_pose(q))[:3, 3]
+        near = np.linalg.norm(p - t.position) < 0.12
+        return "shear would touch vine/o5/s0" if near and getattr(target, "organ_id", None) != 5 else None
+
+    plan = Planner(robot, collision_check=organ_near_the_cut).plan([t], base_x0=0.0)
+    assert [c.target.id for c in plan.cuts] == ["t"] and not plan.refusals
+
+
 def test_a_target_blocked_where_asked_is_cut_at_its_first_clear_alternative():
     """Wood around the requested point (x < 5 mm here): the planner falls back on the points
     the pruning side accepts along the organ, in order, and keeps the orientation."""
