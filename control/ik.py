@@ -129,6 +129,11 @@ class CutPoseSolution:
     #: [m] what ``clearance`` gave (None without one)
     clearance: float | None = None
 
+    @property
+    def turn(self) -> float:
+        """[rad] the whole rotation about the target's x axis: ``angle``, plus pi when flipped."""
+        return self.angle + (np.pi if self.flip else 0.0)
+
 
 def cut_pose_candidates(
     robot: RobotModel,

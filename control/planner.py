@@ -48,7 +48,7 @@ class CutTarget:
     #: Other cutting points [m, world] on the same organ that the pruning side accepts, in order of
     #: preference: tried (same orientation) when every pose at ``position`` collides.
     alternatives: tuple[tuple[float, float, float], ...] = ()
-    #: Rotations about the organ axis [rad] (as :attr:`PlannedCut.angle`) not to use: an approach
+    #: Rotations about the organ axis [rad] (as :attr:`PlannedCut.angle`, ``CutPoseSolution.turn``) not to use: an approach
     #: there pushed a neighbour into the jaw (a second attempt comes in another way).
     avoid_angles: tuple[float, ...] = ()
 
@@ -295,8 +295,7 @@ class Planner:
 
         cands = cut_pose_candidates(robot, T, robot.q_home, clearance=clearance, seeds=self.seeds[1:],
                                     roomy_m=self.roomy_m if self.clearance is not None else None, **ik_kw)
-        cands = [c for c in cands if not any(_same_angle(c.angle + (np.pi if c.flip else 0.0), a)
-                                             for a in target.avoid_angles)]
+        cands = [c for c in cands if not any(_same_angle(c.turn, a) for a in target.avoid_angles)]
         if not cands:
             if collisions:
                 return Refusal(target, COLLISION, f"every reachable cut pose collides ({collisions[0]})")
@@ -337,7 +336,7 @@ class Planner:
             if self.connect(robot.q_home, (), path.q[0], tuple(q_back), base_x, target) is None:
                 refusal = refusal or Refusal(target, COLLISION, "no collision-free transfer from home to the pre-cut pose")
                 continue
-            planned = PlannedCut(target, base_x, world_pose, sol.angle + (np.pi if sol.flip else 0.0),
+            planned = PlannedCut(target, base_x, world_pose, sol.turn,
                                  path.q[0].copy(), path.q[-1].copy(), path, tuple(q_back))
             if self.clearance is None or self._approach_room(path, base_x, target) >= self.roomy_m:
                 return planned

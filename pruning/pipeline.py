@@ -141,6 +141,9 @@ def build_model(frame: Frame, instances: list[Instance], policy: Policy) -> tupl
                 it.issues.append(f"{it.organ_type} {it.id}: no parent found (orphan)")
             it.endpoint_px = _far_from(it, it.origin_px)
     off = _drop_off_path_buds(model, policy)
+    off_by_cane: dict[int, list[GrapevineItem]] = {}
+    for k, cane in off.items():
+        off_by_cane.setdefault(cane, []).append(items[k])
     # Vigor (all organs: it also gives the centreline offset for depth) and 3D points.
     for it in items.values():
         if it.organ_type == "node":
@@ -150,7 +153,7 @@ def build_model(frame: Frame, instances: list[Instance], policy: Policy) -> tupl
         else:
             # A cane's buds are instances of their own and occlude it: rows through them are left out.
             buds = np.zeros_like(it.mask)
-            for c in model.children(it.id, "node") + [items[k] for k, cane in off.items() if cane == it.id]:
+            for c in model.children(it.id, "node") + off_by_cane.get(it.id, []):
                 buds |= c.mask
             it.thickness_m = vigor(it.mask, frame, it.origin_px, policy.vigor_length_m / 2, occluders=buds)
         half = (it.thickness_m or 0.0) / 2

@@ -74,7 +74,8 @@ class Policy:
     node_cut_distance_m: float | None = None
     #: Detected nodes closer than this [m] (in the image, at the cane's depth) to the previous one
     #: are duplicates or a neighbouring cane's bud: of the two, the one nearer the cane's main path
-    #: is counted. Generated internodes are 3-12 cm; 2 cm leaves room for a cane leaning towards the
+    #: is counted (measured with ``bud_path_tol_px`` set; without it, the first one seen).
+    #: Generated internodes are 3-12 cm; 2 cm leaves room for a cane leaning towards the
     #: camera. Chosen on oracle seeds 3000-3039 (0.015: 569/594 cuts found, 0.02 and 0.025: 571) and
     #: learned val vines (0.015: 123/156, 0.02: 124/156).
     min_internode_m: float = 0.02
