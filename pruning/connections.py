@@ -2,8 +2,11 @@
 between two types of organs", section "Grapevine Plant Modeling Algorithm").
 
 For each child the mask is dilated step by step (up to ``max_iter`` times) until it
-overlaps a parent mask. Among the overlapping parents the *lowest* one in the image
-is taken, and the connection holds if the overlap lies in the last (n-th) of the
+overlaps a parent mask. Among the overlapping parents the paper takes the *lowest*
+one in the image; by default (``ConnectionParams.pick = "base"``) the one nearest the
+child's lowest pixels is taken instead, which is the same parent except where a cane
+rises from the top of a spur and the spur's arm runs beside the cane's foot, lower down.
+The connection holds if the overlap lies in the last (n-th) of the
 child's ``n_slots`` horizontal slots, i.e. at the child's base for an organ growing
 upward. With ``include_top``, children left unconnected are retried with the
 *highest* parent and the first slot, for organs growing downward from the
@@ -55,7 +58,9 @@ def connect_one(
 ) -> tuple[int, np.ndarray] | None:
     """Run Algorithm 1 for one child: (parent id, overlap (K x 2 rows, cols)) or None.
 
-    ``pick``: "lowest" (paper) or "nearest" (mask nearest the child's centre; used for nodes).
+    ``pick``: "lowest" (paper), "base" (the parent nearest the child's lowest pixels, when
+    several are met at once; :attr:`ConnectionParams.pick`) or "nearest" (mask nearest the
+    child's centre; used for nodes).
     """
     if child.mask is None or not child.mask.any():
         return None
@@ -95,10 +100,19 @@ def connect_one(
                     contact = np.array([np.count_nonzero(ring == i) for i in ids])
                     if contact.max() > 0:
                         chosen = ids[int(np.argmax(contact))]
+            elif which == "base" and len(ids) > 1:
+                # The parent met nearest the child's base (its lowest pixels, for an organ growing
+                # up); of parents equally near, the one the dilated child overlaps most.
+                crow, ccol = np.nonzero(base)
+                tip_r = crow.max()
+                tip_c = ccol[crow == tip_r].mean()
+                near = np.array([np.min((rows[vals == i] - tip_r) ** 2 + (cols[vals == i] - tip_c) ** 2) for i in ids])
+                count = np.array([np.count_nonzero(vals == i) for i in ids])
+                chosen = ids[int(np.argmax(np.where(near == near.min(), count, -1)))]
             else:
                 lowest = np.array([rows[vals == i].max() for i in ids])
                 highest = np.array([rows[vals == i].min() for i in ids])
-                chosen = ids[int(np.argmax(lowest))] if which == "lowest" else ids[int(np.argmin(highest))]
+                chosen = ids[int(np.argmin(highest))] if which == "highest" else ids[int(np.argmax(lowest))]
             sel = vals == chosen
             inter_rows, inter_cols = rows[sel] + r0, cols[sel] + c0
             # Slot k of n covers child rows [v0 + (k-1) h/n, v0 + k h/n); the overlap's
@@ -131,7 +145,7 @@ def connect_model(model: PlantModel, organ_params: ConnectionParams, node_params
         is_node = child.organ_type == "node"
         res = connect_one(
             child, labels_by_type[ptypes], node_params if is_node else organ_params,
-            use_bbox=is_node, pick="nearest" if is_node else "lowest",
+            use_bbox=is_node, pick="nearest" if is_node else organ_params.pick,
         )
         if res is not None:
             model.link(res[0], child.id)

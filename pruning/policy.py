@@ -30,12 +30,20 @@ class ConnectionParams:
     the overlap with the lowest parent must lie in the last (n-th) one;
     include_top: if no lowest connection is found, retry with the highest parent and
     the first slot (organs growing downward from the parent's underside).
+    pick: which of several parents met at the same dilation step an upward organ takes:
+    "base" (default), the one nearest the child's base (its lowest pixels; of equally near
+    ones, the one overlapped most); "lowest" (the paper), the one whose overlap reaches lowest
+    in the image, the first parent on a tie. A cane rising from the top of a spur on an arm
+    meets the spur at its foot and the arm beside it, often down to the same row. Oracle dev
+    seeds 3000-3039: 571 of 594 cuts found with "lowest", 576 with "base" (chosen there; with
+    "base" and no overlap tie-break also 576, with the most-overlapped parent alone 528).
     """
 
     dilation: int = 3
     max_iter: int = 10
     n_slots: int = 3
     include_top: bool = True
+    pick: str = "base"
 
 
 @dataclass(frozen=True)
@@ -139,6 +147,10 @@ def _coerce(name: str, value: Any, default: Any) -> Any:
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
             raise PolicyError(f"policy key '{name}': expected a non-negative number, got {value!r}")
         return float(value)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise PolicyError(f"policy key '{name}': expected a string, got {value!r}")
+        return value
     raise PolicyError(f"policy key '{name}': unsupported value {value!r}")
 
 
@@ -162,7 +174,7 @@ def policy_from_dict(data: dict[str, Any]) -> Policy:
             sub = {}
             for k2, v2 in value.items():
                 if not hasattr(default, k2):
-                    raise PolicyError(f"policy key '{key}.{k2}': unknown (known: dilation, max_iter, n_slots, include_top)")
+                    raise PolicyError(f"policy key '{key}.{k2}': unknown (known: dilation, max_iter, n_slots, include_top, pick)")
                 sub[k2] = _coerce(f"{key}.{k2}", v2, getattr(default, k2))
             kwargs[key] = dataclasses.replace(default, **sub)
         else:
@@ -178,6 +190,8 @@ def policy_from_dict(data: dict[str, Any]) -> Policy:
     for c in ("organ_connections", "node_connections"):
         if getattr(policy, c).n_slots < 1 or getattr(policy, c).dilation < 1:
             raise PolicyError(f"policy key '{c}': n_slots and dilation must be at least 1")
+        if getattr(policy, c).pick not in ("base", "lowest"):
+            raise PolicyError(f"policy key '{c}.pick': '{getattr(policy, c).pick}' (use base or lowest)")
     return policy
 
 

@@ -71,3 +71,26 @@ def test_node_connects_by_bounding_box_to_the_nearest_cane():
     connect_model(m, Policy().organ_connections, Policy().node_connections)
     assert m.item(3).parent == 1
     assert {m.item(1).parent, m.item(2).parent} == {0}
+
+
+def _cane_on_a_spur_beside_its_arm() -> PlantModel:
+    # An arm rising from the cordon, a spur on its side, a cane rising from the spur's top; the
+    # arm runs on beside the cane's foot, so one dilation meets both, down to the same row.
+    return model(
+        item(0, "main_cordon", box(100, 110, 0, W)),
+        item(1, "arm", box(30, 100, 40, 50)),
+        item(2, "spur", box(40, 50, 50, 58)),
+        item(3, "cane", box(5, 40, 50, 55)),
+    )
+
+
+def test_a_cane_takes_the_parent_at_its_base_not_the_arm_beside_it():
+    m = _cane_on_a_spur_beside_its_arm()
+    connect_model(m, Policy().organ_connections, Policy().node_connections)
+    assert m.item(3).parent == 2 and m.item(2).parent == 1
+
+
+def test_the_papers_lowest_parent_rule_stays_available():
+    m = _cane_on_a_spur_beside_its_arm()
+    connect_model(m, ConnectionParams(pick="lowest"), Policy().node_connections)
+    assert m.item(3).parent == 1  # the overlaps tie on the lowest row; the first parent (the arm) wins
