@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -289,6 +290,19 @@ def test_line_grouping_joins_a_cane_cut_by_an_occluder_but_not_a_parallel_one():
     inst = group_instances(probs, np.zeros((2, 100, 200), np.float32))
     # two instances, each spanning the image (less a few low-coherence pixels at the line ends)
     assert len(inst) == 2 and all(np.ptp(np.nonzero(i.mask)[1]) > 180 for i in inst)
+
+
+def test_line_grouping_gives_low_coherence_pixels_back_to_their_cane():
+    # A straight 6-px cane: the structure tensor's coherence drops towards its ends (and, on a
+    # network's ragged masks, along its rim); those pixels link to no neighbour and are grown back
+    # onto the cane, so its mask, and the vigor measured on it, keep the cane's pixels.
+    probs = _cane_probs(120, 60, lambda m: cv2.line(m, (30, 5), (30, 115), 1, 6))
+    drawn = probs[CATEGORIES.index("cane") + 1] > 0
+    (cane,) = group_instances(probs, np.zeros((2, 120, 60), np.float32))
+    bare = GroupingParams(lines={"cane": dataclasses.replace(GroupingParams().lines["cane"], regrow_px=0)})
+    (thin,) = group_instances(probs, np.zeros((2, 120, 60), np.float32), bare)
+    assert not (cane.mask & ~drawn).any() and (thin.mask & ~cane.mask).sum() == 0
+    assert cane.mask.sum() >= 0.98 * drawn.sum() > thin.mask.sum()
 
 
 def test_fine_tuning_starts_from_the_init_weights(tiny_dataset, tmp_path):

@@ -4,7 +4,8 @@ Canes cross one another, so one connected component of cane pixels often holds s
 canes. Away from a crossing each cane's pixels share one orientation, read from the
 structure tensor of the predicted mask; pixels are linked only to neighbours of similar
 orientation, and the low-coherence pixels where two canes cross link to none, which cuts
-the component into straight pieces. Pieces of one organ (cut at a crossing, at a bud, or
+the component into straight pieces; those unlinked pixels then rejoin the piece next to
+them (``regrow_px``), so a piece keeps its organ's full width. Pieces of one organ (cut at a crossing, at a bud, or
 by an occluder) are joined again when they lie on one line: similar axis directions, each
 centroid close to the other's axis, and a small gap between their ends.
 """
@@ -29,6 +30,9 @@ class LineParams:
     join_angle_deg: float = 15.0  # pieces whose axes differ more are not joined
     join_offset_px: float = 8.0  # each centroid within this distance of the other's axis
     join_gap_px: float = 60.0  # nearest ends of the two pieces at most this far apart
+    #: Mask pixels left unlinked (low coherence: crossings, the rim of a bud) join the piece next to
+    #: them, growing each piece by up to this many pixels, so a split keeps the organ's full width.
+    regrow_px: int = 0
 
 
 def orientation(mask: np.ndarray, sigma_px: float) -> tuple[np.ndarray, np.ndarray]:
@@ -71,6 +75,15 @@ def split_by_orientation(mask: np.ndarray, p: LineParams) -> tuple[int, np.ndarr
         return 1, labels
     k, lab = connected_components(coo_matrix((np.ones(len(r)), (r, c)), shape=(n, n)), directed=False)
     labels[vv, uu] = lab + 1
+    if p.regrow_px > 0:
+        grown = labels.astype(np.float32)  # labels < 2**24 are exact; cv2.dilate takes float images
+        ring = np.ones((3, 3), np.uint8)
+        for _ in range(p.regrow_px):
+            gap = mask & (grown == 0)
+            if not gap.any():
+                break
+            grown = np.where(gap, cv2.dilate(grown, ring), grown)
+        labels = grown.astype(np.int32)
     return k + 1, labels
 
 
