@@ -4,8 +4,9 @@ between two types of organs", section "Grapevine Plant Modeling Algorithm").
 For each child the mask is dilated step by step (up to ``max_iter`` times) until it
 overlaps a parent mask. Among the overlapping parents the paper takes the *lowest*
 one in the image; by default (``ConnectionParams.pick = "base"``) the one nearest the
-child's lowest pixels is taken instead, which is the same parent except where a cane
-rises from the top of a spur and the spur's arm runs beside the cane's foot, lower down.
+child's lowest pixels is taken instead (of equally near ones, the one overlapped most):
+the same parent except where a cane rises from the top of a spur and the spur's arm runs
+beside the cane's foot, often down to the same row.
 The connection holds if the overlap lies in the last (n-th) of the
 child's ``n_slots`` horizontal slots, i.e. at the child's base for an organ growing
 upward. With ``include_top``, children left unconnected are retried with the

@@ -37,6 +37,7 @@ class ConnectionParams:
     meets the spur at its foot and the arm beside it, often down to the same row. Oracle dev
     seeds 3000-3039: 571 of 594 cuts found with "lowest", 576 with "base" (chosen there; with
     "base" and no overlap tie-break also 576, with the most-overlapped parent alone 528).
+    Nodes always take the cane nearest them (:mod:`pruning.connections`), whatever ``pick`` says.
     """
 
     dilation: int = 3
@@ -170,7 +171,7 @@ def policy_from_dict(data: dict[str, Any]) -> Policy:
         default = getattr(base, key)
         if isinstance(default, ConnectionParams):
             if not isinstance(value, dict):
-                raise PolicyError(f"policy key '{key}': expected a table with dilation, max_iter, n_slots, include_top")
+                raise PolicyError(f"policy key '{key}': expected a table with dilation, max_iter, n_slots, include_top, pick")
             sub = {}
             for k2, v2 in value.items():
                 if not hasattr(default, k2):

@@ -5,9 +5,10 @@ canes. Away from a crossing each cane's pixels share one orientation, read from 
 structure tensor of the predicted mask; pixels are linked only to neighbours of similar
 orientation, and the low-coherence pixels where two canes cross link to none, which cuts
 the component into straight pieces; those unlinked pixels then rejoin the piece next to
-them (``regrow_px``), so a piece keeps its organ's full width. Pieces of one organ (cut at a crossing, at a bud, or
-by an occluder) are joined again when they lie on one line: similar axis directions, each
-centroid close to the other's axis, and a small gap between their ends.
+them (``regrow_px``), so a piece keeps its organ's full width. Pieces of one organ (cut at
+a crossing, at a bud, or by an occluder) are joined again when they lie on one line:
+similar axis directions, each centroid close to the other's axis, and a small gap between
+their ends.
 """
 
 from __future__ import annotations
