@@ -299,8 +299,6 @@ def withheld_targets(targets: list, plan, attempts: list[dict], force_limit_n: f
     worth a second approach from another rotation about the organ (``CutTarget.avoid_angles``), with
     their fallback points. One that pressed harder has failed already (vinebench.scoring), and
     coming back would only hide that."""
-    import dataclasses
-
     planned = {c.target.id: c for c in plan.cuts}
     by_id = {t.id: t for t in targets}
     out = []

@@ -76,16 +76,20 @@ def split_by_orientation(mask: np.ndarray, p: LineParams) -> tuple[int, np.ndarr
         return 1, labels
     k, lab = connected_components(coo_matrix((np.ones(len(r)), (r, c)), shape=(n, n)), directed=False)
     labels[vv, uu] = lab + 1
-    if p.regrow_px > 0:
-        grown = labels.astype(np.float32)  # labels < 2**24 are exact; cv2.dilate takes float images
-        ring = np.ones((3, 3), np.uint8)
-        for _ in range(p.regrow_px):
-            gap = mask & (grown == 0)
-            if not gap.any():
-                break
-            grown = np.where(gap, cv2.dilate(grown, ring), grown)
-        labels = grown.astype(np.int32)
-    return k + 1, labels
+    return k + 1, grow_labels(labels, mask, p.regrow_px)
+
+
+def grow_labels(labels: np.ndarray, mask: np.ndarray, steps: int) -> np.ndarray:
+    """``labels`` (int, 0 = none) grown over the unlabelled pixels of ``mask``, one 3 x 3 ring per
+    step, for up to ``steps`` steps; where pieces meet, the larger label takes the pixel."""
+    grown = labels.astype(np.float32)  # labels < 2**24 are exact; cv2.dilate takes float images
+    ring = np.ones((3, 3), np.uint8)
+    for _ in range(steps):
+        gap = mask & (grown == 0)
+        if not gap.any():
+            break
+        grown = np.where(gap, cv2.dilate(grown, ring), grown)
+    return grown.astype(np.int32)
 
 
 def _axis(vv: np.ndarray, uu: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:

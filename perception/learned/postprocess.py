@@ -19,7 +19,7 @@ from scipy.cluster.hierarchy import fcluster, linkage
 from scipy.ndimage import find_objects
 
 from perception.base import CATEGORIES, Instance
-from perception.learned.lines import LineParams, join_collinear, join_groups, split_by_orientation
+from perception.learned.lines import LineParams, grow_labels, join_collinear, join_groups, split_by_orientation
 from perception.learned.model import OFFSET_SCALE_PX
 
 
@@ -62,11 +62,7 @@ def _components(mask: np.ndarray, erode_px: int) -> tuple[int, np.ndarray]:
         return n, comp
     k = np.ones((2 * erode_px + 1, 2 * erode_px + 1), np.uint8)
     n, comp = cv2.connectedComponents(cv2.erode(m8, k), connectivity=8)
-    comp = comp.astype(np.float32)  # labels < 2**24 are exact; cv2.dilate takes float images
-    for _ in range(2 * erode_px + 1):
-        grown = cv2.dilate(comp, np.ones((3, 3), np.uint8))
-        comp = np.where(mask & (comp == 0), grown, comp)
-    comp = comp.astype(np.int32)
+    comp = grow_labels(comp, mask, 2 * erode_px + 1)
     rest_n, rest = cv2.connectedComponents((mask & (comp == 0)).astype(np.uint8), connectivity=8)
     comp = np.where(rest > 0, rest + n - 1, comp)
     return n + rest_n - 1, comp
