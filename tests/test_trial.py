@@ -198,7 +198,10 @@ def test_fallback_moves_spread_over_the_estimated_room_and_stay_inside_it():
     on = 0.03 - ROOM_MARGIN_M
     assert slides("origin", [0.0, 0.03]) == pytest.approx((on / 3, 2 * on / 3, on))  # nothing behind an origin cut
     assert slides("node", [-0.004, 0.004]) == ()  # no room: no fallback point
-    assert max(abs(d) for d in slides("node", [-0.03, 0.03])) == pytest.approx(max(abs(d) for d in SLIDES_M["node"]))
+    # a node cut goes back towards its kept bud at most SLIDES_M's reach, on over its whole room
+    node = slides("node", [-0.03, 0.03])
+    assert min(node) == pytest.approx(-max(abs(d) for d in SLIDES_M["node"]))
+    assert max(node) == pytest.approx(0.03 - ROOM_MARGIN_M)
     assert slides("node", None) == SLIDES_M["node"]  # ground-truth targets carry no room
     assert jaw_shifts("parent", [-0.01, 0.018]) == (0.01,)
     assert jaw_shifts("parent", None) == JAW_SHIFTS_M["parent"]

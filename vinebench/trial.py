@@ -149,15 +149,15 @@ def slides(kind: str, room_m: list[float] | None) -> tuple[float, ...]:
     With the cut's estimated room (``[back, on]`` [m] from the pruning point, the pruning stage's
     ``room_m``), three moves spread over the room ahead and two over the room behind, each
     :data:`ROOM_MARGIN_M` inside it: a parent cut just above a basal cane that fans out of its
-    spur is clear of that cane only near the far end of its window. Node cuts move at most as far as
-    :data:`SLIDES_M` lets them (with learned perception a 15 mm move took a kept bud, seed 1002).
-    Without a room, :data:`SLIDES_M`."""
+    spur is clear of that cane only near the far end of its window. Node cuts move back (towards
+    the kept bud) at most as far as :data:`SLIDES_M` lets them (with learned perception a 15 mm move
+    took a kept bud, seed 1002) and on over their whole room: a move past the next bud keeps one bud
+    too many, a move past the kept one takes it (a damaging cut). Without a room, :data:`SLIDES_M`."""
     if room_m is None:
         return SLIDES_M[kind]
     back, on = _inside(room_m)
-    if kind == "node":  # bud positions are the least sure part of the model: stay within SLIDES_M's reach
-        reach = max(abs(d) for d in SLIDES_M["node"])
-        back, on = max(back, -reach), min(on, reach)
+    if kind == "node":  # bud positions are the least sure part of the model: back only within SLIDES_M's reach
+        back = max(back, -max(abs(d) for d in SLIDES_M["node"]))
     moves = [on * f for f in (1 / 3, 2 / 3, 1.0)] if on > 0.003 else []
     moves += [back * f for f in (0.5, 1.0)] if back < -0.003 else []
     return tuple(sorted(moves, key=abs))
