@@ -187,6 +187,30 @@ def test_a_withheld_cut_comes_back_from_another_angle_and_both_approaches_are_sc
     assert refused["withheld"] == attempts[0]["withheld"] and refused["retry"].startswith("refused: collision")
 
 
+def test_a_withheld_cut_that_pressed_only_wood_the_plan_removes_comes_back():
+    """Pressing the target's own organ or wood the plan cuts off (touch_ok, touch_beyond) harms
+    nothing; pressing kept wood or the trellis harder than the limit has failed already."""
+    import dataclasses
+
+    from control.planner import BaseStop, CutPlan, PlannedCut, target_from_axes
+    from vinebench.trial import withheld_targets
+
+    base = dataclasses.replace(target_from_axes("t", [0.0, 0.0, 1.0], [1, 0, 0], [0, 1, 0], 0.01), organ_id=9,
+                               touch_ok=(7,), touch_beyond=((8, 0.05), (6, -1.0)))
+    hard = [("own", {"with": "vine", "organ": 9, "s": 0.1}, True),
+            ("removed", {"with": "vine", "organ": 7, "s": 0.1}, True),
+            ("whole", {"with": "vine", "organ": 6, "s": 0.0}, True),
+            ("beyond", {"with": "vine", "organ": 8, "s": 0.08}, True),
+            ("below", {"with": "vine", "organ": 8, "s": 0.02}, False),
+            ("kept", {"with": "vine", "organ": 5, "s": 0.1}, False),
+            ("wire", {"with": "wire", "organ": None}, False)]
+    asked = [dataclasses.replace(base, id=name) for name, _, _ in hard]
+    plan = CutPlan([BaseStop(0.0, cuts=[PlannedCut(t, 0.0, np.eye(4), 0.3, None, None, None) for t in asked])], [], 0.0)
+    attempts = [{"target": {"id": name}, "status": "executed", "withheld": "not closed: ...",
+                 "contacts": [{**c, "peak_force_n": 30.0}]} for name, c, _ in hard]
+    assert [t.id for t in withheld_targets(asked, plan, attempts, 5.0)] == [name for name, _, ok in hard if ok]
+
+
 def test_fallback_moves_spread_over_the_estimated_room_and_stay_inside_it():
     from vinebench.trial import JAW_SHIFTS_M, ROOM_MARGIN_M, SLIDES_M, jaw_shifts, slides
 

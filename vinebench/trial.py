@@ -295,20 +295,36 @@ def replan_targets(plan) -> list:
 
 def withheld_targets(targets: list, plan, attempts: list[dict], force_limit_n: float) -> list:
     """Of the requested ``targets``, those whose attempt in ``plan`` was withheld (a neighbour pushed
-    into the jaw, the shear left open) without touching anything harder than ``force_limit_n`` [N]:
-    worth a second approach from another rotation about the organ (``CutTarget.avoid_angles``), with
-    their fallback points. One that pressed harder has failed already (vinebench.scoring), and
-    coming back would only hide that."""
+    into the jaw, the shear left open) without pressing kept wood or the trellis harder than
+    ``force_limit_n`` [N]: worth a second approach from another rotation about the organ (``CutTarget.avoid_angles``), with
+    their fallback points. One that pressed harder on wood the plan keeps, or on the trellis, has
+    failed already (vinebench.scoring), and coming back would only hide that; pressing the target's
+    own organ or wood the plan removes anyway (``touch_ok``, ``touch_beyond``) harms nothing."""
     planned = {c.target.id: c for c in plan.cuts}
     by_id = {t.id: t for t in targets}
     out = []
     for a in attempts:
         cut = planned.get(a["target"]["id"])
-        if cut is None or "withheld" not in a or any(c["peak_force_n"] > force_limit_n for c in a["contacts"]):
+        if cut is None or "withheld" not in a:
             continue
         t = by_id[cut.target.id]
+        if any(c["peak_force_n"] > force_limit_n and not _removed_wood(t, c) for c in a["contacts"]):
+            continue
         out.append(dataclasses.replace(t, avoid_angles=(*t.avoid_angles, cut.angle)))
     return out
+
+
+def _removed_wood(target, contact: dict) -> bool:
+    """Whether a contact of an attempt at ``target`` was with its own organ or wood the plan removes."""
+    if contact.get("with") != "vine" or contact.get("organ") is None:
+        return False
+    from sim.robot import beyond_ok
+
+    organ = int(contact["organ"])
+    if organ == target.organ_id or organ in target.touch_ok:
+        return True
+    s = contact.get("s")  # [m] along the organ; unknown: taken at its base (excused only if all of it goes)
+    return beyond_ok(target.touch_beyond, organ, 0.0 if s is None else float(s))
 
 
 def merge_retry(first: dict, again: dict) -> dict:
