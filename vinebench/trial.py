@@ -296,10 +296,10 @@ def replan_targets(plan) -> list:
 def withheld_targets(targets: list, plan, attempts: list[dict], force_limit_n: float) -> list:
     """Of the requested ``targets``, those whose attempt in ``plan`` was withheld (a neighbour pushed
     into the jaw, the shear left open) without pressing kept wood or the trellis harder than
-    ``force_limit_n`` [N]: worth a second approach from another rotation about the organ (``CutTarget.avoid_angles``), with
-    their fallback points. One that pressed harder on wood the plan keeps, or on the trellis, has
-    failed already (vinebench.scoring), and coming back would only hide that; pressing the target's
-    own organ or wood the plan removes anyway (``touch_ok``, ``touch_beyond``) harms nothing."""
+    ``force_limit_n`` [N]: worth a second approach from another rotation about the organ
+    (``CutTarget.avoid_angles``), with their fallback points. One that pressed harder has failed
+    already (vinebench.scoring), and coming back would only hide that; pressing the target's own
+    organ or wood the plan removes anyway (``touch_ok``, ``touch_beyond``) harms nothing."""
     planned = {c.target.id: c for c in plan.cuts}
     by_id = {t.id: t for t in targets}
     out = []
