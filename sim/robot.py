@@ -198,17 +198,29 @@ def _place(robot_sim: MujocoRobot, scratch: mujoco.MjData, q: np.ndarray, base_x
     mujoco.mj_kinematics(robot_sim.model, scratch)
 
 
-def _excused(target, geom_organ: np.ndarray, geom_s: np.ndarray | None) -> Callable[[int], bool]:
-    """``excused(geom)``: True when the robot may touch that geom at ``target``: its organ is the target's
-    or in ``touch_ok``, or (with arc lengths ``geom_s``) it lies beyond one of the ``touch_beyond`` cuts."""
+def touch_rule(target) -> Callable[[int, float | None], bool]:
+    """``may_touch(organ_id, s)``: True when the robot may touch organ ``organ_id`` at arc length ``s``
+    [m] (None: unknown) while cutting ``target``: the organ is the target's or in ``touch_ok``, or
+    (``s`` known) the point lies beyond one of the ``touch_beyond`` cuts: wood the plan removes."""
     allowed = set(getattr(target, "touch_ok", ()) or ())
     if getattr(target, "organ_id", None) is not None:
         allowed.add(int(target.organ_id))
     beyond = getattr(target, "touch_beyond", ()) or ()
 
+    def may_touch(organ_id: int, s: float | None) -> bool:
+        return organ_id in allowed or (s is not None and beyond_ok(beyond, organ_id, s))
+
+    return may_touch
+
+
+def _excused(target, geom_organ: np.ndarray, geom_s: np.ndarray | None) -> Callable[[int], bool]:
+    """``excused(geom)``: True when the robot may touch that geom at ``target`` (:func:`touch_rule`;
+    without arc lengths ``geom_s``, only the target's and the ``touch_ok`` organs)."""
+    may_touch = touch_rule(target)
+
     def excused(g: int) -> bool:
         o = int(geom_organ[g])
-        return o >= 0 and (o in allowed or (geom_s is not None and beyond_ok(beyond, o, geom_s[g])))
+        return o >= 0 and may_touch(o, None if geom_s is None else geom_s[g])
 
     return excused
 
@@ -305,4 +317,4 @@ def beyond_ok(beyond, organ_id: int, s: float) -> bool:
 
 
 __all__ = ["DEFAULT_PREFIX", "MujocoRobot", "PLATFORM_MASS", "attach_robot", "beyond_ok", "clearance_meter", "collision_checker",
-           "geom_arc_lengths"]
+           "geom_arc_lengths", "touch_rule"]

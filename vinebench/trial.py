@@ -315,16 +315,14 @@ def withheld_targets(targets: list, plan, attempts: list[dict], force_limit_n: f
 
 
 def _removed_wood(target, contact: dict) -> bool:
-    """Whether a contact of an attempt at ``target`` was with its own organ or wood the plan removes."""
+    """Whether a contact of an attempt at ``target`` was with its own organ or wood the plan removes
+    (the planner's rule, :func:`sim.robot.touch_rule`)."""
     if contact.get("with") != "vine" or contact.get("organ") is None:
         return False
-    from sim.robot import beyond_ok
+    from sim.robot import touch_rule
 
-    organ = int(contact["organ"])
-    if organ == target.organ_id or organ in target.touch_ok:
-        return True
     s = contact.get("s")  # [m] along the organ; unknown: taken at its base (excused only if all of it goes)
-    return beyond_ok(target.touch_beyond, organ, 0.0 if s is None else float(s))
+    return touch_rule(target)(int(contact["organ"]), 0.0 if s is None else float(s))
 
 
 def merge_retry(first: dict, again: dict) -> dict:
