@@ -189,6 +189,25 @@ def build_model(frame: Frame, instances: list[Instance], policy: Policy) -> tupl
     return model, issues
 
 
+def local_axis(frame: Frame, it: GrapevineItem, uv: np.ndarray, radius_px: float, chord: np.ndarray) -> np.ndarray | None:
+    """World direction of the organ's image axis at ``uv``: the principal axis of its mask pixels
+    within ``radius_px``, as a vector in the image plane (perpendicular to the optical axis),
+    signed like ``chord``. None when those pixels show no clear direction (fewer than 10, or the
+    principal axis under twice as spread as the other: a blob, a junction)."""
+    rows, cols = it.pixels()
+    d2 = (cols - uv[0]) ** 2 + (rows - uv[1]) ** 2
+    near = d2 <= radius_px ** 2
+    if near.sum() < 10:
+        return None
+    pts = np.stack([cols[near], rows[near]], axis=1).astype(float)
+    w, vecs = np.linalg.eigh(np.cov((pts - pts.mean(axis=0)).T))
+    if w[1] < 4.0 * max(w[0], 1e-9):  # spread (std) ratio under 2
+        return None
+    du, dv = vecs[:, 1]
+    a = frame.world_from_camera[:3, :3] @ np.array([du, dv, 0.0])  # OpenCV camera: x right, y down
+    return a if float(a @ chord) >= 0 else -a
+
+
 def place_cut(frame: Frame, model: PlantModel, plan: CutPlan, policy: Policy) -> tuple[dict[str, Any] | None, str | None]:
     """Place one planned cut: pruning point, move onto the mask, 3D pose. (cut, None) or (None, reason)."""
     it = model.item(plan.item)
@@ -205,7 +224,14 @@ def place_cut(frame: Frame, model: PlantModel, plan: CutPlan, policy: Policy) ->
     if moved is None:
         return None, f"cut on {it.organ_type} {it.id}: no mask pixel with valid depth"
     uv_m, n_moved = moved
-    pose = cut_pose(frame, it.mask, uv_m, (it.thickness_m or 0.0) / 2, plan.axis, policy.depth_window_px)
+    axis = plan.axis
+    if policy.local_axis_m is not None and plan.anchor.get("kind") == "origin" and it.m_per_px:
+        # the blade is square to the organ where it cuts (the scoring allows 30 deg): a cane leaving its
+        # parent curves, and the chord to its first node or endpoint can miss its base by 15-20 deg
+        radius = max(policy.local_axis_m, 2.0 * (it.thickness_m or 0.0)) / it.m_per_px
+        axis = local_axis(frame, it, uv_m, radius, plan.axis)
+        axis = plan.axis if axis is None else axis
+    pose = cut_pose(frame, it.mask, uv_m, (it.thickness_m or 0.0) / 2, axis, policy.depth_window_px)
     if pose is None:
         return None, f"cut on {it.organ_type} {it.id}: no valid depth near the pruning point"
     pos, q = pose

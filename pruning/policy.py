@@ -123,6 +123,10 @@ class Policy:
     #: Pixels searched around a pruning point for depth and mask (pose and move-onto-mask).
     depth_window_px: int = 3
     max_move_px: int = 25
+    #: [m] Origin cuts (base-bud, clean) take the blade's normal from the organ's mask within this
+    #: distance of the cut, not from the chord to its first node or endpoint, which misses the
+    #: axis of a cane curving out of its parent (docs/pruning.md); None = the chord.
+    local_axis_m: float | None = 0.02
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

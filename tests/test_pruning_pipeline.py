@@ -99,3 +99,26 @@ def test_masks_of_the_wrong_size_are_ignored(view):
     frame, inst = view
     res = run_pruning(frame, [*inst, Instance("cane", np.ones((10, 10), bool))])
     assert "not 640x480" in reasons(res) and len(res.cuts) == 5
+
+
+def test_local_axis_follows_a_cane_curving_out_of_its_parent():
+    """At an origin cut the blade's normal is the mask's direction there, not the chord to the far end."""
+    from perception.base import Frame
+    from pruning.model import GrapevineItem
+    from pruning.pipeline import local_axis
+
+    h, w = 200, 200
+    K = np.array([[600.0, 0, 100], [0, 600.0, 100], [0, 0, 1]])
+    frame = Frame(np.zeros((h, w, 3), np.uint8), np.full((h, w), 1.0, np.float32), K, np.eye(4))
+    mask = np.zeros((h, w), bool)
+    mask[100:190, 96:104] = True  # foot: straight up from v = 190 (image v grows downward)
+    for k in range(60):  # then bending right at 45 deg
+        mask[100 - k: 104 - k, 100 + k: 108 + k] = True
+    rows, cols = np.nonzero(mask)
+    it = GrapevineItem(0, "cane", mask=mask, bbox=(int(cols.min()), int(rows.min()), int(cols.max()), int(rows.max())))
+    chord = np.array([60.0, -150.0, 0.0]) / np.linalg.norm([60.0, -150.0])  # foot -> tip, image units = world here
+    a = local_axis(frame, it, np.array([100.0, 175.0]), 14.0, chord)
+    assert a is not None and abs(a[1]) > 0.99 and a[1] < 0  # up the foot, signed like the chord
+    assert np.degrees(np.arccos(abs(chord @ a))) > 20  # the chord misses the foot's axis
+    blob = GrapevineItem(1, "cane", mask=np.pad(np.ones((20, 20), bool), 90), bbox=(90, 90, 109, 109))
+    assert local_axis(frame, blob, np.array([100.0, 100.0]), 12.0, chord) is None  # no clear direction
