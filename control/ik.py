@@ -94,12 +94,12 @@ def solve_pose(
     return IKResult(q=q, success=bool(ok), position_error=dp, rotation_error=dr, iterations=it)
 
 
-def solve_from(robot: RobotModel, target: np.ndarray, starts: Sequence[np.ndarray]) -> IKResult:
-    """:func:`solve_pose` from each start in turn until one succeeds (else the last attempt)."""
+def solve_from(robot: RobotModel, target: np.ndarray, starts: Sequence[np.ndarray], **kw) -> IKResult:
+    """:func:`solve_pose` (keywords ``kw``) from each start in turn until one succeeds (else the last attempt)."""
     if not len(starts):
         raise ValueError("solve_from needs at least one start configuration")
     for start in starts:
-        ik = solve_pose(robot, target, start)
+        ik = solve_pose(robot, target, start, **kw)
         if ik.success:
             return ik
     return ik
@@ -144,6 +144,7 @@ def cut_pose_candidates(
     clearance: Callable[[np.ndarray, np.ndarray], float | None] | None = None,
     seeds: Sequence[np.ndarray] = (),
     roomy_m: float | None = None,
+    stall_iter: int = 40,
 ) -> list[CutPoseSolution]:
     """IK solutions over the free rotation about the target's x axis, best score first.
 
@@ -151,13 +152,14 @@ def cut_pose_candidates(
     at the vine from the side or from behind). ``clearance(q, T)`` may return a distance-like score [m]
     (None: in collision, rejected). The score favours manipulability, joint-limit margin and small joint
     travel from ``q0``. With ``roomy_m`` [m], candidates whose clearance is below it rank after all
-    those at or above it (a pose that grazes a kept cane pushes it on the way in).
+    those at or above it (a pose that grazes a kept cane pushes it on the way in). ``stall_iter``:
+    :func:`solve_pose`'s stall test for each rotation's IK.
     """
     out: list[CutPoseSolution] = []
     for flip in (False, True):
         for a in angles:
             T = rotate_about_x(target, float(a), flip)
-            ik = solve_from(robot, T, (q0, *seeds))
+            ik = solve_from(robot, T, (q0, *seeds), stall_iter=stall_iter)
             if not ik.success:
                 continue
             margin = float(np.min(np.minimum(ik.q - robot.q_lower, robot.q_upper - ik.q)))

@@ -29,6 +29,15 @@ UNREACHABLE = "unreachable"
 TOO_THICK = "too_thick"
 COLLISION = "collision"
 REASONS = (UNREACHABLE, TOO_THICK, COLLISION)
+#: IK stall test (iterations without 1 % progress) of the cut-pose search, which tries 10-14 rotations
+#: from 5 starts for each pose and needs only some of them: in vine 6015's plan the solves that
+#: converged took at most 26 iterations, while the failing ones, 5/6 of all iterations, ran to the
+#: test. 20 instead of :func:`control.ik.solve_pose`'s 40 (which arbitrary targets from far starts
+#: need) gave the same results.json on vines 2000-2019 and 6000-6019 apart from wall times, with a
+#: third fewer iterations (vine 6015, ``benchmarks/bench_planning.py``: 221776 -> 149706). 10 halved
+#: them with the same results on those vines, but from other starts it gives up on solves that
+#: converge after a plateau (tests/test_control.py).
+CUT_POSE_STALL_ITER = 20
 #: Rotations about the organ axis [rad] tried for a tilted blade plane (fewer than for the square one: a fallback).
 TILT_ANGLES = tuple(np.deg2rad([0.0, -30.0, 30.0, -60.0, 60.0]))
 
@@ -294,6 +303,7 @@ class Planner:
             return self.clearance(q, base_x, target) if self.clearance is not None else 0.0
 
         cands = cut_pose_candidates(robot, T, robot.q_home, clearance=clearance, seeds=self.seeds[1:],
+                                    stall_iter=CUT_POSE_STALL_ITER,
                                     roomy_m=self.roomy_m if self.clearance is not None else None, **ik_kw)
         cands = [c for c in cands if not any(_same_angle(c.turn, a) for a in target.avoid_angles)]
         if not cands:
