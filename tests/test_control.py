@@ -77,18 +77,15 @@ def test_the_planners_short_ik_stall_test_finds_the_same_cut_poses(robot):
     rng = np.random.default_rng(11)
     lo, hi = np.maximum(robot.q_lower, -np.pi), np.minimum(robot.q_upper, np.pi)
     seeds = [rng.uniform(lo, hi) for _ in range(4)]
-    fewer = 0
     for point, axis in (([0.1, 0.0, 1.1], [1, 0, 1]), ([-0.2, 0.05, 1.0], [0, 0, 1]), ([0.3, -0.05, 1.2], [1, 0, 0.3])):
         T = np.linalg.inv(mount.world_from_base(0.0)) @ target_from_axes("c", point, axis, [0, 1, 0], 0.01).pose()
         full = cut_pose_candidates(robot, T, robot.q_home, seeds=seeds, stall_iter=40)
         short = cut_pose_candidates(robot, T, robot.q_home, seeds=seeds, stall_iter=CUT_POSE_STALL_ITER)
         assert short, "the short stall test found no pose"
-        assert {(c.angle, c.flip) for c in short} <= {(c.angle, c.flip) for c in full}
-        fewer += len(full) - len(short)
+        assert {(c.angle, c.flip) for c in short} == {(c.angle, c.flip) for c in full}
         for c in short:
             twin = next(f for f in full if (f.angle, f.flip) == (c.angle, c.flip))
             assert np.allclose(c.ik.q, twin.ik.q, atol=1e-9)
-    assert fewer == 0
 
 
 def test_ruckig_trajectories_stay_within_limits(robot):
