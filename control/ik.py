@@ -25,6 +25,7 @@ from control.model import RobotModel
 
 POSITION_TOL = 1e-4  # [m] converged IK (the tests ask for 1 mm)
 ROTATION_TOL = 1e-3  # [rad] (the tests ask for 1 degree)
+STALL_ITER = 40  # iterations without 1 % progress before a solve gives up (solve_pose)
 
 
 @dataclass(frozen=True)
@@ -56,7 +57,7 @@ def solve_pose(
     posture_cost: float = 1e-6,  # [cost]/[rad] keeps a redundant arm near q0 without biasing the tool
     position_tol: float = POSITION_TOL,
     rotation_tol: float = ROTATION_TOL,
-    stall_iter: int = 40,
+    stall_iter: int = STALL_ITER,
 ) -> IKResult:
     """Drive the tool frame to ``target`` from ``q0`` by differential IK with joint limits.
 
@@ -144,7 +145,7 @@ def cut_pose_candidates(
     clearance: Callable[[np.ndarray, np.ndarray], float | None] | None = None,
     seeds: Sequence[np.ndarray] = (),
     roomy_m: float | None = None,
-    stall_iter: int = 40,
+    stall_iter: int = STALL_ITER,
 ) -> list[CutPoseSolution]:
     """IK solutions over the free rotation about the target's x axis, best score first.
 

@@ -32,7 +32,7 @@ REASONS = (UNREACHABLE, TOO_THICK, COLLISION)
 #: IK stall test (iterations without 1 % progress) of the cut-pose search, which tries 10-14 rotations
 #: from 5 starts for each pose and needs only some of them: in vine 6015's plan the solves that
 #: converged took at most 26 iterations, while the failing ones, 5/6 of all iterations, ran to the
-#: test. 20 instead of :func:`control.ik.solve_pose`'s 40 (which arbitrary targets from far starts
+#: test. 20 instead of :data:`control.ik.STALL_ITER` (40, which arbitrary targets from far starts
 #: need) gave the same results.json on vines 2000-2019 and 6000-6019 apart from wall times, with a
 #: third fewer iterations (vine 6015, ``benchmarks/bench_planning.py``: 221776 -> 149706). 10 halved
 #: them with the same results on those vines, but from other starts it gives up on solves that

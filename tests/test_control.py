@@ -68,7 +68,7 @@ def test_cut_pose_uses_free_rotation_about_the_organ_axis(robot):
 
 
 def test_the_planners_short_ik_stall_test_finds_the_same_cut_poses(robot):
-    """The cut-pose search abandons a stalled IK after CUT_POSE_STALL_ITER iterations, not 40: on cut
+    """The cut-pose search abandons a stalled IK after CUT_POSE_STALL_ITER iterations, not STALL_ITER: on cut
     targets in front of the arm it finds the same rotations, with the same joint solutions."""
     from control.ik import cut_pose_candidates
     from control.planner import CUT_POSE_STALL_ITER
@@ -79,7 +79,7 @@ def test_the_planners_short_ik_stall_test_finds_the_same_cut_poses(robot):
     seeds = [rng.uniform(lo, hi) for _ in range(4)]
     for point, axis in (([0.1, 0.0, 1.1], [1, 0, 1]), ([-0.2, 0.05, 1.0], [0, 0, 1]), ([0.3, -0.05, 1.2], [1, 0, 0.3])):
         T = np.linalg.inv(mount.world_from_base(0.0)) @ target_from_axes("c", point, axis, [0, 1, 0], 0.01).pose()
-        full = cut_pose_candidates(robot, T, robot.q_home, seeds=seeds, stall_iter=40)
+        full = cut_pose_candidates(robot, T, robot.q_home, seeds=seeds)  # solve_pose's own stall test
         short = cut_pose_candidates(robot, T, robot.q_home, seeds=seeds, stall_iter=CUT_POSE_STALL_ITER)
         assert short, "the short stall test found no pose"
         assert {(c.angle, c.flip) for c in short} == {(c.angle, c.flip) for c in full}
