@@ -146,6 +146,7 @@ def cut_pose_candidates(
     seeds: Sequence[np.ndarray] = (),
     roomy_m: float | None = None,
     stall_iter: int = STALL_ITER,
+    memo: dict | None = None,
 ) -> list[CutPoseSolution]:
     """IK solutions over the free rotation about the target's x axis, best score first.
 
@@ -154,13 +155,23 @@ def cut_pose_candidates(
     (None: in collision, rejected). The score favours manipulability, joint-limit margin and small joint
     travel from ``q0``. With ``roomy_m`` [m], candidates whose clearance is below it rank after all
     those at or above it (a pose that grazes a kept cane pushes it on the way in). ``stall_iter``:
-    :func:`solve_pose`'s stall test for each rotation's IK.
+    :func:`solve_pose`'s stall test for each rotation's IK. ``memo``: a dict kept by the caller for
+    one robot, reusing the solves of exactly the same pose, starts and stall test (IK does not depend on
+    the world, and a planner asks for the same poses again when it plans refused cuts a second time).
     """
     out: list[CutPoseSolution] = []
     for flip in (False, True):
         for a in angles:
             T = rotate_about_x(target, float(a), flip)
-            ik = solve_from(robot, T, (q0, *seeds), stall_iter=stall_iter)
+            starts = (q0, *seeds)
+            if memo is None:
+                ik = solve_from(robot, T, starts, stall_iter=stall_iter)
+            else:
+                key = (T.tobytes(), b"".join(np.asarray(q, float).tobytes() for q in starts), stall_iter)
+                ik = memo.get(key)
+                if ik is None:
+                    ik = memo[key] = solve_from(robot, T, starts, stall_iter=stall_iter)
+                    ik.q.setflags(write=False)  # shared by every later call that asks for this pose
             if not ik.success:
                 continue
             margin = float(np.min(np.minimum(ik.q - robot.q_lower, robot.q_upper - ik.q)))

@@ -245,6 +245,7 @@ class Planner:
         rng = rng if rng is not None else np.random.default_rng(0)
         lo, hi = np.maximum(robot.q_lower, -np.pi), np.minimum(robot.q_upper, np.pi)
         self.seeds = [robot.q_home] + [rng.uniform(lo, hi) for _ in range(n_seeds)]
+        self._ik_memo: dict = {}  # cut-pose IK solves by exact pose (control.ik.cut_pose_candidates)
 
     def plan_at(self, target: CutTarget, base_x: float) -> PlannedCut | Refusal:
         """The cut of ``target`` from platform position ``base_x`` [m], or why not.
@@ -303,7 +304,7 @@ class Planner:
             return self.clearance(q, base_x, target) if self.clearance is not None else 0.0
 
         cands = cut_pose_candidates(robot, T, robot.q_home, clearance=clearance, seeds=self.seeds[1:],
-                                    stall_iter=CUT_POSE_STALL_ITER,
+                                    stall_iter=CUT_POSE_STALL_ITER, memo=self._ik_memo,
                                     roomy_m=self.roomy_m if self.clearance is not None else None, **ik_kw)
         cands = [c for c in cands if not any(_same_angle(c.turn, a) for a in target.avoid_angles)]
         if not cands:

@@ -88,6 +88,36 @@ def test_the_planners_short_ik_stall_test_finds_the_same_cut_poses(robot):
             assert np.allclose(c.ik.q, twin.ik.q, atol=1e-9)
 
 
+def test_the_cut_pose_memo_gives_the_same_candidates_without_solving_again(robot, monkeypatch):
+    """A planner plans refused cuts a second time: with the memo, the same pose is answered from the first
+    solve, with the same candidates as a fresh search, and a new pose is still solved."""
+    import control.ik as ik
+
+    T = np.linalg.inv(robot.info.mount.world_from_base(0.0)) @ target_from_axes(
+        "c", [0.1, 0.0, 1.1], [1, 0, 1], [0, 1, 0], 0.01).pose()
+    memo: dict = {}
+    first = ik.cut_pose_candidates(robot, T, robot.q_home, memo=memo)
+    assert first and len(memo) == 2 * 7  # both blade orientations at each default angle
+    calls = [0]
+    solve_from = ik.solve_from
+
+    def counted(*a, **kw):
+        calls[0] += 1
+        return solve_from(*a, **kw)
+
+    monkeypatch.setattr(ik, "solve_from", counted)
+    again = ik.cut_pose_candidates(robot, T, robot.q_home, memo=memo)
+    assert calls[0] == 0
+    fresh = ik.cut_pose_candidates(robot, T, robot.q_home)
+    assert calls[0] == 14
+    for a, b in zip(again, fresh, strict=True):
+        assert (a.angle, a.flip) == (b.angle, b.flip) and np.array_equal(a.ik.q, b.ik.q)
+    moved = T.copy()
+    moved[:3, 3] += [0.0, 0.0, 0.01]
+    ik.cut_pose_candidates(robot, moved, robot.q_home, memo=memo)
+    assert calls[0] == 28 and len(memo) == 28
+
+
 def test_ruckig_trajectories_stay_within_limits(robot):
     rng = np.random.default_rng(3)
     lo, hi = _box(robot)
