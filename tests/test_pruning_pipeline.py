@@ -122,3 +122,36 @@ def test_local_axis_follows_a_cane_curving_out_of_its_parent():
     assert np.degrees(np.arccos(abs(chord @ a))) > 20  # the chord misses the foot's axis
     blob = GrapevineItem(1, "cane", mask=np.pad(np.ones((20, 20), bool), 90), bbox=(90, 90, 109, 109))
     assert local_axis(frame, blob, np.array([100.0, 100.0]), 12.0, chord) is None  # no clear direction
+
+
+
+def test_origin_cuts_take_the_blade_normal_from_the_mask_axis_and_node_cuts_do_not(view, monkeypatch):
+    """place_cut's wiring of local_axis: a base-bud or clean cut's tool x is the mask's axis near the cut
+    (a stand-in here, the chord turned 20 deg), while node, fallback and parent cuts keep their chord."""
+    import dataclasses
+
+    import pinocchio as pin
+
+    import pruning.pipeline as pipeline
+
+    frame, inst = view
+    c, s = np.cos(np.deg2rad(20.0)), np.sin(np.deg2rad(20.0))
+    asked = []
+
+    def turned_chord(frame, it, uv, radius_px, chord):
+        asked.append(it.id)
+        return np.array([c * chord[0] - s * chord[2], chord[1], s * chord[0] + c * chord[2]])  # about world y
+
+    def blade_normal(cut):
+        w, x, y, z = cut["orientation"]
+        return pin.Quaternion(w, x, y, z).normalized().toRotationMatrix()[:, 0]
+
+    chord = run_pruning(frame, inst, dataclasses.replace(Policy(), local_axis_m=None)).cuts
+    monkeypatch.setattr(pipeline, "local_axis", turned_chord)
+    cuts = run_pruning(frame, inst).cuts
+    assert [k["rule"] for k in cuts] == [k["rule"] for k in chord]
+    origin = [not k["rule"].endswith((":node", ":fallback", ":parent")) for k in cuts]
+    assert any(origin) and not all(origin) and len(asked) == sum(origin)
+    for a, b, at_origin in zip(chord, cuts, origin):
+        angle = np.degrees(np.arccos(min(1.0, abs(float(blade_normal(a) @ blade_normal(b))))))
+        assert (15.0 < angle < 25.0) if at_origin else angle < 1e-3, (b["rule"], angle)
