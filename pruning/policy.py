@@ -84,10 +84,12 @@ class Policy:
     #: Detected nodes closer than this [m] (in the image, at the cane's depth) to the previous one
     #: are duplicates or a neighbouring cane's bud: of the two, the one nearer the cane's main path
     #: is counted (measured with ``bud_path_tol_px`` set; without it, the first one seen).
-    #: Generated internodes are 3-12 cm; 2 cm leaves room for a cane leaning towards the
+    #: Generated internodes are 3-12 cm; 2.5 cm leaves room for a cane leaning towards the
     #: camera. Chosen on oracle seeds 3000-3039 (0.015: 569/594 cuts found, 0.02 and 0.025: 571) and
-    #: learned val vines (0.015: 123/156, 0.02: 124/156).
-    min_internode_m: float = 0.02
+    #: learned val vines (0.015: 123/156, 0.02: 124/156); 0.02 -> 0.025 in the sixth session: on the
+    #: trial's views of seeds 3000-3039 574/594 cuts in their window either way, learned val 282 -> 283
+    #: of 354, and a sibling's bud 2.2 cm past node 2 (vine 7010) no longer takes node 2 off.
+    min_internode_m: float = 0.025
     #: If set: when the first detected node lies farther from the origin than this
     #: many times the next internode, the first bud is taken as hidden (occluded at
     #: the base) and counted. Off by default: on generated vines (seeds 2000-2019) it

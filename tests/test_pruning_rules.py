@@ -154,6 +154,23 @@ def test_fallback_cut_is_dropped_when_the_cane_is_seen_shorter_than_d():
             assert "short of the cut distance" in rep.reasons[-1] and "cut dropped" in rep.reasons[-1]
 
 
+def test_a_siblings_bud_past_node_2_does_not_shift_the_count():
+    """Vine 7010 organ 11 in the trial's views: a sibling's bud 2.2 cm past node 2, on the cane's path.
+    Counted, it made the first internode look twice the next, a hidden bud was put in it, and the cut
+    landed below node 2. Within min_internode_m (2.5 cm) of node 2 it is taken for a duplicate."""
+    from pruning.model import GrapevineItem
+    from pruning.rules import _count_nodes
+
+    cane = GrapevineItem(id=1, organ_type="cane", origin_px=np.array([0.0, 0.0]), m_per_px=0.001)
+    at = [29.0, 73.0, 95.0, 126.0, 257.0]  # [px] = [mm]: nodes 1, 2, the sibling's bud, nodes 3 and 4
+    nodes = [GrapevineItem(id=i, organ_type="node", origin_px=np.array([0.0, v]), origin_3d=np.array([0.0, 0.0, v / 1000]))
+             for i, v in enumerate(at)]
+    counted, hidden = _count_nodes(cane, nodes, Policy())
+    assert [n.id for n in counted] == [0, 1, 3, 4] and not hidden
+    shifted, _ = _count_nodes(cane, nodes, Policy(min_internode_m=0.02))
+    assert shifted[1].id == -1  # the earlier 2 cm: a virtual bud between nodes 1 and 2
+
+
 def test_of_two_buds_too_close_the_one_nearer_the_canes_middle_is_counted():
     """Two canes overlap near their base: a sibling's bud lands between the cane's own two. Of the
     two too close to both be the cane's, the one nearer its main path counts (vine 2000, organ 9)."""
@@ -167,7 +184,7 @@ def test_of_two_buds_too_close_the_one_nearer_the_canes_middle_is_counted():
 
     policy = Policy()
     own, foreign = node(2, 16.0, 0.5), node(3, 30.0, 4.0)  # 14 px = 1.4 cm apart
-    nodes = [own, foreign, node(4, 50.0, 0.0), node(5, 85.0, 0.3)]
+    nodes = [own, foreign, node(4, 60.0, 0.0), node(5, 95.0, 0.3)]
     assert [n.id for n in _count_nodes(cane, nodes, policy)[0]] == [2, 4, 5]
     own, foreign = node(2, 30.0, 0.5), node(3, 16.0, 4.0)  # the sibling's bud comes first
     assert [n.id for n in _count_nodes(cane, [foreign, own, nodes[2], nodes[3]], policy)[0]] == [2, 4, 5]
