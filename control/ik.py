@@ -147,6 +147,7 @@ def cut_pose_candidates(
     roomy_m: float | None = None,
     stall_iter: int = STALL_ITER,
     memo: dict | None = None,
+    skip: Callable[[np.ndarray], bool] | None = None,
 ) -> list[CutPoseSolution]:
     """IK solutions over the free rotation about the target's x axis, best score first.
 
@@ -158,11 +159,15 @@ def cut_pose_candidates(
     :func:`solve_pose`'s stall test for each rotation's IK. ``memo``: a dict kept by the caller for
     one robot, reusing the solves of exactly the same pose, starts and stall test (IK does not depend on
     the world, and a planner asks for the same poses again when it plans refused cuts a second time).
+    ``skip(T)``: asked before each rotation's IK; True drops that rotation unsolved (the caller already
+    knows the tool cannot stand at ``T``).
     """
     out: list[CutPoseSolution] = []
     for flip in (False, True):
         for a in angles:
             T = rotate_about_x(target, float(a), flip)
+            if skip is not None and skip(T):
+                continue
             starts = (q0, *seeds)
             if memo is None:
                 ik = solve_from(robot, T, starts, stall_iter=stall_iter)

@@ -221,7 +221,7 @@ class Planner:
                  self_collision: bool = True, tilt_deg: tuple[float, ...] = (),
                  order_key: Callable[[CutTarget], float] | None = None,
                  clearance: Callable[[np.ndarray, float, CutTarget], float] | None = None,
-                 roomy_m: float = 0.006) -> None:
+                 roomy_m: float = 0.006, tool_blocked: Callable[[str], bool] | None = None) -> None:
         if standoff <= 0:
             raise ValueError(f"standoff {standoff} m: must be positive")
         self.robot = robot
@@ -232,6 +232,10 @@ class Planner:
         self.order_key = order_key
         self.clearance = clearance  # [m] distance from the robot to what it must not touch (e.g. sim.robot.clearance_meter)
         self.roomy_m = roomy_m  # [m] cut poses with less clearance are tried after the roomier ones
+        # Whether a collision message names a part rigid with the tool (the shear, its jaw): such a tool pose
+        # is blocked from every platform position, so plan() tries it at one only (a static world per plan).
+        self.tool_blocked = tool_blocked
+        self._blocked_poses: dict[tuple[str, bytes], str] = {}
         world_check = collision_check or joint_limits_check(robot)
         if self_collision:
             own = SelfCollision(robot)
@@ -295,16 +299,29 @@ class Planner:
     def _plan_pose(self, target: CutTarget, T: np.ndarray, base_x: float, **ik_kw) -> PlannedCut | Refusal:
         robot = self.robot
         collisions: list[str] = []
+        world_from_base = self.mount.world_from_base(base_x)
+
+        def pose_key(Tc: np.ndarray) -> tuple[str, bytes]:
+            return target.id, np.round(world_from_base @ Tc, 9).tobytes()  # world pose, to 1 nm
+
+        def known_blocked(Tc: np.ndarray) -> bool:
+            msg = self._blocked_poses.get(pose_key(Tc))
+            if msg is not None:
+                collisions.append(msg)
+            return msg is not None
 
         def clearance(q: np.ndarray, Tc: np.ndarray) -> float | None:
             msg = self.check(q, base_x, target)
             if msg is not None:
                 collisions.append(msg)
+                if self.tool_blocked is not None and self.tool_blocked(msg):
+                    self._blocked_poses[pose_key(Tc)] = msg
                 return None
             return self.clearance(q, base_x, target) if self.clearance is not None else 0.0
 
         cands = cut_pose_candidates(robot, T, robot.q_home, clearance=clearance, seeds=self.seeds[1:],
                                     stall_iter=CUT_POSE_STALL_ITER, memo=self._ik_memo,
+                                    skip=known_blocked if self.tool_blocked is not None else None,
                                     roomy_m=self.roomy_m if self.clearance is not None else None, **ik_kw)
         cands = [c for c in cands if not any(_same_angle(c.turn, a) for a in target.avoid_angles)]
         if not cands:
@@ -364,6 +381,7 @@ class Planner:
         short order, refusals with reasons. The platform travels the row once, from the end nearer
         ``base_x0`` [m]."""
         robot = self.robot
+        self._blocked_poses = {}  # the world may have changed since the last plan (wood cut away)
         refusals: list[Refusal] = []
         todo: list[CutTarget] = []
         for t in targets:

@@ -285,6 +285,46 @@ def test_a_blocked_target_is_cut_tilted_at_an_alternative_when_square_ones_colli
     assert tilt == pytest.approx(15.0, abs=0.2)
 
 
+def test_a_tool_pose_the_shear_blocks_is_not_solved_again_from_another_platform_position(monkeypatch):
+    """The shear touches wood at every pose of the target: from the second platform position plan() tries,
+    the poses already found blocked are not solved again, and the refusal is the same. A block by an arm
+    link (which moves with the platform) is solved again."""
+    import control.ik as ik
+
+    robot = load_robot_model("panda")
+    t = target_from_axes("t", [0.0, 0.0, 1.1], [1, 0, 0], [0, 1, 0], 0.01)
+
+    def blocked_by(body):
+        def check(q, base_x, target):
+            T = robot.info.mount.world_from_base(base_x) @ robot.tool_pose(q)
+            near = target is not None and np.linalg.norm(T[:3, 3] - t.position) < 0.03
+            return f"robot/{body} would touch vine/o3/s0" if near else None
+        return check
+
+    calls = [0]
+    solve_from = ik.solve_from
+
+    def counted(*a, **kw):
+        calls[0] += 1
+        return solve_from(*a, **kw)
+
+    monkeypatch.setattr(ik, "solve_from", counted)
+
+    def solves(body, tool_blocked):
+        calls[0] = 0
+        plan = Planner(robot, collision_check=blocked_by(body), tool_blocked=tool_blocked).plan([t], 0.0)
+        assert [r.reason for r in plan.refusals] == [COLLISION] and not plan.cuts
+        return calls[0], plan.refusals[0].detail
+
+    def shear_part(msg):
+        return msg.startswith("robot/shear")
+
+    plain, detail = solves("shear", None)
+    memo, memo_detail = solves("shear", shear_part)
+    assert memo < 0.75 * plain and memo_detail == detail
+    assert solves("panda_link5", shear_part)[0] == solves("panda_link5", None)[0]
+
+
 def test_base_moves_along_the_row_between_groups_of_cuts():
     robot = load_robot_model("panda")
     xs = [-1.0, -0.9, 0.6, 0.7]

@@ -141,6 +141,19 @@ def test_plan_removal_names_the_wood_the_planned_cuts_take_off():
     assert beyond[4] == pytest.approx(0.1, abs=1e-3) and beyond[2] == pytest.approx(0.01, abs=1e-3)
 
 
+def test_the_shears_own_blocks_are_told_from_the_arms():
+    """A tool pose the shear's housing, blade or jaw blocks is blocked from anywhere (the planner tries it
+    from one platform position only); a block by an arm link or the arm itself depends on the joints."""
+    from vinebench.execute import tool_pose_blocked
+
+    assert tool_pose_blocked("robot/shear would touch vine/o4/s0")
+    assert tool_pose_blocked("robot/shear_blade would touch arena/wire/cordon")
+    assert tool_pose_blocked("closing: robot/shear_blade would touch vine/o7/s1")
+    assert tool_pose_blocked("closing would also cut organ(s) [26] (inside the jaw)")
+    assert not tool_pose_blocked("robot/panda_link7 would touch vine/o4/s0")
+    assert not tool_pose_blocked("self-collision: robot/shear touches robot/panda_link5")
+
+
 def test_second_pass_replans_only_collision_refusals_of_a_plan_that_cut():
     from control.planner import COLLISION, TOO_THICK, UNREACHABLE, BaseStop, CutPlan, Refusal, target_from_axes
     from vinebench.trial import replan_targets

@@ -301,6 +301,18 @@ def jaw_clear_check(world: SimWorld, base_check, soft_depth_m: float = 0.0, tol_
     return check
 
 
+def tool_pose_blocked(msg: str) -> bool:
+    """Whether a refusal of :func:`jaw_clear_check` (over :func:`sim.robot.collision_checker`) comes from a
+    part rigid with the tool: the shear's housing or blade touching something (open or closing), or
+    another organ in the jaw. Such a tool pose is blocked whatever the arm's joints and the platform's
+    position (``control.planner.Planner(tool_blocked=...)``); a link of the arm, or the arm itself, is not."""
+    from sim.robot import DEFAULT_PREFIX
+
+    msg = msg.removeprefix("closing: ")
+    body = msg.split(" would touch ", 1)[0]
+    return msg.startswith("closing would also cut") or body in (f"{DEFAULT_PREFIX}shear", f"{DEFAULT_PREFIX}shear_blade")
+
+
 def jaw_clear_target(world: SimWorld, target, along: np.ndarray, shifts_m: tuple[float, ...]):
     """``target`` moved along the organ direction ``along`` (unit, world) by the first of ``shifts_m`` [m]
     that leaves no other organ between the blades (0 first: unmoved if already clear); None if none does.

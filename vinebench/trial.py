@@ -376,7 +376,8 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     from sim.render import SceneRenderer
     from sim.robot import clearance_meter, collision_checker
     from vinebench.approach import ApproachParams
-    from vinebench.execute import MotionParams, build_sim_world, execute_plan, hidden_robot, jaw_clear_check
+    from vinebench.execute import (MotionParams, build_sim_world, execute_plan, hidden_robot, jaw_clear_check,
+                                   tool_pose_blocked)
     from vinebench.io import write_json
     from vinebench.report import draw_outcomes, render_report
     from vinebench.scoring import ScoringParams, score_trial
@@ -449,7 +450,7 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
         checker = jaw_clear_check(world, collision_checker(world.sim, scene=world.scene), soft_depth_m,
                                   close_sweep=close_sweep)
         planner = Planner(world.robot, collision_check=checker, rng=rng_plan, tilt_deg=TILT_DEG,
-                          order_key=removal_order(vine, cuts) if removed_first else None,
+                          tool_blocked=tool_pose_blocked, order_key=removal_order(vine, cuts) if removed_first else None,
                           clearance=clearance_meter(world.sim, scene=world.scene),
                           **(approach.planner_kwargs() if approach is not None else {}))
         plan = planner.plan(targets, x_centre)
