@@ -88,6 +88,21 @@ def test_the_planners_short_ik_stall_test_finds_the_same_cut_poses(robot):
             assert np.allclose(c.ik.q, twin.ik.q, atol=1e-9)
 
 
+def count_ik_solves(monkeypatch) -> list[int]:
+    """``[n]``: the control.ik.solve_from calls made from now on (cut_pose_candidates calls it by module name)."""
+    import control.ik as ik
+
+    calls = [0]
+    solve_from = ik.solve_from
+
+    def counted(*a, **kw):
+        calls[0] += 1
+        return solve_from(*a, **kw)
+
+    monkeypatch.setattr(ik, "solve_from", counted)
+    return calls
+
+
 def test_the_cut_pose_memo_gives_the_same_candidates_without_solving_again(robot, monkeypatch):
     """A planner plans refused cuts a second time: with the memo, the same pose is answered from the first
     solve, with the same candidates as a fresh search, and a new pose is still solved."""
@@ -98,14 +113,7 @@ def test_the_cut_pose_memo_gives_the_same_candidates_without_solving_again(robot
     memo: dict = {}
     first = ik.cut_pose_candidates(robot, T, robot.q_home, memo=memo)
     assert first and len(memo) == 2 * 7  # both blade orientations at each default angle
-    calls = [0]
-    solve_from = ik.solve_from
-
-    def counted(*a, **kw):
-        calls[0] += 1
-        return solve_from(*a, **kw)
-
-    monkeypatch.setattr(ik, "solve_from", counted)
+    calls = count_ik_solves(monkeypatch)
     again = ik.cut_pose_candidates(robot, T, robot.q_home, memo=memo)
     assert calls[0] == 0
     fresh = ik.cut_pose_candidates(robot, T, robot.q_home)
@@ -289,7 +297,6 @@ def test_a_tool_pose_the_shear_blocks_is_not_solved_again_from_another_platform_
     """The shear touches wood at every pose of the target: from the second platform position plan() tries,
     the poses already found blocked are not solved again, and the refusal is the same. A block by an arm
     link (which moves with the platform) is solved again."""
-    import control.ik as ik
 
     robot = load_robot_model("panda")
     t = target_from_axes("t", [0.0, 0.0, 1.1], [1, 0, 0], [0, 1, 0], 0.01)
@@ -301,14 +308,7 @@ def test_a_tool_pose_the_shear_blocks_is_not_solved_again_from_another_platform_
             return f"robot/{body} would touch vine/o3/s0" if near else None
         return check
 
-    calls = [0]
-    solve_from = ik.solve_from
-
-    def counted(*a, **kw):
-        calls[0] += 1
-        return solve_from(*a, **kw)
-
-    monkeypatch.setattr(ik, "solve_from", counted)
+    calls = count_ik_solves(monkeypatch)
 
     def solves(body, tool_blocked):
         calls[0] = 0
