@@ -124,7 +124,6 @@ def test_local_axis_follows_a_cane_curving_out_of_its_parent():
     assert local_axis(frame, blob, np.array([100.0, 100.0]), 12.0, chord) is None  # no clear direction
 
 
-
 def test_origin_cuts_take_the_blade_normal_from_the_mask_axis_and_node_cuts_do_not(view, monkeypatch):
     """place_cut's wiring of local_axis: a base-bud or clean cut's tool x is the mask's axis near the cut
     (a stand-in here, the chord turned 20 deg), while node, fallback and parent cuts keep their chord."""
