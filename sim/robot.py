@@ -225,6 +225,9 @@ def _excused(target, geom_organ: np.ndarray, geom_s: np.ndarray | None) -> Calla
     return excused
 
 
+TOUCH = " would touch "  # collision_checker's report: "<robot body> would touch <geom>"
+
+
 def collision_checker(robot_sim: MujocoRobot, scene=None) -> Callable[[np.ndarray, float, object], str | None]:
     """A planner ``collision_check(q, base_x, target)`` that places the robot in a scratch copy of the
     scene and reports the first robot contact with anything but the target's organ (vine geoms named
@@ -256,10 +259,17 @@ def collision_checker(robot_sim: MujocoRobot, scene=None) -> Callable[[np.ndarra
                 continue
             name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, other) or f"geom {other}"
             body = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.geom_bodyid[mine])
-            return f"{body} would touch {name}"
+            return f"{body}{TOUCH}{name}"
         return None
 
     return check
+
+
+def touching_body(msg: str) -> str | None:
+    """The robot body a :func:`collision_checker` report names (``"robot/shear"``), or None for any
+    other message."""
+    body, sep, _ = msg.partition(TOUCH)
+    return body if sep else None
 
 
 def clearance_meter(robot_sim: MujocoRobot, scene=None, reach_m: float = 0.02) -> Callable[[np.ndarray, float, object], float]:
@@ -316,5 +326,5 @@ def beyond_ok(beyond, organ_id: int, s: float) -> bool:
     return any(o == organ_id and s >= s_cut for o, s_cut in beyond)
 
 
-__all__ = ["DEFAULT_PREFIX", "MujocoRobot", "PLATFORM_MASS", "attach_robot", "beyond_ok", "clearance_meter", "collision_checker",
+__all__ = ["DEFAULT_PREFIX", "MujocoRobot", "PLATFORM_MASS", "attach_robot", "beyond_ok", "clearance_meter", "collision_checker", "touching_body",
            "geom_arc_lengths", "touch_rule"]

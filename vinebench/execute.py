@@ -306,11 +306,11 @@ def tool_pose_blocked(msg: str) -> bool:
     part rigid with the tool: the shear's housing or blade touching something (open or closing), or
     another organ in the jaw. Such a tool pose is blocked whatever the arm's joints and the platform's
     position (``control.planner.Planner(tool_blocked=...)``); a link of the arm, or the arm itself, is not."""
-    from sim.robot import DEFAULT_PREFIX
+    from sim.robot import DEFAULT_PREFIX, touching_body
 
     msg = msg.removeprefix("closing: ")
-    body = msg.split(" would touch ", 1)[0]
-    return msg.startswith("closing would also cut") or body in (f"{DEFAULT_PREFIX}shear", f"{DEFAULT_PREFIX}shear_blade")
+    return msg.startswith("closing would also cut") or touching_body(msg) in (f"{DEFAULT_PREFIX}shear",
+                                                                               f"{DEFAULT_PREFIX}shear_blade")
 
 
 def jaw_clear_target(world: SimWorld, target, along: np.ndarray, shifts_m: tuple[float, ...]):
