@@ -228,7 +228,11 @@ def vigor(mask: np.ndarray, frame: Frame, origin_px: np.ndarray | None = None, a
             break
     if b >= 0:  # canes taper; a rising fit is noise, so take the trimmed mean
         return float(np.mean(thickness[keep]) if keep.any() else np.mean(thickness))
-    return float(max(a + b * at_m, 0.0))
+    # Read the line where rows were measured, never past them (a piece a few pixels long
+    # extrapolated 3 cm reads zero), and within the thicknesses measured.
+    k = keep if keep.any() else np.ones(r.size, bool)
+    at = min(at_m, float(dist[k].max()))
+    return float(np.clip(a + b * at, thickness[k].min(), thickness[k].max()))
 
 
 def origin_kind(parent_type: str | None) -> str:

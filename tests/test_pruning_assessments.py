@@ -75,6 +75,17 @@ def test_vigor_fit_reads_a_tapering_cane_at_the_basal_length():
     assert vigor(m, flat_frame()) < v  # the paper's plain mean is thinner: the taper
 
 
+def test_vigor_fit_is_not_read_past_the_rows_it_measured():
+    # A stub of 12 rows tapering 8 -> 3 px; read 3 cm out (30 px at z = 1 m, f = 500 px) the line
+    # gives less than nothing. The reading stops at the last row measured, within the widths seen.
+    m = np.zeros((200, 200), bool)
+    for k, r in enumerate(range(180, 168, -1)):
+        w = 8 - round(5 * k / 11)
+        m[r, 100 - w // 2 : 100 - w // 2 + w] = True
+    v = vigor(m, flat_frame(), origin_px=np.array([100.0, 180.0]), at_m=0.03)
+    assert 2.8 / F <= v <= 4.5 / F
+
+
 def test_vigor_ignores_depth_holes_and_needs_some_depth():
     f = flat_frame()
     m = np.zeros((200, 200), bool)
