@@ -56,12 +56,24 @@ def canes_number(model: PlantModel, region_id: int) -> int:
     return own + sum(1 for it in model.subtree(region_id) if it.organ_type == "cane")
 
 
-def basal_cane(model: PlantModel, region_id: int) -> GrapevineItem | None:
+def seen_length_m(it: GrapevineItem) -> float:
+    """How far [m] an organ is seen: origin to endpoint in the image at the origin's scale
+    (``m_per_px``), else in 3D (ground truth is not seen in an image); inf when neither is known."""
+    if it.m_per_px is not None and it.origin_px is not None and it.endpoint_px is not None:
+        return float(np.linalg.norm(it.endpoint_px - it.origin_px)) * it.m_per_px
+    if it.origin_3d is None or it.endpoint_3d is None:
+        return math.inf
+    return float(np.linalg.norm(it.endpoint_3d - it.origin_3d))
+
+
+def basal_cane(model: PlantModel, region_id: int, min_seen_m: float | None = None) -> GrapevineItem | None:
     """The region's cane closest to the main cordon (paper): the region itself if it
     is a cane, else the sub-tree cane with the smallest ``cordon_distance_m``.
 
     Without that distance (no cordon mask or depth) the cane whose 3D origin lies
-    nearest the region's origin is taken.
+    nearest the region's origin is taken. With ``min_seen_m`` [m], canes seen for less
+    (:func:`seen_length_m`) are passed over while a longer one is in the region: a
+    segmenter leaves pieces of a few pixels at a junction, nearest the cordon of all.
     """
     region = model.item(region_id)
     if region.organ_type == "cane":
@@ -69,6 +81,9 @@ def basal_cane(model: PlantModel, region_id: int) -> GrapevineItem | None:
     canes = [it for it in model.subtree(region_id) if it.organ_type == "cane"]
     if not canes:
         return None
+    if min_seen_m is not None:
+        long_enough = [c for c in canes if seen_length_m(c) >= min_seen_m]
+        canes = long_enough or canes
 
     def key(c: GrapevineItem) -> tuple[int, float, int]:
         if c.cordon_distance_m is not None:

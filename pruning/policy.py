@@ -109,6 +109,13 @@ class Policy:
     #: path in the image (origin to the farthest end, pruning.cane_path) is not counted on it: two
     #: canes merged into one mask (siblings leaving a spur side by side) interleave their buds.
     bud_path_tol_px: float | None = 3.0
+    #: If set: a cane seen for less than this [m] is not taken as its region's basal cane while a
+    #: longer one is in the region. A learned segmenter leaves pieces of a few pixels where canes
+    #: leave their spur; nearest the cordon of all, such a piece was the basal cane, its vigor and
+    #: lean meaningless, and the base-bud cut it drew took the cane behind it. Learned val vines
+    #: (23): 283 -> 286 of 354 cuts in their window (0.01: 287, 0.015: 286, 0.03 and 0.045: 285),
+    #: base-bud cuts on canes the exact model keeps 6 -> 3; oracle seeds 3000-3039 unchanged (574 / 594).
+    min_basal_seen_m: float | None = 0.02
     #: Paper's user distance d [m] from the origin when nodes are missing (at least 15 mm past the
     #: farthest node seen). On generated canes (seeds 3000-3059, 1022 canes) 0.05 m lies short of
     #: node 2 (a kept bud removed) on 100 % of them; 0.085 m lies between node 2 and 3 on 64 %,

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from pruning.assessments import adjacent_distances, basal_cane, canes_number, is_vertical, origin_kind
+from pruning.assessments import adjacent_distances, basal_cane, canes_number, is_vertical, origin_kind, seen_length_m
 from pruning.model import GrapevineItem, PlantModel
 from pruning.points import pruning_point
 from pruning.policy import Policy
@@ -139,12 +139,6 @@ def _along(P: GrapevineItem, X: GrapevineItem) -> float:
     return _segment_param(P.origin_3d, P.endpoint_3d, X.origin_3d)
 
 
-def _length(P: GrapevineItem) -> float:
-    if P.m_per_px is not None and P.origin_px is not None:
-        return float(np.linalg.norm(P.endpoint_px - P.origin_px)) * P.m_per_px
-    return float(np.linalg.norm(P.endpoint_3d - P.origin_3d))
-
-
 def _segment_param(a: np.ndarray, b: np.ndarray, p: np.ndarray) -> float:
     """Arc length [m] along a -> b of p's projection (not clamped)."""
     ab = b - a
@@ -198,7 +192,7 @@ def plan_cuts(model: PlantModel, policy: Policy, nodes_complete: bool = False) -
             rep.decision = "ventral: clean cut"
             _add(plans, rep, _origin_cut(model, r, "clean", r.id, "ventral", policy.clean_cut_distance_m))
             continue
-        B = basal_cane(model, r.id)
+        B = basal_cane(model, r.id, None if nodes_complete else policy.min_basal_seen_m)
         if B is None:
             rep.decision = "no canes: nothing to cut"
             continue
@@ -335,7 +329,7 @@ def _node_cut(model: PlantModel, B: GrapevineItem, cut_type: str, region: int, p
         # Never below a bud that is seen: cutting short of it would take a bud the rule keeps,
         # one bud too many is the lesser error.
         d = max(d, max(float(np.linalg.norm(n.origin_3d - B.origin_3d)) for n in nodes) + FALLBACK_PAST_NODE_M)
-    seen = _length(B)
+    seen = seen_length_m(B)
     if d > seen:
         # The pruning point would be clamped to the end of what is seen, short of d: on a cane
         # whose mask stops early (occluded, or split by perception) that cut takes the buds the
@@ -355,7 +349,7 @@ def _parent_cut(model: PlantModel, B: GrapevineItem, region: int, policy: Policy
         rep.reasons.append(f"parent {P.id} has no 3D origin/endpoint: parent cut dropped")
         return set()
     s_b = _along(P, B)
-    L = _length(P)
+    L = seen_length_m(P)
     half = (B.thickness_m or 0.0) / 2
     beyond = [c for c in model.children(P.id) if c.id != B.id and c.origin_3d is not None and _along(P, c) > s_b]
     # Needed when organs grow beyond the basal cane, or the parent runs on past it.

@@ -149,6 +149,17 @@ def test_basal_cane_is_the_cane_closest_to_the_cordon():
     assert basal_cane(m, 2).id == 3
 
 
+def test_basal_cane_passes_over_a_piece_seen_too_short_while_a_longer_cane_is_there():
+    m = _tree()
+    for k, length_px in [(3, 200.0), (4, 15.0)]:  # cane 4 is nearer the cordon but seen for 1.5 cm
+        it = m.item(k)
+        it.m_per_px, it.origin_px, it.endpoint_px = 0.001, np.array([50.0, 100.0]), np.array([50.0, 100.0 - length_px])
+    assert basal_cane(m, 1).id == 4
+    assert basal_cane(m, 1, min_seen_m=0.02).id == 3
+    m.item(3).endpoint_px = np.array([50.0, 90.0])  # both short: the nearest is still the best there is
+    assert basal_cane(m, 1, min_seen_m=0.02).id == 4
+
+
 def test_origin_kind_from_the_basal_cane_parent():
     assert [origin_kind(t) for t in ("main_cordon", "arm", "spur", None)] == ["new", "replacement", "spur", "orphan"]
 
