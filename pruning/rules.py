@@ -192,7 +192,8 @@ def plan_cuts(model: PlantModel, policy: Policy, nodes_complete: bool = False) -
             rep.decision = "ventral: clean cut"
             _add(plans, rep, _origin_cut(model, r, "clean", r.id, "ventral", policy.clean_cut_distance_m))
             continue
-        B = basal_cane(model, r.id, None if nodes_complete else policy.min_basal_seen_m)
+        short = None if nodes_complete else policy.min_basal_seen_m
+        B = basal_cane(model, r.id, short)
         if B is None:
             rep.decision = "no canes: nothing to cut"
             continue
@@ -238,6 +239,11 @@ def plan_cuts(model: PlantModel, policy: Policy, nodes_complete: bool = False) -
             removed = _parent_cut(model, B, r.id, policy, plans, rep)
         for c in [r] + model.subtree(r.id):
             if c.organ_type == "cane" and c.id != B.id and c.id not in removed:
+                if short is not None and seen_length_m(c) < short:
+                    # a piece that short is more likely part of a cane already judged (often the
+                    # basal one, split where it leaves its spur) than a cane of its own to remove
+                    rep.reasons.append(f"cane {c.id} seen for {seen_length_m(c):.3f} m only (min_basal_seen_m): not cut")
+                    continue
                 _add(plans, rep, _origin_cut(model, c, "clean", r.id, "other_cane", policy.clean_cut_distance_m))
     return plans, reports
 

@@ -191,3 +191,35 @@ def test_of_two_buds_too_close_the_one_nearer_the_canes_middle_is_counted():
     # Unmeasured offsets (no main path): the first one seen stays, as before.
     a, b = node(2, 16.0, None), node(3, 30.0, None)
     assert [n.id for n in _count_nodes(cane, [a, b, nodes[2], nodes[3]], policy)[0]] == [2, 4, 5]
+
+
+def test_a_piece_seen_under_min_basal_seen_m_is_neither_the_basal_cane_nor_cut_as_another():
+    """A learned segmenter leaves a few pixels of cane where it leaves its spur, nearest the cordon
+    of all: taken as the basal cane its vigor read ~0 and drew a base-bud cut; passed over, it was cut
+    as another cane at its base, taking the basal cane's buds (vine 1008). Now it is left alone."""
+    from pruning.model import GrapevineItem, PlantModel
+    from pruning.rules import plan_cuts
+
+    def item(i, t, o, e, **kw):
+        o, e = np.array(o, float), np.array(e, float)
+        # image: 1 mm per px, u = 100 + 1000 x, v = 1300 - 1000 z
+        px = lambda p: np.array([100 + 1000 * p[0], 1300 - 1000 * p[2]])  # noqa: E731
+        return GrapevineItem(id=i, organ_type=t, origin_3d=o, endpoint_3d=e, origin_px=px(o), endpoint_px=px(e),
+                             m_per_px=0.001, **kw)
+
+    items = [item(0, "main_cordon", (-0.5, 0, 0.95), (0.5, 0, 0.95), thickness_m=0.04),
+             item(1, "spur", (0, 0, 0.97), (0, 0, 1.0), thickness_m=0.015),
+             item(2, "cane", (0, 0, 1.0), (0, 0, 1.3), thickness_m=0.009, cordon_distance_m=0.03),
+             item(3, "cane", (0.005, 0, 0.995), (0.005, 0, 1.005), thickness_m=0.0, cordon_distance_m=0.02)]
+    items += [item(10 + k, "node", (0, 0, z), (0, 0, z)) for k, z in enumerate((1.02, 1.07, 1.12, 1.17))]
+    model = PlantModel({it.id: it for it in items}, 0)
+    for p, c in [(0, 1), (1, 2), (1, 3), (2, 10), (2, 11), (2, 12), (2, 13)]:
+        model.link(p, c)
+    model.sort_children()
+    items[1].location = "dorsal"
+    plans, reports = plan_cuts(model, Policy())
+    assert reports[0].basal_cane == 2 and reports[0].decision == "spur cut above node 2"
+    assert sorted((p.item, p.rule) for p in plans) == [(2, "spur:node")]
+    assert any("cane 3 seen for 0.010 m only" in r for r in reports[0].reasons)
+    plans, reports = plan_cuts(model, Policy(min_basal_seen_m=None))
+    assert reports[0].basal_cane == 3 and any(p.item == 3 and p.rule.startswith("base_bud") for p in plans)
