@@ -115,7 +115,8 @@ class Policy:
     #: lean meaningless, and the base-bud cut it drew took the cane behind it. Learned val vines
     #: (23): 283 -> 286 of 354 cuts in their window (0.01: 287, 0.015: 286, 0.03 and 0.045: 285),
     #: base-bud cuts on canes the exact model keeps 6 -> 3; oracle seeds 3000-3039 unchanged (574 / 594).
-    #: Nor is such a piece cut as one of the region's other canes (pruning.rules, docs/pruning.md).
+    #: Nor is such a piece cut as one of the region's other canes (pruning.rules, docs/pruning.md):
+    #: with both, val 285 / 354 and cuts below a kept bud 12 -> 9; held-out 124 -> 127 / 150, 6 -> 4.
     min_basal_seen_m: float | None = 0.02
     #: Paper's user distance d [m] from the origin when nodes are missing (at least 15 mm past the
     #: farthest node seen). On generated canes (seeds 3000-3059, 1022 canes) 0.05 m lies short of
