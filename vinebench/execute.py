@@ -230,6 +230,10 @@ def jaw_others(world: SimWorld, point: np.ndarray, normal: np.ndarray, own: set,
 
 #: Fractions of the closing angle at which the moving blade's sweep is checked at the cut pose.
 CLOSE_SWEEP = (0.25, 0.5, 0.75, 1.0)
+#: jaw_clear_check's reports (read back by tool_pose_blocked): another organ between the blades, and a
+#: collision of the closing blade (the collision checker's report after this prefix).
+JAW_OTHERS = "closing would also cut"
+CLOSING = "closing: "
 
 
 def jaw_clear_check(world: SimWorld, base_check, soft_depth_m: float = 0.0, tol_m: float = 0.003,
@@ -291,11 +295,11 @@ def jaw_clear_check(world: SimWorld, base_check, soft_depth_m: float = 0.0, tol_
             return msg
         others = jaw_others(world, T[:3, 3], T[:3, 0], own)
         if others:
-            return f"closing would also cut organ(s) {others} (inside the jaw)"
+            return f"{JAW_OTHERS} organ(s) {others} (inside the jaw)"
         for frac in CLOSE_SWEEP if close_sweep else ():
             msg = base_check(q, base_x, target, blade=frac * world.robot.shear.close_angle)
             if msg is not None:
-                return f"closing: {msg}"
+                return f"{CLOSING}{msg}"
         return None
 
     return check
@@ -308,9 +312,8 @@ def tool_pose_blocked(msg: str) -> bool:
     position (``control.planner.Planner(tool_blocked=...)``); a link of the arm, or the arm itself, is not."""
     from sim.robot import DEFAULT_PREFIX, touching_body
 
-    msg = msg.removeprefix("closing: ")
-    return msg.startswith("closing would also cut") or touching_body(msg) in (f"{DEFAULT_PREFIX}shear",
-                                                                               f"{DEFAULT_PREFIX}shear_blade")
+    msg = msg.removeprefix(CLOSING)
+    return msg.startswith(JAW_OTHERS) or touching_body(msg) in (f"{DEFAULT_PREFIX}shear", f"{DEFAULT_PREFIX}shear_blade")
 
 
 def jaw_clear_target(world: SimWorld, target, along: np.ndarray, shifts_m: tuple[float, ...]):
