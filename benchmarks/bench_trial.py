@@ -21,6 +21,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from sim.robot import TOUCH  # noqa: E402
+from vinebench.execute import JAW_OTHERS  # noqa: E402
 from vinebench.io import parse_seed_range  # noqa: E402
 from vinebench.runner import format_table, run_trials, trial_dir  # noqa: E402
 from vinebench.trial import trial_for_seed  # noqa: E402
@@ -29,10 +31,10 @@ from vinebench.trial import trial_for_seed  # noqa: E402
 def refusal_kind(attempt: dict) -> str:
     """A refusal's reason with the first words of its detail: what blocked it."""
     detail = str(attempt.get("detail", ""))
-    if "would touch" in detail:
-        name = detail.split("would touch ", 1)[1].split()[0].rstrip(")").split("/")
+    if TOUCH in detail:
+        name = detail.split(TOUCH, 1)[1].split()[0].rstrip(")").split("/")
         return f"{attempt['reason']}: touch {'vine' if name[0] == 'vine' else '/'.join(name[:2])}"
-    if "closing would also cut" in detail:
+    if JAW_OTHERS in detail:
         return f"{attempt['reason']}: jaw"
     return f"{attempt['reason']}: {' '.join(detail.split()[:3])}"
 
