@@ -1,7 +1,7 @@
 """Pruning-stage benchmark: oracle (or learned) perception with depth noise on generated vines.
 
     python benchmarks/bench_pruning.py [--seeds 1000:1020] [--views N|auto] [--policy FILE] [--no-noise] [--size WxH]
-                                       [--perception oracle|learned] [--weights W] [--verbose]
+                                       [--perception oracle|learned] [--weights W] [--trial-views] [--verbose]
 
 Seeds 1000 and up are not used by the tests. ``--views 1`` is the single whole-vine
 view; ``auto`` (default) the close row views of ``sim.camera.row_views`` fused by
@@ -9,7 +9,10 @@ view; ``auto`` (default) the close row views of ``sim.camera.row_views`` fused b
 over all vines, views per vine, and the pruning stage's time per view (model + cuts,
 rendering and scoring excluded; fusion reported apart) on this machine. With
 ``--perception learned`` the masks come from the learned segmenter (shipped weights unless
-``--weights``; its inference time is not in the pruning time).
+``--weights``; its inference time is not in the pruning time). ``--trial-views`` renders the
+views a trial of that seed renders (``vinebench.trial.trial_scene``: the trial's world and random
+streams; the default draws them as ``vinebench prune`` does), so the figures are those of the
+trials' pruning stage; camera poses differ between the two by the platform's pose jitter.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from pruning.scoring import label_cuts, match_cuts
 from sim.generator import generate
 from vinebench.commands.prune import parse_views, render_views
 from vinebench.io import parse_seed_range
+from vinebench.trial import trial_scene
 
 
 def main() -> int:
@@ -43,7 +47,13 @@ def main() -> int:
     ap.add_argument("--views", default="auto", help="views per vine: N or auto (row views); 1 = the whole-vine view")
     ap.add_argument("--perception", choices=("oracle", "learned"), default="oracle")
     ap.add_argument("--weights", default=None, help="with --perception learned: weights file (default: shipped)")
+    ap.add_argument("--trial-views", action="store_true",
+                    help="the views a trial of each seed renders (its world, camera poses and depth noise)")
     args = ap.parse_args()
+    if args.trial_views and (args.no_noise or args.size != "640x480"):
+        print("bench_pruning: --trial-views renders as a trial does (640x480, depth noise): drop --size/--no-noise",
+              file=sys.stderr)
+        return 2
     learned = None
     if args.perception == "learned":
         from perception.learned import LearnedSegmenter
@@ -61,7 +71,12 @@ def main() -> int:
     seeds = [int(x) for x in args.seeds.split(",")] if "," in args.seeds else parse_seed_range(args.seeds)
     for seed in tqdm(seeds, file=sys.stderr, desc="vines"):
         vine = generate(seed)
-        rendered = render_views(vine, np.random.default_rng(seed), views, noise=not args.no_noise, width=width, height=height)
+        if args.trial_views:
+            ts = trial_scene(vine, seed, views=args.views if args.views == "auto" else int(args.views))
+            ts.renderer.close()
+            rendered = ts.pviews  # each with its camera
+        else:
+            rendered = render_views(vine, np.random.default_rng(seed), views, noise=not args.no_noise, width=width, height=height)
         pairs = []
         for r in rendered:
             frame = Frame(r.rgb, r.depth_m, r.camera.K, r.camera.world_from_camera)
@@ -89,7 +104,8 @@ def main() -> int:
                     print(f"seed {seed} spurious est organ {c['organ']} {c['rule']} s={c.get('s')} d={c.get('label_distance_m')} "
                           f"region {c['region']} view {c['view']} px {c['image_xy']}", file=sys.stderr)
     print(f"vines: {len(n_views)} (seeds {args.seeds}), views {args.views}: {statistics.mean(n_views):.2f} per vine "
-          f"({min(n_views)}-{max(n_views)}), {args.perception} perception, depth noise {'off' if args.no_noise else 'on'}, {width}x{height}")
+          f"({min(n_views)}-{max(n_views)}), {args.perception} perception, depth noise {'off' if args.no_noise else 'on'}, {width}x{height}"
+          f"{', the trials views' if args.trial_views else ''}")
     print(f"pp_precision: {n_match / max(n_est, 1):.4f}  ({n_match}/{n_est})")
     print(f"pp_recall: {n_match / max(n_gt, 1):.4f}  ({n_match}/{n_gt})")
     print(f"pp_median_error_mm: {statistics.median(errors):.2f}" if errors else "pp_median_error_mm: n/a")

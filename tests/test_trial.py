@@ -12,7 +12,7 @@ import pytest
 
 from sim.spec import load_spec
 from vinebench.cli import main
-from vinebench.trial import run_trial
+from vinebench.trial import run_trial, trial_scene
 from vinebench.video import VideoWriter
 
 VINE = Path(__file__).resolve().parents[1] / "assets" / "vines" / "trial_small.json"
@@ -101,6 +101,19 @@ def test_same_seed_gives_the_same_results_apart_from_wall_times(trial, tmp_path)
     first, _ = trial
     second = _trial(tmp_path / "again")
     assert _drop_wall(second) == _drop_wall(first)
+
+
+def test_trial_scene_gives_the_trials_own_views_the_same_each_time(trial):
+    """What benchmarks/bench_pruning.py --trial-views renders is what the trial pruned on."""
+    results, _ = trial
+    a, b = (trial_scene(load_spec(VINE), 0) for _ in range(2))
+    for ts in (a, b):
+        ts.renderer.close()
+    assert len(a.pviews) == len(results["views"]) >= 1
+    for r, v in zip(a.pviews, results["views"]):
+        np.testing.assert_allclose(r.camera.world_from_camera, v["world_from_camera"], atol=1e-8)
+    for r, s in zip(a.pviews, b.pviews):
+        assert np.array_equal(r.depth_m, s.depth_m) and np.array_equal(r.rgb, s.rgb)
 
 
 def test_video_writer_writes_a_readable_mp4(tmp_path):

@@ -338,6 +338,49 @@ def merge_retry(first: dict, again: dict) -> dict:
             "sim_time_s": round(first["sim_time_s"] + again["sim_time_s"], 4), "retry": f"first approach {first['withheld']}"}
 
 
+@dataclasses.dataclass
+class TrialScene:
+    """What a trial has before perception: the simulated world, its renderer, the whole-vine camera
+    and view (``before.png``, ``camera.json``) and the pruning views (cameras and renders)."""
+
+    world: Any  # vinebench.execute.SimWorld
+    renderer: Any  # sim.render.SceneRenderer, open: the caller closes it
+    camera: Any  # sim.camera.CameraModel of the whole-vine view
+    view: Any  # its render (sim.render.RenderedView)
+    cams: list  # the pruning views' cameras
+    pviews: list  # their renders (RGB, noisy depth, exact COCO masks)
+    x_centre: float  # [m] the platform's first stop: the cordon's mean x
+    rng_plan: np.random.Generator  # the planner's stream
+
+
+def trial_scene(vine: VineSpec, seed: int, robot: str = "panda", views: int | str = "auto",
+                clock: StageClock | None = None) -> TrialScene:
+    """The trial's world and views for ``seed``, from the trial's own random streams (scene looks,
+    camera poses, depth noise, planner), so a benchmark sees exactly what :func:`run_trial` sees.
+
+    ``views`` as in :func:`run_trial`. Times the ``scene`` and ``render`` stages on ``clock``.
+    """
+    from sim.camera import camera_for_vine, row_views
+    from sim.render import SceneRenderer
+    from vinebench.execute import build_sim_world, hidden_robot
+
+    clock = clock or StageClock()
+    multi = views != 1
+    rng_scene, rng_camera, rng_noise, rng_plan = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4))
+    with clock("scene"):
+        x_centre = float(np.mean(vine.main_cordon.points[:, 0]))
+        world = build_sim_world(vine, robot, rng_scene, x_centre)
+    with clock("render"):
+        camera = camera_for_vine(vine, rng_camera)
+        renderer = SceneRenderer(world.model, camera.width, camera.height)
+        cams = row_views(vine, rng_camera, camera.width, camera.height,
+                         count=None if views == "auto" else int(views)) if multi else [camera]
+        with hidden_robot(world):
+            view = renderer.render(world.data, camera, vine, rng_noise)
+            pviews = [renderer.render(world.data, c, vine, rng_noise) for c in cams] if multi else [view]
+    return TrialScene(world, renderer, camera, view, cams, pviews, x_centre, rng_plan)
+
+
 def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle", robot: str = "panda",
               video: bool = False, extra_targets: list[dict] | None = None, motion=None,
               targets_from: str = "pipeline", soft_depth_m: float = 0.0, replan: bool = True,
@@ -371,13 +414,11 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     from pruning.pipeline import pruning_document, run_pruning
     from pruning.policy import Policy
     from pruning.scoring import label_cuts, score as score_pruning
-    from sim.camera import camera_for_vine, row_views
     from sim.cutting import prune_spec
-    from sim.render import SceneRenderer
     from sim.robot import clearance_meter, collision_checker
+    from sim.render import SceneRenderer
     from vinebench.approach import ApproachParams
-    from vinebench.execute import (MotionParams, build_sim_world, execute_plan, hidden_robot, jaw_clear_check,
-                                   tool_pose_blocked)
+    from vinebench.execute import MotionParams, execute_plan, hidden_robot, jaw_clear_check, tool_pose_blocked
     from vinebench.io import write_json
     from vinebench.report import draw_outcomes, render_report
     from vinebench.scoring import ScoringParams, score_trial
@@ -391,21 +432,11 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     out = Path(out)
     wall0 = time.perf_counter()
     clock = StageClock()
-    rng_scene, rng_camera, rng_noise, rng_plan = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4))
-
-    with clock("scene"):
-        cordon = vine.main_cordon
-        x_centre = float(np.mean(cordon.points[:, 0]))
-        world = build_sim_world(vine, robot, rng_scene, x_centre)
+    ts = trial_scene(vine, seed, robot, views, clock)
+    world, renderer, camera, view, cams, pviews = ts.world, ts.renderer, ts.camera, ts.view, ts.cams, ts.pviews
+    x_centre, rng_plan = ts.x_centre, ts.rng_plan
 
     with clock("render"):
-        camera = camera_for_vine(vine, rng_camera)
-        renderer = SceneRenderer(world.model, camera.width, camera.height)
-        cams = row_views(vine, rng_camera, camera.width, camera.height,
-                         count=None if views == "auto" else int(views)) if multi else [camera]
-        with hidden_robot(world):
-            view = renderer.render(world.data, camera, vine, rng_noise)
-            pviews = [renderer.render(world.data, c, vine, rng_noise) for c in cams] if multi else [view]
         frame = Frame(view.rgb, view.depth_m, camera.K, camera.world_from_camera)
         frames = [Frame(v.rgb, v.depth_m, c.K, c.world_from_camera) for v, c in zip(pviews, cams)]
         cv2.imwrite(str(out / "before.png"), cv2.cvtColor(view.rgb, cv2.COLOR_RGB2BGR))
