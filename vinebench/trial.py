@@ -346,7 +346,7 @@ class TrialScene:
     world: Any  # vinebench.execute.SimWorld
     renderer: Any  # sim.render.SceneRenderer, open: the caller closes it
     camera: Any  # sim.camera.CameraModel of the whole-vine view
-    view: Any  # its render (sim.render.RenderedView)
+    view: Any  # its render (sim.render.RenderResult)
     cams: list  # the pruning views' cameras
     pviews: list  # their renders (RGB, noisy depth, exact COCO masks)
     x_centre: float  # [m] the platform's first stop: the cordon's mean x
@@ -415,8 +415,8 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     from pruning.policy import Policy
     from pruning.scoring import label_cuts, score as score_pruning
     from sim.cutting import prune_spec
-    from sim.robot import clearance_meter, collision_checker
     from sim.render import SceneRenderer
+    from sim.robot import clearance_meter, collision_checker
     from vinebench.approach import ApproachParams
     from vinebench.execute import MotionParams, execute_plan, hidden_robot, jaw_clear_check, tool_pose_blocked
     from vinebench.io import write_json
