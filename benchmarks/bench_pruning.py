@@ -31,6 +31,7 @@ from perception.oracle import OracleSegmenter
 from pruning.multiview import multiview_ground_truth, run_multiview
 from pruning.policy import Policy, load_policy
 from pruning.scoring import label_cuts, match_cuts
+from sim.camera import DEFAULT_SIZE
 from sim.generator import generate
 from vinebench.commands.prune import parse_views, render_views
 from vinebench.io import parse_seed_range
@@ -50,16 +51,16 @@ def main() -> int:
     ap.add_argument("--trial-views", action="store_true",
                     help="the views a trial of each seed renders (its world, camera poses and depth noise)")
     args = ap.parse_args()
-    if args.trial_views and (args.no_noise or args.size != "640x480"):
-        print("bench_pruning: --trial-views renders as a trial does (640x480, depth noise): drop --size/--no-noise",
-              file=sys.stderr)
+    width, height = (int(x) for x in args.size.lower().split("x"))
+    if args.trial_views and (args.no_noise or (width, height) != DEFAULT_SIZE):
+        print(f"bench_pruning: --trial-views renders as a trial does ({DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]}, depth noise): "
+              "drop --size/--no-noise", file=sys.stderr)
         return 2
     learned = None
     if args.perception == "learned":
         from perception.learned import LearnedSegmenter
         learned = LearnedSegmenter(args.weights, threads=1)  # one thread: other jobs share the two cores
     policy = load_policy(args.policy) if args.policy else Policy()
-    width, height = (int(x) for x in args.size.lower().split("x"))
     n_est = n_gt = n_match = 0
     errors: list[float] = []
     times: list[float] = []
@@ -72,7 +73,7 @@ def main() -> int:
     for seed in tqdm(seeds, file=sys.stderr, desc="vines"):
         vine = generate(seed)
         if args.trial_views:
-            ts = trial_scene(vine, seed, views=args.views if args.views == "auto" else int(args.views))
+            ts = trial_scene(vine, seed, views="auto" if views is None else views)
             ts.renderer.close()
             rendered = ts.pviews  # each with its camera
         else:
