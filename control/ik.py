@@ -151,8 +151,9 @@ def cut_pose_candidates(
 ) -> list[CutPoseSolution]:
     """IK solutions over the free rotation about the target's x axis, best score first.
 
-    ``angles`` [rad] stay within +-60 deg of the requested approach (beyond that the shear would come
-    at the vine from the side or from behind). ``clearance(q, T)`` may return a distance-like score [m]
+    ``angles`` [rad] stay within +-60 deg of the requested approach by default (beyond that the shear
+    comes at the vine from the side, which ``control.planner.Planner(side_deg=...)`` asks for only as a
+    last resort, or from behind). ``clearance(q, T)`` may return a distance-like score [m]
     (None: in collision, rejected). The score favours manipulability, joint-limit margin and small joint
     travel from ``q0``. With ``roomy_m`` [m], candidates whose clearance is below it rank after all
     those at or above it (a pose that grazes a kept cane pushes it on the way in). ``stall_iter``:

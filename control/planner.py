@@ -221,7 +221,8 @@ class Planner:
                  self_collision: bool = True, tilt_deg: tuple[float, ...] = (),
                  order_key: Callable[[CutTarget], float] | None = None,
                  clearance: Callable[[np.ndarray, float, CutTarget], float] | None = None,
-                 roomy_m: float = 0.006, tool_blocked: Callable[[str], bool] | None = None) -> None:
+                 roomy_m: float = 0.006, tool_blocked: Callable[[str], bool] | None = None,
+                 side_deg: tuple[float, ...] = (), refine_steps: int = 0) -> None:
         if standoff <= 0:
             raise ValueError(f"standoff {standoff} m: must be positive")
         self.robot = robot
@@ -229,6 +230,9 @@ class Planner:
         self.standoff = standoff
         self.clear_back = clear_back  # [m] extra draw-backs used to route around the vine between cuts
         self.tilt_deg = tilt_deg  # [deg] blade-plane tilts tried when the square pose is refused
+        # [deg] rotations about the organ axis beyond cut_pose_candidates' +-60 deg, tried last (both signs)
+        self.side_deg = side_deg
+        self.refine_steps = refine_steps  # halvings of a fallback move towards the last point that collided
         self.order_key = order_key
         self.clearance = clearance  # [m] distance from the robot to what it must not touch (e.g. sim.robot.clearance_meter)
         self.roomy_m = roomy_m  # [m] cut poses with less clearance are tried after the roomier ones
@@ -258,7 +262,10 @@ class Planner:
         :attr:`tilt_deg` about the tool's y axis (approach leaning along the organ) and z axis (blade
         turned in its plane), both ways: the cut stays within that angle of square to the organ.
         When all of those collide, the target's :attr:`CutTarget.alternatives` (the cut moved along
-        its organ) in turn, each square and then tilted the same ways."""
+        its organ) in turn, each square and then tilted the same ways; the first clear one is moved
+        back towards the last blocked point by :attr:`refine_steps` halvings (:meth:`_refine`). When
+        those collide too, the point and its alternatives square at :attr:`side_deg` about the organ
+        axis, both ways (the shear coming in from the side)."""
         robot = self.robot
         base_from_world = np.linalg.inv(self.mount.world_from_base(base_x))
         T = base_from_world @ target.pose()
@@ -272,13 +279,52 @@ class Planner:
         res = self._plan_tilted(target, T, base_x, square=False)
         if isinstance(res, PlannedCut):
             return res
-        if first.reason == COLLISION:
-            for p in target.alternatives:
-                alt = dataclasses.replace(target, position=np.asarray(p, float), alternatives=())
-                res = self._plan_tilted(alt, base_from_world @ alt.pose(), base_x, square=True)
-                if isinstance(res, PlannedCut):
-                    return res
+        if first.reason != COLLISION:
+            return first
+        p0 = np.asarray(target.position, float)
+        blocked: list[np.ndarray] = [p0]  # points whose every pose collides
+        for p in target.alternatives:
+            p = np.asarray(p, float)
+            res = self._plan_alternative(target, p, base_from_world, base_x)
+            if isinstance(res, PlannedCut):
+                return self._refine(target, res, p, blocked, base_from_world, base_x)
+            blocked.append(p)
+        for pos in blocked if self.side_deg else ():  # the point, then every fallback point
+            alt = dataclasses.replace(target, position=pos, alternatives=())
+            angles = tuple(np.deg2rad(sign * d) for d in self.side_deg for sign in (1.0, -1.0))
+            res = self._plan_pose(alt, base_from_world @ alt.pose(), base_x, angles=angles)
+            if isinstance(res, PlannedCut):
+                return res
         return first
+
+    def _plan_alternative(self, target: CutTarget, p: np.ndarray, base_from_world: np.ndarray,
+                          base_x: float) -> PlannedCut | Refusal:
+        """``target`` moved to ``p`` [m, world], square and then tilted (:meth:`_plan_tilted`)."""
+        alt = dataclasses.replace(target, position=p, alternatives=())
+        return self._plan_tilted(alt, base_from_world @ alt.pose(), base_x, square=True)
+
+    def _refine(self, target: CutTarget, found: PlannedCut, p: np.ndarray, blocked: list[np.ndarray],
+                base_from_world: np.ndarray, base_x: float) -> PlannedCut:
+        """The fallback cut at ``p`` moved back, by :attr:`refine_steps` halvings, towards the last
+        point on the same side of the pruning point whose every pose collided: the least move that
+        is clear keeps the cut nearest where the pruning side placed it (and farthest from the end
+        of its estimated room). The halfway points are tried square and tilted, as fallback points are
+        (square only found none of the three such cuts of vines 9000-9019 that this finds)."""
+        p0 = blocked[0]
+        side = [b for b in blocked if np.dot(b - p0, p - p0) >= 0.0]
+        lo = side[-1]  # the nearest blocked point on p's side (the pruning point itself at worst)
+        hi, best = p, found
+        # a point nearer the collision is taken only with as much room along its approach (up to
+        # roomy_m): the least clear move otherwise grazes what blocked the last point (seed 9008: a wire)
+        need = None if self.clearance is None else min(self.roomy_m, self._approach_room(found.approach, base_x, target))
+        for _ in range(self.refine_steps):
+            mid = 0.5 * (lo + hi)
+            res = self._plan_alternative(target, mid, base_from_world, base_x)
+            if isinstance(res, PlannedCut) and (need is None or self._approach_room(res.approach, base_x, res.target) >= need):
+                hi, best = mid, res
+            else:
+                lo = mid
+        return best
 
     def _plan_tilted(self, target: CutTarget, T: np.ndarray, base_x: float, square: bool) -> PlannedCut | Refusal | None:
         """The cut at ``T`` (square first when ``square``), then tilted by each of :attr:`tilt_deg`

@@ -215,6 +215,52 @@ def test_the_planner_prefers_a_roomy_cut_pose_and_falls_back_on_a_tight_one():
     assert np.linalg.norm(all_tight.tool_pose[:3, 3] - t.position) < 1e-3
 
 
+def test_a_cut_blocked_from_the_front_is_planned_from_the_side_with_side_deg():
+    """Every approach within 70 deg of the requested one (+y) collides near the cut: refused with the
+    default +-60 deg of rotation about the organ; planned with ``side_deg=(90,)``, square, at the point."""
+    robot = load_robot_model("panda")
+    t = target_from_axes("t", [0.0, 0.0, 1.1], [1, 0, 0], [0, 1, 0], 0.01)
+
+    def front_blocked(q, base_x, target):
+        T = robot.info.mount.world_from_base(base_x) @ robot.tool_pose(q)
+        near = np.linalg.norm(T[:3, 3] - t.position) < 0.15
+        return "shear would touch vine/o9/s0" if near and T[1, 2] > np.cos(np.deg2rad(70.0)) else None
+
+    assert Planner(robot, collision_check=front_blocked).plan_at(t, 0.0).reason == COLLISION
+    cut = Planner(robot, collision_check=front_blocked, side_deg=(90.0,)).plan_at(t, 0.0)
+    assert abs(cut.tool_pose[1, 2]) < 1e-3  # the approach lies across the requested one
+    assert abs(cut.tool_pose[:3, 0] @ np.array([1.0, 0.0, 0.0])) > 1.0 - 1e-6  # still a square cut
+    assert np.linalg.norm(cut.tool_pose[:3, 3] - t.position) < 1e-3
+
+
+def test_a_fallback_cut_is_moved_back_towards_the_blocked_point_as_far_as_it_is_clear():
+    """Fallback points 5 and 10 mm along the organ; every pose short of 7 mm collides. The first clear
+    fallback is 10 mm; two halvings (``refine_steps``) find 7.5 mm. With clearance tight (2 mm, below
+    ``roomy_m``) short of 9 mm, the 7.5 mm point has less room than the 10 mm one and is not taken."""
+    import dataclasses
+
+    robot = load_robot_model("panda")
+    t = target_from_axes("t", [0.0, 0.0, 1.1], [1, 0, 0], [0, 1, 0], 0.01)
+    t = dataclasses.replace(t, alternatives=((0.005, 0.0, 1.1), (0.010, 0.0, 1.1)))
+
+    def tool_x(q, base_x):
+        return (robot.info.mount.world_from_base(base_x) @ robot.tool_pose(q))[0, 3]
+
+    def short_blocked(q, base_x, target):
+        p = (robot.info.mount.world_from_base(base_x) @ robot.tool_pose(q))[:3, 3]
+        near = np.linalg.norm(p - t.position) < 0.15
+        return "shear would touch vine/o1/s3" if near and target is not None and p[0] < 0.007 else None
+
+    def moved(planner: Planner) -> float:
+        return float(planner.plan_at(t, 0.0).tool_pose[0, 3])
+
+    assert moved(Planner(robot, collision_check=short_blocked)) == pytest.approx(0.010, abs=1e-4)
+    assert moved(Planner(robot, collision_check=short_blocked, refine_steps=2)) == pytest.approx(0.0075, abs=1e-4)
+    tight = Planner(robot, collision_check=short_blocked, refine_steps=2,
+                    clearance=lambda q, x, tg: 0.002 if tool_x(q, x) < 0.009 else 0.02)
+    assert moved(tight) == pytest.approx(0.010, abs=1e-4)
+
+
 def test_avoided_rotations_about_the_organ_are_not_planned():
     import dataclasses
 

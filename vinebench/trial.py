@@ -46,6 +46,16 @@ VIDEO_SIZE = (512, 384)  # multiples of 16: H.264 macro blocks, no padding
 #: Blade-plane tilts [deg] the planner tries when a square cut is refused: half the scoring's 30 deg
 #: limit, the rest is margin for a cane the approach bends.
 TILT_DEG = (15.0,)
+#: Rotations about the organ axis [deg] the planner tries last, both ways, when every pose within
+#: +-60 deg of the requested approach and every fallback point collides: the shear comes in along
+#: the row, across the cane. Vines 9000-9019 (oracle): 3 cuts planned so, one more success
+#: (9002 organ 44); none fired on 6000-7019.
+SIDE_DEG = (90.0,)
+#: Halvings of a fallback point's move back towards the last point that collided
+#: (``Planner(refine_steps=...)``): the least clear move keeps the cut away from the far end of its
+#: estimated room. Full moves had left 8 of 1211 cuts of vines 6000-9019 0.1-2.7 mm past their window.
+#: With SIDE_DEG, oracle vines 6000-9019: 1059 -> 1064 of 1211 cuts, the same 6 damaging cuts.
+REFINE_STEPS = 2
 
 
 def check_options(options: dict[str, Any]) -> None:
@@ -483,6 +493,7 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
         planner = Planner(world.robot, collision_check=checker, rng=rng_plan, tilt_deg=TILT_DEG,
                           tool_blocked=tool_pose_blocked, order_key=removal_order(vine, cuts) if removed_first else None,
                           clearance=clearance_meter(world.sim, scene=world.scene),
+                          side_deg=SIDE_DEG, refine_steps=REFINE_STEPS,
                           **(approach.planner_kwargs() if approach is not None else {}))
         plan = planner.plan(targets, x_centre)
         requested = {t.id: np.asarray(t.position, float) for t in targets}
