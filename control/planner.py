@@ -255,7 +255,7 @@ class Planner:
         self.seeds = [robot.q_home] + [rng.uniform(lo, hi) for _ in range(n_seeds)]
         self._ik_memo: dict = {}  # cut-pose IK solves by exact pose (control.ik.cut_pose_candidates)
 
-    def plan_at(self, target: CutTarget, base_x: float) -> PlannedCut | Refusal:
+    def plan_at(self, target: CutTarget, base_x: float, sides: bool = True) -> PlannedCut | Refusal:
         """The cut of ``target`` from platform position ``base_x`` [m], or why not.
 
         The requested pose first; when it is refused, the blade plane tilted by each of
@@ -264,8 +264,8 @@ class Planner:
         When all of those collide, the target's :attr:`CutTarget.alternatives` (the cut moved along
         its organ) in turn, each square and then tilted the same ways; the first clear one is moved
         back towards the last blocked point by :attr:`refine_steps` halvings (:meth:`_refine`). When
-        those collide too, the point and its alternatives square at :attr:`side_deg` about the organ
-        axis, both ways (the shear coming in from the side)."""
+        those collide too and ``sides``, :meth:`plan_side` (:meth:`plan` asks for it only once every
+        platform position has failed without)."""
         robot = self.robot
         base_from_world = np.linalg.inv(self.mount.world_from_base(base_x))
         T = base_from_world @ target.pose()
@@ -289,13 +289,25 @@ class Planner:
             if isinstance(res, PlannedCut):
                 return self._refine(target, res, p, blocked, base_from_world, base_x)
             blocked.append(p)
-        for pos in blocked if self.side_deg else ():  # the point, then every fallback point
-            alt = dataclasses.replace(target, position=pos, alternatives=())
-            angles = tuple(np.deg2rad(sign * d) for d in self.side_deg for sign in (1.0, -1.0))
-            res = self._plan_pose(alt, base_from_world @ alt.pose(), base_x, angles=angles)
+        res = self.plan_side(target, base_x) if sides else None
+        return res if isinstance(res, PlannedCut) else first
+
+    def plan_side(self, target: CutTarget, base_x: float) -> PlannedCut | Refusal | None:
+        """The point, then each fallback point, square at :attr:`side_deg` about the organ axis, both
+        ways (the shear coming in from the side); None without :attr:`side_deg`. A last resort: a
+        side approach crosses more of the vine than one from the front."""
+        base_from_world = np.linalg.inv(self.mount.world_from_base(base_x))
+        angles = tuple(np.deg2rad(sign * d) for d in self.side_deg for sign in (1.0, -1.0))
+        res: PlannedCut | Refusal | None = None
+        for pos in [target.position, *target.alternatives] if angles else ():
+            alt = dataclasses.replace(target, position=np.asarray(pos, float), alternatives=())
+            T = base_from_world @ alt.pose()
+            if not self.robot.can_reach(T[:3, 3]):
+                continue
+            res = self._plan_pose(alt, T, base_x, angles=angles)
             if isinstance(res, PlannedCut):
                 return res
-        return first
+        return res
 
     def _plan_alternative(self, target: CutTarget, p: np.ndarray, base_from_world: np.ndarray,
                           base_x: float) -> PlannedCut | Refusal:
@@ -422,10 +434,11 @@ class Planner:
         qs = list(path.q[::2]) + [path.q[-1]]
         return min(self.clearance(q, base_x, target) for q in qs)
 
-    def plan(self, targets: Iterable[CutTarget], base_x0: float = 0.0) -> CutPlan:
+    def plan(self, targets: Iterable[CutTarget], base_x0: float = 0.0, sides: bool = True) -> CutPlan:
         """Stops along the row (platform reach window :attr:`RobotInfo.reach`), cuts per stop in a
         short order, refusals with reasons. The platform travels the row once, from the end nearer
-        ``base_x0`` [m]."""
+        ``base_x0`` [m]. With ``sides`` (and :attr:`side_deg`), a target refused as ``collision`` from
+        every platform position tried is tried from the side there (:meth:`plan_side`)."""
         robot = self.robot
         self._blocked_poses = {}  # the world may have changed since the last plan (wood cut away)
         refusals: list[Refusal] = []
@@ -449,9 +462,15 @@ class Planner:
                 tries = [centre] + [x for x in (float(np.clip(t.position[0], lo, hi)),) if abs(x - centre) > 1e-6]
                 result: PlannedCut | Refusal | None = None
                 for x in tries:
-                    result = self.plan_at(t, x)
+                    result = self.plan_at(t, x, sides=False)
                     if isinstance(result, PlannedCut):
                         break
+                if sides and isinstance(result, Refusal) and result.reason == COLLISION and self.side_deg:
+                    for x in tries:  # from the side only where no platform position has a way in from the front
+                        side = self.plan_side(t, x)
+                        if isinstance(side, PlannedCut):
+                            result = side
+                            break
                 if isinstance(result, PlannedCut):
                     stops.setdefault(result.base_x, []).append(result)
                 else:

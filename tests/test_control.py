@@ -217,7 +217,8 @@ def test_the_planner_prefers_a_roomy_cut_pose_and_falls_back_on_a_tight_one():
 
 def test_a_cut_blocked_from_the_front_is_planned_from_the_side_with_side_deg():
     """Every approach within 70 deg of the requested one (+y) collides near the cut: refused with the
-    default +-60 deg of rotation about the organ; planned with ``side_deg=(90,)``, square, at the point."""
+    default +-60 deg of rotation about the organ; planned with ``side_deg=(90,)``, square, at the point,
+    unless another platform position has a way in from the front."""
     robot = load_robot_model("panda")
     t = target_from_axes("t", [0.0, 0.0, 1.1], [1, 0, 0], [0, 1, 0], 0.01)
 
@@ -227,10 +228,21 @@ def test_a_cut_blocked_from_the_front_is_planned_from_the_side_with_side_deg():
         return "shear would touch vine/o9/s0" if near and T[1, 2] > np.cos(np.deg2rad(70.0)) else None
 
     assert Planner(robot, collision_check=front_blocked).plan_at(t, 0.0).reason == COLLISION
+    assert Planner(robot, collision_check=front_blocked, side_deg=(90.0,)).plan_at(t, 0.0, sides=False).reason == COLLISION
     cut = Planner(robot, collision_check=front_blocked, side_deg=(90.0,)).plan_at(t, 0.0)
     assert abs(cut.tool_pose[1, 2]) < 1e-3  # the approach lies across the requested one
     assert abs(cut.tool_pose[:3, 0] @ np.array([1.0, 0.0, 0.0])) > 1.0 - 1e-6  # still a square cut
     assert np.linalg.norm(cut.tool_pose[:3, 3] - t.position) < 1e-3
+    planned = Planner(robot, collision_check=front_blocked, side_deg=(90.0,)).plan([t], 0.0)
+    assert [c.target.id for c in planned.cuts] == ["t"] and not planned.refusals
+
+    def front_blocked_away_from_the_cut(q, base_x, target):
+        return front_blocked(q, base_x, target) if abs(base_x - t.position[0]) > 1e-6 else None
+
+    # plan() tries the platform's stop first and the target's own x second: a way in from the front
+    # there beats a side approach from the stop
+    cut = Planner(robot, collision_check=front_blocked_away_from_the_cut, side_deg=(90.0,)).plan([t], 0.0).cuts[0]
+    assert cut.base_x == pytest.approx(t.position[0]) and cut.tool_pose[1, 2] > np.cos(np.deg2rad(70.0))
 
 
 def test_a_fallback_cut_is_moved_back_towards_the_blocked_point_as_far_as_it_is_clear():

@@ -47,13 +47,13 @@ VIDEO_SIZE = (512, 384)  # multiples of 16: H.264 macro blocks, no padding
 #: limit, the rest is margin for a cane the approach bends.
 TILT_DEG = (15.0,)
 #: Rotations about the organ axis [deg] the planner tries last, both ways, when every pose within
-#: +-60 deg of the requested approach and every fallback point collides: the shear comes in along
-#: the row, across the cane. Vines 9000-9019 (oracle): 3 cuts planned so, one more success
-#: (9002 organ 44); none fired on 6000-7019.
+#: +-60 deg of the requested approach and every fallback point collides, from every platform position
+#: tried, in the trial's second planning pass: the shear comes in along the row, across the cane.
 SIDE_DEG = (90.0,)
 #: Halvings of a fallback point's move back towards the last point that collided
 #: (``Planner(refine_steps=...)``): the least clear move keeps the cut away from the far end of its
-#: estimated room. Full moves had left 8 of 1211 cuts of vines 6000-9019 0.1-2.7 mm past their window.
+#: estimated room. Moved cuts had been 10 of the 1211 of vines 6000-9019 that ended 0.1-2.7 mm past their
+#: window, 7 of them moved over the whole room.
 #: With SIDE_DEG, oracle vines 6000-9019: 1059 -> 1064 of 1211 cuts, the same 6 damaging cuts.
 REFINE_STEPS = 2
 
@@ -495,7 +495,9 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
                           clearance=clearance_meter(world.sim, scene=world.scene),
                           side_deg=SIDE_DEG, refine_steps=REFINE_STEPS,
                           **(approach.planner_kwargs() if approach is not None else {}))
-        plan = planner.plan(targets, x_centre)
+        # side approaches (SIDE_DEG) only in the second pass: once wood is cut away a cut refused
+        # now may have a way in from the front (vine 9005 organ 3)
+        plan = planner.plan(targets, x_centre, sides=not replan)
         requested = {t.id: np.asarray(t.position, float) for t in targets}
 
     writer = None
