@@ -323,8 +323,8 @@ class Planner:
         of its estimated room). The halfway points are tried square and tilted, as fallback points are
         (square only found none of the three such cuts of vines 9000-9019 that this finds)."""
         p0 = blocked[0]
-        side = [b for b in blocked if np.dot(b - p0, p - p0) >= 0.0]
-        lo = side[-1]  # the nearest blocked point on p's side (the pruning point itself at worst)
+        same_way = [b for b in blocked if np.dot(b - p0, p - p0) >= 0.0]
+        lo = same_way[-1]  # the nearest blocked point on p's side (the pruning point itself at worst)
         hi, best = p, found
         # a point nearer the collision is taken only with as much room along its approach (up to
         # roomy_m): the least clear move otherwise grazes what blocked the last point (seed 9008: a wire)
@@ -467,9 +467,9 @@ class Planner:
                         break
                 if sides and isinstance(result, Refusal) and result.reason == COLLISION and self.side_deg:
                     for x in tries:  # from the side only where no platform position has a way in from the front
-                        side = self.plan_side(t, x)
-                        if isinstance(side, PlannedCut):
-                            result = side
+                        from_side = self.plan_side(t, x)
+                        if isinstance(from_side, PlannedCut):
+                            result = from_side
                             break
                 if isinstance(result, PlannedCut):
                     stops.setdefault(result.base_x, []).append(result)

@@ -235,6 +235,8 @@ def test_a_cut_blocked_from_the_front_is_planned_from_the_side_with_side_deg():
     assert np.linalg.norm(cut.tool_pose[:3, 3] - t.position) < 1e-3
     planned = Planner(robot, collision_check=front_blocked, side_deg=(90.0,)).plan([t], 0.0)
     assert [c.target.id for c in planned.cuts] == ["t"] and not planned.refusals
+    first_pass = Planner(robot, collision_check=front_blocked, side_deg=(90.0,)).plan([t], 0.0, sides=False)
+    assert not first_pass.cuts and [r.reason for r in first_pass.refusals] == [COLLISION]
 
     def front_blocked_away_from_the_cut(q, base_x, target):
         return front_blocked(q, base_x, target) if abs(base_x - t.position[0]) > 1e-6 else None

@@ -48,7 +48,8 @@ VIDEO_SIZE = (512, 384)  # multiples of 16: H.264 macro blocks, no padding
 TILT_DEG = (15.0,)
 #: Rotations about the organ axis [deg] the planner tries last, both ways, when every pose within
 #: +-60 deg of the requested approach and every fallback point collides, from every platform position
-#: tried, in the trial's second planning pass: the shear comes in along the row, across the cane.
+#: tried, in the trial's second planning pass (in its only one with ``replan=False``): the shear comes
+#: in along the row, across the cane.
 SIDE_DEG = (90.0,)
 #: Halvings of a fallback point's move back towards the last point that collided
 #: (``Planner(refine_steps=...)``): the least clear move keeps the cut away from the far end of its
@@ -495,8 +496,8 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
                           clearance=clearance_meter(world.sim, scene=world.scene),
                           side_deg=SIDE_DEG, refine_steps=REFINE_STEPS,
                           **(approach.planner_kwargs() if approach is not None else {}))
-        # side approaches (SIDE_DEG) only in the second pass: once wood is cut away a cut refused
-        # now may have a way in from the front (vine 9005 organ 3)
+        # side approaches (SIDE_DEG) in the last pass: once wood is cut away a cut refused now may
+        # have a way in from the front (vine 9005 organ 3)
         plan = planner.plan(targets, x_centre, sides=not replan)
         requested = {t.id: np.asarray(t.position, float) for t in targets}
 
