@@ -155,7 +155,7 @@ def _one_run_per_row(rows: np.ndarray, cols: np.ndarray, row0: float, col0: floa
 
 
 def vigor(mask: np.ndarray, frame: Frame, origin_px: np.ndarray | None = None, at_m: float | None = None,
-          occluders: np.ndarray | None = None) -> float | None:
+          occluders: np.ndarray | None = None, others: np.ndarray | None = None) -> float | None:
     """Thickness [m] of an organ from its mask and depth (paper's row-by-row equation).
 
     For each row (columns if the bounding box is wider than tall), the mask's extreme
@@ -176,6 +176,9 @@ def vigor(mask: np.ndarray, frame: Frame, origin_px: np.ndarray | None = None, a
     Rows that ``occluders`` (a mask of things in front of or on the organ, such as its
     buds) touches are left out: there the organ's own mask is cut short, and the organ
     plus the occluder is wider than the organ (a bud sticks out of the cane by ~0.7 r).
+    Rows whose first or last pixel borders ``others`` (a mask of the other organs' pixels)
+    where that organ is not clearly behind this one (:data:`BEHIND_M`) are left out too: a
+    cane running in front of the organ along its side hides part of its width there.
     """
     rr, cc = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
     if rr.size == 0:
@@ -224,20 +227,30 @@ def vigor(mask: np.ndarray, frame: Frame, origin_px: np.ndarray | None = None, a
     if not ok.any():
         return None
     z = np.interp(r, r[ok], z[ok])
+    if others is not None:
+        hidden = _edge_hidden(others if not horizontal else others.T, depth, r, cmin, cmax, z)
+        if (~hidden).sum() >= 3:
+            r, cmin, cmax, cmean, z = r[~hidden], cmin[~hidden], cmax[~hidden], cmean[~hidden], z[~hidden]
     width = (cmax - cmin + 1).astype(float)
     slope = _local_lean(r.astype(float), cmean)
     thickness = width * z / f / np.sqrt(1.0 + slope**2)
+    # The depth reads the organ's near surface; its silhouette lies at the centreline's
+    # depth, half a thickness farther (one fixed-point step: the correction is ~1 %).
+    thickness *= (z + thickness / 2) / z
     if origin_px is None or at_m is None or r.size < 8:
         return float(np.mean(thickness))
     o = np.asarray(origin_px, float)
     orow, ocol = (o[1], o[0]) if not horizontal else (o[0], o[1])
     dist = np.hypot(r - orow, cmean - ocol) * z / f
+    half_px = 0.5 * float(np.median(z)) / f  # [m]
     keep = np.ones(r.size, bool)
     for _ in range(3):
         A = np.stack([np.ones(keep.sum()), dist[keep]], axis=1)
         (a, b), *_ = np.linalg.lstsq(A, thickness[keep], rcond=None)
         res = thickness - (a + b * dist)
-        mad = float(np.median(np.abs(res[keep]))) + 1e-9
+        # Widths are whole pixels: many rows of one width give a MAD of ~0, which would trim
+        # every row a pixel off the line (the taper itself); half a pixel is the floor.
+        mad = max(float(np.median(np.abs(res[keep]))), half_px)
         keep = np.abs(res) <= 2.5 * 1.4826 * mad
         if keep.sum() < 4:
             break
@@ -248,6 +261,29 @@ def vigor(mask: np.ndarray, frame: Frame, origin_px: np.ndarray | None = None, a
     k = keep if keep.any() else np.ones(r.size, bool)
     at = min(at_m, float(dist[k].max()))
     return float(np.clip(a + b * at, thickness[k].min(), thickness[k].max()))
+
+
+#: [m] an organ bordering a row's edge this much deeper than the row's depth is behind it and
+#: leaves the edge seen; nearer, or with no depth, it may hide part of the row (depth noise is
+#: ~2 mm at 1 m, a cane's radius 3-8 mm).
+BEHIND_M = 0.01
+
+
+def _edge_hidden(others: np.ndarray, depth: np.ndarray, r: np.ndarray, cmin: np.ndarray, cmax: np.ndarray,
+                 z: np.ndarray) -> np.ndarray:
+    """Per row: whether the pixel just outside its first or last column (up to 2 px out, for
+    antialiased edges) is another organ's, not :data:`BEHIND_M` behind the row's depth ``z`` [m]."""
+    h, w = others.shape
+    hidden = np.zeros(r.size, bool)
+    for side, step in ((cmin, -1), (cmax, 1)):
+        for k in (1, 2):
+            c = side + step * k
+            inside = (c >= 0) & (c < w)
+            cc = np.clip(c, 0, w - 1)
+            d = depth[r, cc].astype(float)
+            near = others[r, cc] & ((d <= 0) | (d < z + BEHIND_M))
+            hidden |= inside & near
+    return hidden
 
 
 def origin_kind(parent_type: str | None) -> str:

@@ -145,6 +145,9 @@ def build_model(frame: Frame, instances: list[Instance], policy: Policy) -> tupl
     for k, cane in off.items():
         off_by_cane.setdefault(cane, []).append(items[k])
     # Vigor (all organs: it also gives the centreline offset for depth) and 3D points.
+    seen = np.zeros_like(next(iter(items.values())).mask) if items else None
+    for it in items.values():
+        seen |= it.mask
     for it in items.values():
         if it.organ_type == "node":
             continue
@@ -155,7 +158,8 @@ def build_model(frame: Frame, instances: list[Instance], policy: Policy) -> tupl
             buds = np.zeros_like(it.mask)
             for c in model.children(it.id, "node") + off_by_cane.get(it.id, []):
                 buds |= c.mask
-            it.thickness_m = vigor(it.mask, frame, it.origin_px, policy.vigor_length_m / 2, occluders=buds)
+            it.thickness_m = vigor(it.mask, frame, it.origin_px, policy.vigor_length_m / 2, occluders=buds,
+                                   others=seen & ~it.mask)
         half = (it.thickness_m or 0.0) / 2
         it.origin_3d = point_3d(frame, it.mask, it.origin_px, half, policy.depth_window_px)
         it.endpoint_3d = point_3d(frame, it.mask, it.endpoint_px, half, policy.depth_window_px)

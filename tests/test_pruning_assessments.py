@@ -50,10 +50,15 @@ def test_growth_direction_uses_tangent_of_both_angles():
     assert not is_vertical(o, np.array([1.0, 0.0, 0.0]), 35, 35)
 
 
+def at_centreline(t: float, z: float = 1.0) -> float:
+    """A width t [m] read at the near surface's depth z [m], seen at the centreline's (z + t/2)."""
+    return t * (z + t / 2) / z
+
+
 def test_vigor_of_a_vertical_bar_is_its_width_at_depth():
     m = np.zeros((200, 200), bool)
-    m[20:180, 98:103] = True  # 5 px at z = 1 m, f = 500 px -> 10 mm
-    assert vigor(m, flat_frame()) == pytest.approx(0.010, abs=1e-6)
+    m[20:180, 98:103] = True  # 5 px at z = 1 m, f = 500 px -> 10 mm (at the near surface)
+    assert vigor(m, flat_frame()) == pytest.approx(at_centreline(0.010), abs=1e-6)
 
 
 def test_vigor_of_a_leaning_bar_is_corrected_for_the_lean():
@@ -91,7 +96,7 @@ def test_vigor_ignores_depth_holes_and_needs_some_depth():
     m = np.zeros((200, 200), bool)
     m[20:180, 98:103] = True
     f.depth_m[::2] = 0  # every other row without depth
-    assert vigor(m, f) == pytest.approx(0.010, abs=1e-6)
+    assert vigor(m, f) == pytest.approx(at_centreline(0.010), abs=1e-6)
     f.depth_m[:] = 0
     assert vigor(m, f) is None
 
@@ -114,6 +119,38 @@ def test_vigor_leaves_out_rows_a_bud_occludes():
     v = vigor(m, flat_frame(), origin, 0.03, occluders=buds)
     assert v == pytest.approx(truth, rel=0.04)
     assert abs(vigor(m | buds, flat_frame(), origin, 0.03) - truth) > abs(v - truth)
+
+
+def test_vigor_fit_keeps_the_base_rows_when_most_rows_have_one_width():
+    """Widths are whole pixels. A cane seen in two stretches (the rest hidden): 5 rows of 9-10 px
+    near the base and 17 rows of exactly 8 px far out. Their median residual is ~0, and a
+    trim scaled by it alone drops every base row and reads 8 px."""
+    m = np.zeros((200, 200), bool)
+    for r, w in zip(range(160, 165), (10, 10, 9, 9, 10)):
+        m[r, 95 : 95 + w] = True
+    m[20:37, 96:104] = True
+    v = vigor(m, flat_frame(), origin_px=np.array([100.0, 175.0]), at_m=0.03)
+    assert v > at_centreline(9 / F)
+
+
+def test_vigor_leaves_out_rows_whose_edge_a_nearer_organ_hides():
+    """A cane (9 px) with another running in front along its left side over rows 60-160, hiding
+    3 px of it: those rows read 6 px. An organ behind it (deeper by 5 cm) hides nothing."""
+    f = flat_frame()
+    m = np.zeros((200, 200), bool)
+    m[20:181, 96:105] = True
+    front = np.zeros((200, 200), bool)
+    front[60:160, 90:99] = True
+    m &= ~front
+    f.depth_m[front] = 0.98
+    origin = np.array([100.0, 180.0])
+    truth = at_centreline(9 / F)
+    hidden = vigor(m, f, origin, 0.03, others=front)
+    assert hidden == pytest.approx(truth, rel=0.03)
+    assert vigor(m, f, origin, 0.03) < 0.9 * truth  # taking every row reads it thinner
+    g = flat_frame()
+    g.depth_m[front] = 1.05
+    assert vigor(m, g, origin, 0.03, others=front) == pytest.approx(vigor(m, g, origin, 0.03))
 
 
 def test_vigor_follows_its_organ_through_a_mask_that_holds_another_beside_it():
