@@ -144,23 +144,28 @@ class ShearCutter:
     segments: every vine capsule (see :class:`Segment`); node_geoms: organ id ->
     bud geom ids by node index; jaw_radius_m: how far from the tool point (the
     cutting point between the blades) a centreline crossing still lies between
-    the blades [m] (half the 25 mm jaw opening by default).
+    the blades [m] (half the 25 mm jaw opening by default); capacity_m: the largest
+    diameter [m] the blades cut through: a closing that meets thicker wood stalls and
+    cuts nothing (:attr:`stalled` says on what), as a hand shear does.
     """
 
     vine: VineSpec
     segments: list[Segment]
     node_geoms: dict[int, list[int]]
     jaw_radius_m: float = 0.0125
+    capacity_m: float = math.inf
+    #: the last closing's stall: (organ id, s [m], diameter [m]) of each organ over capacity_m in the jaw
+    stalled: list[tuple[int, float, float]] = field(default_factory=list)
     detached_organs: set[int] = field(default_factory=set)
     cut_at: dict[int, float] = field(default_factory=dict)  # organ id -> shortest cut s [m]
     kerf: dict[int, tuple[int, int]] = field(default_factory=dict)  # stub geom id -> its (contype, conaffinity)
 
     @classmethod
-    def from_scene(cls, scene, jaw_radius_m: float = 0.0125) -> "ShearCutter":
+    def from_scene(cls, scene, jaw_radius_m: float = 0.0125, capacity_m: float = math.inf) -> "ShearCutter":
         """The cutter of a compiled :class:`sim.scene.VineScene` (robot attached or not)."""
         segments = [Segment(organ_id, b, g, s0, s1)
                     for organ_id, segs in scene.organ_segments.items() for b, g, s0, s1 in segs]
-        return cls(scene.vine, segments, dict(scene.node_geoms), jaw_radius_m)
+        return cls(scene.vine, segments, dict(scene.node_geoms), jaw_radius_m, capacity_m)
 
     def segment_of(self, geom_id: int) -> Segment | None:
         return self._by_geom().get(geom_id)
@@ -210,10 +215,17 @@ class ShearCutter:
         return [(seg, s, x) for _, seg, s, x in sorted(best.values(), key=lambda v: v[1].organ_id)]
 
     def close(self, model, data, tool_pos: np.ndarray, blade_normal: np.ndarray) -> list[CutEvent]:
-        """Cut everything between the blades and detach what lies beyond; returns the cuts made."""
+        """Cut everything between the blades and detach what lies beyond; returns the cuts made.
+
+        Nothing is cut when wood thicker than :attr:`capacity_m` lies between the blades (a stall)."""
         events = []
         n = np.asarray(blade_normal, dtype=float)
-        for seg, s, x in self.crossings(model, data, tool_pos, blade_normal):
+        crossing = self.crossings(model, data, tool_pos, blade_normal)
+        self.stalled = [(seg.organ_id, float(s), 2 * self.vine.organ(seg.organ_id).radius_at(s)) for seg, s, _ in crossing
+                        if 2 * self.vine.organ(seg.organ_id).radius_at(s) > self.capacity_m]
+        if self.stalled:
+            return events
+        for seg, s, x in crossing:
             axis = data.geom_xmat[seg.geom_id].reshape(3, 3)[:, 2]
             angle = math.degrees(math.acos(min(1.0, abs(float(axis @ n)))))
             organ = self.vine.organ(seg.organ_id)

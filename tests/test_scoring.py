@@ -97,6 +97,9 @@ def test_wrong_organ_missed_and_refusals():
     assert missed["gt"][0]["reason"] == "missed" and missed["gt"][0]["detail"] == "the shear closed without cutting"
     withheld = score_trial(vine, GT[:1], [{**attempt(0, 2, []), "withheld": "not closed: organ(s) [3] pushed into the jaw"}])
     assert withheld["gt"][0]["reason"] == "missed" and "pushed into the jaw" in withheld["gt"][0]["detail"]
+    note = "stalled on organ 2 (22.4 mm): over the shear's 20 mm capacity"
+    stalled = score_trial(vine, GT[:1], [{**attempt(0, 2, []), "stalled": note}])
+    assert stalled["gt"][0]["reason"] == "too_thick" and stalled["gt"][0]["detail"] == f"the shear {note}"
     unplanned = score_trial(vine, GT[:1], [])
     assert unplanned["gt"][0]["reason"] == "missed" and unplanned["metrics"]["cut_success_rate"] == 0.0
     for reason in ("unreachable", "too_thick"):

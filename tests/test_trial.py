@@ -116,6 +116,22 @@ def test_trial_scene_gives_the_trials_own_views_the_same_each_time(trial):
         assert np.array_equal(r.depth_m, s.depth_m) and np.array_equal(r.rgb, s.rgb)
 
 
+def test_a_shear_closing_on_wood_over_its_capacity_stalls_and_scores_too_thick(tmp_path, monkeypatch):
+    """The planner judges thickness from the estimated diameter; the simulated shear cuts only what the
+    true diameter allows. With the simulated capacity set to 1 mm every closing stalls: nothing is cut,
+    each attempt says on what it stalled, and its ground-truth cut fails as too thick."""
+    from sim.cutting import ShearCutter
+
+    real = ShearCutter.from_scene.__func__
+    monkeypatch.setattr(ShearCutter, "from_scene", classmethod(lambda cls, scene, jaw_radius_m=0.0125, capacity_m=0.0:
+                                                               real(cls, scene, jaw_radius_m, 0.001)))
+    results = run_trial(load_spec(VINE), 0, tmp_path, replan=False)
+    executed = [a for a in results["execution"] if a["status"] == "executed"]
+    assert executed and all(not a["cuts"] and "over the shear's 1 mm capacity" in a["stalled"] for a in executed)
+    reasons = {g["reason"] for g in results["scoring"]["gt"]}
+    assert reasons == {"too_thick"} and results["metrics"]["cuts_succeeded"] == 0
+
+
 def test_video_writer_writes_a_readable_mp4(tmp_path):
     path = tmp_path / "v.mp4"
     with VideoWriter(path, fps=10) as w:

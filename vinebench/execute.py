@@ -153,6 +153,14 @@ class CutTrigger:
     def arm(self, model: mujoco.MjModel) -> None:
         self.cutter.release_kerf(model)  # the last cut's blades have left its kerf
         self.events, self.fired = [], False
+        self.cutter.stalled = []
+
+    def stall_note(self) -> str | None:
+        """Why the last closing cut nothing, when it stalled on wood over the shear's capacity."""
+        if not self.cutter.stalled:
+            return None
+        what = ", ".join(f"organ {o} ({d * 1000:.1f} mm)" for o, _, d in self.cutter.stalled)
+        return f"stalled on {what}: over the shear's {self.cutter.capacity_m * 1000:.0f} mm capacity"
 
     def step(self, model: mujoco.MjModel, data: mujoco.MjData, closed: bool) -> None:
         if self.fired:
@@ -203,7 +211,7 @@ def build_sim_world(vine, robot_name: str, rng: np.random.Generator, base_x: flo
     robot = load_robot_model(robot_name)
     sim = MujocoRobot(model, data, robot)
     sim.reset(robot.q_home, base_x)
-    cutter = ShearCutter.from_scene(scene, jaw_radius_m=SHEAR.jaw_opening / 2)
+    cutter = ShearCutter.from_scene(scene, jaw_radius_m=SHEAR.jaw_opening / 2, capacity_m=SHEAR.capacity)
     geom_organ, _ = geom_maps(model)
     robot_geoms = sim.robot_geoms()
     monitor = ContactMonitor(model, robot_geoms, geom_organ, cutter)
@@ -414,6 +422,8 @@ class _AttemptLog:
             w.trigger.step(w.model, w.data, w.sim.shear_closed())
         elif self.phase == "close" and self.attempts:
             self.attempts[-1]["cuts"] = [e.to_dict() for e in w.trigger.events]
+            if w.trigger.stall_note():
+                self.attempts[-1]["stalled"] = w.trigger.stall_note()
         self.phase = info.phase
 
     def finish(self) -> None:
@@ -476,6 +486,7 @@ def execute_plan(world: SimWorld, plan, *, params: MotionParams = MotionParams()
             "phase_time_s": {k: round(v, 3) for k, v in sorted(part["phase_time"].items())},
             "sim_time_s": round(sum(part["phase_time"].values()), 4),
             **({"withheld": f"not closed: organ(s) {withheld[rec.id]} pushed into the jaw"} if rec.id in withheld else {}),
+            **({"stalled": part["stalled"]} if part.get("stalled") else {}),
         })
     for r in plan.refusals:
         attempts.append({"index": index_of.get(r.target.id, len(attempts)), "target": _target_record(r.target),

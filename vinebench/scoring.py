@@ -202,6 +202,9 @@ def score_gt_cut(vine: VineSpec, g: dict, attempts: list[dict], kept: set[int], 
                 "detail": a.get("detail", "")}
     if executed:
         a = executed[0]
+        if a.get("stalled"):
+            return {**result, "success": False, "reason": "too_thick", "attempt": a["index"],
+                    "detail": f"the shear {a['stalled']}"}
         return {**result, "success": False, "reason": "missed", "attempt": a["index"],
                 "detail": f"the shear was {a['withheld']}" if a.get("withheld") else "the shear closed without cutting"}
     return {**result, "success": False, "reason": "missed", "attempt": None, "detail": "no cut was planned here"}

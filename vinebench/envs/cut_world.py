@@ -92,7 +92,7 @@ class CutWorld:
         w = self.sim_world
         m = w.model
         m.geom_contype[:], m.geom_conaffinity[:], m.geom_matid[:], m.geom_rgba[:] = self.geom_rest
-        w.cutter = w.monitor.cutter = w.trigger.cutter = ShearCutter.from_scene(w.scene, jaw_radius_m=SHEAR.jaw_opening / 2)
+        w.cutter = w.monitor.cutter = w.trigger.cutter = ShearCutter.from_scene(w.scene, jaw_radius_m=SHEAR.jaw_opening / 2, capacity_m=SHEAR.capacity)
         mujoco.mj_resetData(m, w.data)
         w.sim.reset(w.robot.q_home, self.base_x)
         w.monitor.take()
