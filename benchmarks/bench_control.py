@@ -11,6 +11,11 @@ import time
 import mujoco
 import numpy as np
 
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, not an installed copy
+
 from control.computed_torque import ComputedTorque
 from control.executor import Executor
 from control.ik import solve_cut_pose, solve_pose

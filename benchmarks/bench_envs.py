@@ -13,6 +13,11 @@ import time
 import gymnasium as gym
 import numpy as np
 
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, not an installed copy
+
 import vinebench.envs  # noqa: F401
 from vinebench.approach import ApproachParams
 

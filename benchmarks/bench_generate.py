@@ -10,6 +10,11 @@ import math
 import statistics
 import time
 
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, not an installed copy
+
 from sim.generator import generate
 from vinebench.io import parse_seed_range
 

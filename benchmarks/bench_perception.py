@@ -16,6 +16,10 @@ from pathlib import Path
 
 import torch
 
+import sys
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, not an installed copy
+
 from perception.io import load_frame
 from perception.learned import DEFAULT_WEIGHTS, LearnedSegmenter
 from perception.learned.model import count_parameters

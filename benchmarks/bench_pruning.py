@@ -26,6 +26,10 @@ import time
 import numpy as np
 from tqdm import tqdm
 
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, not an installed copy
+
 from perception.base import Frame
 from perception.oracle import OracleSegmenter
 from pruning.multiview import multiview_ground_truth, run_multiview

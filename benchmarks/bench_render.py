@@ -16,6 +16,11 @@ import time
 
 import numpy as np
 
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, not an installed copy
+
 from sim import gl
 
 gl.ensure_backend()

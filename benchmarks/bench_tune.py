@@ -20,6 +20,10 @@ import tempfile
 import time
 from pathlib import Path
 
+import sys
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, not an installed copy
+
 from vinebench.approach import ApproachParams
 from vinebench.io import parse_seed_range
 
