@@ -70,6 +70,48 @@ def _near(it: GrapevineItem, p: np.ndarray) -> np.ndarray:
     return np.array([cols[k], rows[k]], float)
 
 
+def _join_split_canes(model: PlantModel, max_gap_px: float | None) -> list[str]:
+    """Join each orphan cane to the connected cane it continues (:attr:`Policy.join_gap_px`): its origin
+    within ``max_gap_px`` of that cane's endpoint, its origin-to-endpoint direction within 45 deg of the
+    other's. The joined cane takes its mask and its buds and ends at its far end. Returns the notes."""
+    notes: list[str] = []
+    if max_gap_px is None:
+        return notes
+    joined = True
+    while joined:
+        joined = False
+        canes = [it for it in model.items.values() if it.organ_type == "cane" and it.origin_px is not None
+                 and it.endpoint_px is not None]
+        for far in (c for c in canes if c.parent is None):
+            d_far = far.endpoint_px - far.origin_px
+            best: tuple[float, GrapevineItem] | None = None
+            for near in canes:
+                if near is far or near.parent is None:
+                    continue
+                gap = float(np.linalg.norm(near.endpoint_px - far.origin_px))
+                d_near = near.endpoint_px - near.origin_px
+                n1, n2 = float(np.linalg.norm(d_near)), float(np.linalg.norm(d_far))
+                if gap > max_gap_px or n1 < 1 or n2 < 1 or float(d_near @ d_far) < np.cos(np.radians(45)) * n1 * n2:
+                    continue
+                if best is None or gap < best[0]:
+                    best = (gap, near)
+            if best is None:
+                continue
+            near = best[1]
+            near.mask = near.mask | far.mask
+            near.bbox = _bbox(near.mask)
+            for child in list(far.children):
+                model.unlink(child)
+                model.link(near.id, child)
+            near.issues += [m for m in far.issues if "orphan" not in m]
+            del model.items[far.id]
+            near.endpoint_px = _far_from(near, near.origin_px)
+            notes.append(f"cane {far.id} (no parent) continues cane {near.id} across {best[0]:.0f} px: joined to it")
+            joined = True
+            break
+    return notes
+
+
 def _drop_off_path_buds(model: PlantModel, policy: Policy) -> dict[int, int]:
     """Unlink the buds that lie off their cane's main path (pruning.cane_path); {node id: cane id}."""
     off: dict[int, int] = {}
@@ -140,6 +182,7 @@ def build_model(frame: Frame, instances: list[Instance], policy: Policy) -> tupl
                 it.origin_px = np.array([cols[k], rows[k]], float)
                 it.issues.append(f"{it.organ_type} {it.id}: no parent found (orphan)")
             it.endpoint_px = _far_from(it, it.origin_px)
+    issues += _join_split_canes(model, policy.join_gap_px)
     off = _drop_off_path_buds(model, policy)
     off_by_cane: dict[int, list[GrapevineItem]] = {}
     for k, cane in off.items():

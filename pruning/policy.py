@@ -118,6 +118,11 @@ class Policy:
     #: Nor is such a piece cut as one of the region's other canes (pruning.rules, docs/pruning.md):
     #: with both, val 285 / 354 and cuts below a kept bud 12 -> 9; held-out 124 -> 127 / 150, 6 -> 4.
     min_basal_seen_m: float | None = 0.02
+    #: If set: a cane with no parent whose origin lies within this [px] of the far end of a connected
+    #: cane, going on in its direction (within 45 deg), is that cane's far part and is joined to it:
+    #: a learned segmenter splits a cane where a wire, a bud or another cane crosses it, and the far
+    #: piece (a cane cannot be a cane's parent) was an orphan, the near one too short to cut.
+    join_gap_px: float | None = 8.0
     #: Paper's user distance d [m] from the origin when nodes are missing (at least 15 mm past the
     #: farthest node seen). On generated canes (seeds 3000-3059, 1022 canes) 0.05 m lies short of
     #: node 2 (a kept bud removed) on 100 % of them; 0.085 m lies between node 2 and 3 on 64 %,

@@ -154,3 +154,39 @@ def test_origin_cuts_take_the_blade_normal_from_the_mask_axis_and_node_cuts_do_n
     for a, b, at_origin in zip(chord, cuts, origin):
         angle = np.degrees(np.arccos(min(1.0, abs(float(blade_normal(a) @ blade_normal(b))))))
         assert (15.0 < angle < 25.0) if at_origin else angle < 1e-3, (b["rule"], angle)
+
+
+def _bar(shape, c: int, r0: int, r1: int, half: int = 2) -> np.ndarray:
+    m = np.zeros(shape, bool)
+    m[r0:r1, c - half : c + half + 1] = True
+    return m
+
+
+def test_an_orphan_cane_continuing_a_connected_one_is_joined_to_it():
+    """A segmenter split a cane where something crossed it: the near piece (rows 150-179, connected
+    to its spur) and the far piece (rows 40-146, no parent, with a bud) are one cane. An orphan 20 px
+    off, or going across, is not its continuation."""
+    from pruning.model import GrapevineItem, PlantModel
+    from pruning.pipeline import _join_split_canes
+
+    shape = (200, 200)
+    spur = GrapevineItem(id=0, organ_type="spur", mask=_bar(shape, 100, 180, 195))
+    near = GrapevineItem(id=1, organ_type="cane", mask=_bar(shape, 100, 150, 180), parent=0)
+    far = GrapevineItem(id=2, organ_type="cane", mask=_bar(shape, 101, 40, 147))
+    bud = GrapevineItem(id=3, organ_type="node", mask=_bar(shape, 104, 90, 94, 1), parent=2)
+    off = GrapevineItem(id=4, organ_type="cane", mask=_bar(shape, 140, 60, 125))
+    across = GrapevineItem(id=5, organ_type="cane", mask=np.zeros(shape, bool))
+    across.mask[145:149, 104:160] = True
+    spur.children, near.children, far.children = [1], [], [3]
+    near.origin_px, near.endpoint_px = np.array([100.0, 179.0]), np.array([100.0, 150.0])
+    far.origin_px, far.endpoint_px = np.array([101.0, 146.0]), np.array([101.0, 40.0])
+    off.origin_px, off.endpoint_px = np.array([140.0, 124.0]), np.array([140.0, 60.0])
+    across.origin_px, across.endpoint_px = np.array([104.0, 147.0]), np.array([159.0, 147.0])
+    model = PlantModel({i.id: i for i in (spur, near, far, bud, off, across)}, None)
+    notes = _join_split_canes(model, 8.0)
+    assert len(notes) == 1 and "cane 2" in notes[0]
+    assert 2 not in model.items and {4, 5} <= set(model.items)
+    assert model.items[1].mask[40:147, 101].all() and model.items[1].mask[150:180, 100].all()
+    assert model.items[3].parent == 1 and 3 in model.items[1].children
+    assert model.items[1].endpoint_px[1] == 40.0
+    assert _join_split_canes(model, None) == []
