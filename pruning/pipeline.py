@@ -100,6 +100,7 @@ def _join_split_canes(model: PlantModel, max_gap_px: float | None) -> list[str]:
             near = best[1]
             near.mask = near.mask | far.mask
             near.bbox = _bbox(near.mask)
+            near._pixels = None  # GrapevineItem.pixels() caches the old mask's
             for child in list(far.children):
                 model.unlink(child)
                 model.link(near.id, child)
