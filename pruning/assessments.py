@@ -273,7 +273,7 @@ def _edge_hidden(others: np.ndarray, depth: np.ndarray, r: np.ndarray, cmin: np.
                  z: np.ndarray) -> np.ndarray:
     """Per row: whether the pixel just outside its first or last column (up to 2 px out, for
     antialiased edges) is another organ's, not :data:`BEHIND_M` behind the row's depth ``z`` [m]."""
-    h, w = others.shape
+    w = others.shape[1]
     hidden = np.zeros(r.size, bool)
     for side, step in ((cmin, -1), (cmax, 1)):
         for k in (1, 2):

@@ -30,6 +30,13 @@ PARENT_TYPES: dict[str, tuple[str, ...]] = {
 REGION_TYPES = ("arm", "spur", "cane")
 
 
+def mask_bbox(mask: np.ndarray) -> tuple[int, int, int, int]:
+    """(u0, v0, u1, v1) [px], inclusive, of a non-empty mask."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    cols = np.flatnonzero(mask.any(axis=0))
+    return int(cols[0]), int(rows[0]), int(cols[-1]), int(rows[-1])
+
+
 @dataclass
 class GrapevineItem:
     """One organ in the model.
@@ -74,6 +81,13 @@ class GrapevineItem:
             r, c = np.nonzero(self.mask[v0 : v1 + 1, u0 : u1 + 1])
             self._pixels = (r + v0, c + u0)
         return self._pixels
+
+    def absorb(self, mask: np.ndarray) -> None:
+        """Add ``mask``'s pixels (another piece of the same organ); the bounding box and the pixel
+        cache (:meth:`pixels`) follow."""
+        self.mask = self.mask | mask
+        self.bbox = mask_bbox(self.mask)
+        self._pixels = None
 
     def to_dict(self) -> dict[str, Any]:
         def arr(a: np.ndarray | None, nd: int) -> list[float] | None:

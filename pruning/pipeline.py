@@ -20,7 +20,7 @@ from pruning.assessments import region_location, vigor
 from pruning.cane_path import path_offsets
 from pruning.connections import connect_model
 from pruning.depth import point_3d
-from pruning.model import GrapevineItem, PlantModel
+from pruning.model import GrapevineItem, PlantModel, mask_bbox
 from pruning.points import move_onto_mask, orientation_angle, pruning_point
 from pruning.policy import Policy
 from pruning.pose import cut_pose
@@ -37,12 +37,6 @@ class PruningResult:
     regions: list[RegionReport]
     issues: list[str] = field(default_factory=list)
     timings_s: dict[str, float] = field(default_factory=dict)
-
-
-def _bbox(mask: np.ndarray) -> tuple[int, int, int, int]:
-    rows = np.flatnonzero(mask.any(axis=1))
-    cols = np.flatnonzero(mask.any(axis=0))
-    return int(cols[0]), int(rows[0]), int(cols[-1]), int(rows[-1])
 
 
 def _extremes(it: GrapevineItem) -> tuple[np.ndarray, np.ndarray]:
@@ -70,6 +64,9 @@ def _near(it: GrapevineItem, p: np.ndarray) -> np.ndarray:
     return np.array([cols[k], rows[k]], float)
 
 
+COS_45 = float(np.cos(np.radians(45.0)))  # a joined piece goes on within 45 deg of its cane's direction
+
+
 def _join_split_canes(model: PlantModel, max_gap_px: float | None) -> list[str]:
     """Join each orphan cane to the connected cane it continues (:attr:`Policy.join_gap_px`): its origin
     within ``max_gap_px`` of that cane's endpoint, its origin-to-endpoint direction within 45 deg of the
@@ -84,23 +81,22 @@ def _join_split_canes(model: PlantModel, max_gap_px: float | None) -> list[str]:
                  and it.endpoint_px is not None]
         for far in (c for c in canes if c.parent is None):
             d_far = far.endpoint_px - far.origin_px
+            n_far = float(np.linalg.norm(d_far))
             best: tuple[float, GrapevineItem] | None = None
-            for near in canes:
+            for near in canes if n_far >= 1 else ():
                 if near is far or near.parent is None:
                     continue
                 gap = float(np.linalg.norm(near.endpoint_px - far.origin_px))
                 d_near = near.endpoint_px - near.origin_px
-                n1, n2 = float(np.linalg.norm(d_near)), float(np.linalg.norm(d_far))
-                if gap > max_gap_px or n1 < 1 or n2 < 1 or float(d_near @ d_far) < np.cos(np.radians(45)) * n1 * n2:
+                n_near = float(np.linalg.norm(d_near))
+                if gap > max_gap_px or n_near < 1 or float(d_near @ d_far) < COS_45 * n_near * n_far:
                     continue
                 if best is None or gap < best[0]:
                     best = (gap, near)
             if best is None:
                 continue
             near = best[1]
-            near.mask = near.mask | far.mask
-            near.bbox = _bbox(near.mask)
-            near._pixels = None  # GrapevineItem.pixels() caches the old mask's
+            near.absorb(far.mask)
             for child in list(far.children):
                 model.unlink(child)
                 model.link(near.id, child)
@@ -149,7 +145,7 @@ def build_model(frame: Frame, instances: list[Instance], policy: Policy) -> tupl
         if not inst.mask.any():
             issues.append(f"instance {k} ({inst.category}): empty mask: ignored")
             continue
-        it = GrapevineItem(id=k, organ_type=inst.category, mask=inst.mask, bbox=_bbox(inst.mask), score=inst.score,
+        it = GrapevineItem(id=k, organ_type=inst.category, mask=inst.mask, bbox=mask_bbox(inst.mask), score=inst.score,
                            organ_id=inst.organ_id, node_index=inst.node_index)
         u0, v0, u1, v1 = it.bbox
         if it.organ_type != "node" and (u0 == 0 or v0 == 0 or u1 == W - 1 or v1 == H - 1):

@@ -221,8 +221,8 @@ class ShearCutter:
         events = []
         n = np.asarray(blade_normal, dtype=float)
         crossing = self.crossings(model, data, tool_pos, blade_normal)
-        self.stalled = [(seg.organ_id, float(s), 2 * self.vine.organ(seg.organ_id).radius_at(s)) for seg, s, _ in crossing
-                        if 2 * self.vine.organ(seg.organ_id).radius_at(s) > self.capacity_m]
+        thickness = [(seg.organ_id, float(s), 2 * self.vine.organ(seg.organ_id).radius_at(s)) for seg, s, _ in crossing]
+        self.stalled = [t for t in thickness if t[2] > self.capacity_m]
         if self.stalled:
             return events
         for seg, s, x in crossing:

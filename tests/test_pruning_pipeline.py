@@ -167,7 +167,8 @@ def test_an_orphan_cane_continuing_a_connected_one_is_joined_to_it():
     to its spur) and the far piece (rows 40-146, no parent, with a bud) are one cane. An orphan 20 px
     off, or going across, is not its continuation."""
     from pruning.model import GrapevineItem, PlantModel
-    from pruning.pipeline import _bbox, _join_split_canes
+    from pruning.model import mask_bbox
+    from pruning.pipeline import _join_split_canes
 
     shape = (200, 200)
     spur = GrapevineItem(id=0, organ_type="spur", mask=_bar(shape, 100, 180, 195))
@@ -183,7 +184,7 @@ def test_an_orphan_cane_continuing_a_connected_one_is_joined_to_it():
     off.origin_px, off.endpoint_px = np.array([140.0, 124.0]), np.array([140.0, 60.0])
     across.origin_px, across.endpoint_px = np.array([104.0, 147.0]), np.array([159.0, 147.0])
     for it in (spur, near, far, bud, off, across):
-        it.bbox = _bbox(it.mask)
+        it.bbox = mask_bbox(it.mask)
         it.pixels()  # cached, as the pipeline has them by now
     model = PlantModel({i.id: i for i in (spur, near, far, bud, off, across)}, None)
     notes = _join_split_canes(model, 8.0)

@@ -422,8 +422,8 @@ class _AttemptLog:
             w.trigger.step(w.model, w.data, w.sim.shear_closed())
         elif self.phase == "close" and self.attempts:
             self.attempts[-1]["cuts"] = [e.to_dict() for e in w.trigger.events]
-            if w.trigger.stall_note():
-                self.attempts[-1]["stalled"] = w.trigger.stall_note()
+            if note := w.trigger.stall_note():
+                self.attempts[-1]["stalled"] = note
         self.phase = info.phase
 
     def finish(self) -> None:

@@ -364,10 +364,11 @@ class ApproachCutEnv(gym.Env):
                 break
         self._protected_force(w.monitor.take())
         t = self.cut.target
+        note = w.trigger.stall_note()
         attempt = {"index": 0, "target": {"id": t.id, "organ": t.organ_id, "point": [float(v) for v in t.position]},
                    "status": "executed", "reason": None, "cuts": [e.to_dict() for e in w.trigger.events],
                    "contacts": list(self.contacts.values()),
-                   **({"stalled": w.trigger.stall_note()} if w.trigger.stall_note() else {})}
+                   **({"stalled": note} if note else {})}
         result = score_trial(self.vine, [self.g], [attempt], self.scoring)
         result["cuts"] = attempt["cuts"]
         return result
