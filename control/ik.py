@@ -106,6 +106,20 @@ def solve_from(robot: RobotModel, target: np.ndarray, starts: Sequence[np.ndarra
     return ik
 
 
+def solve_cached(robot: RobotModel, target: np.ndarray, starts: Sequence[np.ndarray], stall_iter: int = STALL_ITER,
+                 memo: dict | None = None) -> IKResult:
+    """:func:`solve_from` with its stall test, reusing a solve of exactly the same pose, starts and stall
+    test kept in ``memo`` (a dict the caller keeps for one robot; None: no reuse). The result's ``q`` is read-only."""
+    if memo is None:
+        return solve_from(robot, target, starts, stall_iter=stall_iter)
+    key = (np.asarray(target, float).tobytes(), b"".join(np.asarray(q, float).tobytes() for q in starts), stall_iter)
+    ik = memo.get(key)
+    if ik is None:
+        ik = memo[key] = solve_from(robot, target, starts, stall_iter=stall_iter)
+        ik.q.setflags(write=False)  # shared by every later call that asks for this pose
+    return ik
+
+
 def rotate_about_x(T: np.ndarray, angle: float, flip: bool = False) -> np.ndarray:
     """``T`` turned by ``angle`` [rad] about its own x axis; ``flip`` also turns it pi about z
     (x and y reversed: the same blade plane and approach, seen from the other side)."""
@@ -169,15 +183,7 @@ def cut_pose_candidates(
             T = rotate_about_x(target, float(a), flip)
             if skip is not None and skip(T):
                 continue
-            starts = (q0, *seeds)
-            if memo is None:
-                ik = solve_from(robot, T, starts, stall_iter=stall_iter)
-            else:
-                key = (T.tobytes(), b"".join(np.asarray(q, float).tobytes() for q in starts), stall_iter)
-                ik = memo.get(key)
-                if ik is None:
-                    ik = memo[key] = solve_from(robot, T, starts, stall_iter=stall_iter)
-                    ik.q.setflags(write=False)  # shared by every later call that asks for this pose
+            ik = solve_cached(robot, T, (q0, *seeds), stall_iter, memo)
             if not ik.success:
                 continue
             margin = float(np.min(np.minimum(ik.q - robot.q_lower, robot.q_upper - ik.q)))

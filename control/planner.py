@@ -19,7 +19,7 @@ from typing import Callable, Iterable, Sequence
 import numpy as np
 import pinocchio as pin
 
-from control.ik import cut_pose_candidates, solve_pose
+from control.ik import cut_pose_candidates, solve_cached, solve_pose
 from control.model import RobotModel
 from control.robots import BaseMount
 from control.self_collision import SelfCollision
@@ -145,11 +145,20 @@ class CutPlan:
 
 
 CollisionCheck = Callable[[np.ndarray, float, CutTarget], "str | None"]
+#: ``tool_check(T, target)``: why the tool frame at world pose ``T`` (4x4) would be refused as a cut pose
+#: of ``target`` from every arm configuration and platform position (None: it may not be), e.g.
+#: :func:`vinebench.execute.tool_pose_check`.
+ToolCheck = Callable[[np.ndarray, CutTarget], "str | None"]
 
 
 def _same_angle(a: float, b: float, tol: float = 1e-3) -> bool:
     """Whether two angles [rad] agree modulo 2 pi."""
     return abs((a - b + np.pi) % (2 * np.pi) - np.pi) < tol
+
+
+def _pose_key(target: CutTarget, world_from_base: np.ndarray, T: np.ndarray) -> tuple[str, bytes]:
+    """Key of :attr:`Planner._blocked_poses`: the target and the tool's world pose (``T`` in the base frame), to 1 nm."""
+    return target.id, np.round(world_from_base @ T, 9).tobytes()
 
 
 def joint_limits_check(robot: RobotModel) -> CollisionCheck:
@@ -222,7 +231,8 @@ class Planner:
                  order_key: Callable[[CutTarget], float] | None = None,
                  clearance: Callable[[np.ndarray, float, CutTarget], float] | None = None,
                  roomy_m: float = 0.006, tool_blocked: Callable[[str], bool] | None = None,
-                 side_deg: tuple[float, ...] = (), refine_steps: int = 0) -> None:
+                 side_deg: tuple[float, ...] = (), refine_steps: int = 0,
+                 tool_check: ToolCheck | None = None) -> None:
         if standoff <= 0:
             raise ValueError(f"standoff {standoff} m: must be positive")
         self.robot = robot
@@ -239,6 +249,9 @@ class Planner:
         # Whether a collision message names a part rigid with the tool (the shear, its jaw): such a tool pose
         # is blocked from every platform position, so plan() tries it at one only (a static world per plan).
         self.tool_blocked = tool_blocked
+        # Why a cut pose (world tool pose) is refused whatever the arm's joints (the shear itself collides),
+        # asked before its IK: most rotations of a cut hemmed in at a junction fail so, and IK is most of planning.
+        self.tool_check = tool_check
         self._blocked_poses: dict[tuple[str, bytes], str] = {}
         world_check = collision_check or joint_limits_check(robot)
         if self_collision:
@@ -356,22 +369,28 @@ class Planner:
 
     def _plan_pose(self, target: CutTarget, T: np.ndarray, base_x: float, **ik_kw) -> PlannedCut | Refusal:
         robot = self.robot
-        collisions: list[str] = []
+        # why each refused pose was refused, in the order tried; with the pose when the tool check refused
+        # it before its IK (a refusal names a collision only of a pose the arm reaches, as without the check)
+        collisions: list[tuple[np.ndarray | None, str]] = []
         world_from_base = self.mount.world_from_base(base_x)
 
         def pose_key(Tc: np.ndarray) -> tuple[str, bytes]:
-            return target.id, np.round(world_from_base @ Tc, 9).tobytes()  # world pose, to 1 nm
+            return _pose_key(target, world_from_base, Tc)
 
         def known_blocked(Tc: np.ndarray) -> bool:
             msg = self._blocked_poses.get(pose_key(Tc))
             if msg is not None:
-                collisions.append(msg)
+                collisions.append((None, msg))
+                return True
+            msg = self.tool_check(world_from_base @ Tc, target) if self.tool_check is not None else None
+            if msg is not None:
+                collisions.append((Tc, msg))
             return msg is not None
 
         def clearance(q: np.ndarray, Tc: np.ndarray) -> float | None:
             msg = self.check(q, base_x, target)
             if msg is not None:
-                collisions.append(msg)
+                collisions.append((None, msg))
                 if self.tool_blocked is not None and self.tool_blocked(msg):
                     self._blocked_poses[pose_key(Tc)] = msg
                 return None
@@ -379,12 +398,13 @@ class Planner:
 
         cands = cut_pose_candidates(robot, T, robot.q_home, clearance=clearance, seeds=self.seeds[1:],
                                     stall_iter=CUT_POSE_STALL_ITER, memo=self._ik_memo,
-                                    skip=known_blocked if self.tool_blocked is not None else None,
+                                    skip=known_blocked if self.tool_blocked is not None or self.tool_check is not None else None,
                                     roomy_m=self.roomy_m if self.clearance is not None else None, **ik_kw)
         cands = [c for c in cands if not any(_same_angle(c.turn, a) for a in target.avoid_angles)]
         if not cands:
-            if collisions:
-                return Refusal(target, COLLISION, f"every reachable cut pose collides ({collisions[0]})")
+            first = next((m for m in (self._reported(c, base_x, target) for c in collisions) if m is not None), None)
+            if first is not None:
+                return Refusal(target, COLLISION, f"every reachable cut pose collides ({first})")
             return Refusal(target, UNREACHABLE, f"no joint configuration reaches the cut from base x = {base_x:.2f} m")
         refusal: Refusal | None = None
         tight: PlannedCut | None = None  # the first plan whose approach passes closer than roomy_m
@@ -428,6 +448,21 @@ class Planner:
                 return planned
             tight = tight or planned
         return tight or refusal
+
+    def _reported(self, refused: tuple[np.ndarray | None, str], base_x: float, target: CutTarget) -> str | None:
+        """What the check reports for a refused cut pose ``(Tc, msg)`` of :meth:`_plan_pose`: ``msg``, or for a
+        pose the tool check refused (``Tc``, base frame) the check's own report at its IK solution (as
+        without the tool check: the same solve), None when the arm does not reach it."""
+        Tc, msg = refused
+        if Tc is None:
+            return msg
+        ik = solve_cached(self.robot, Tc, (self.robot.q_home, *self.seeds[1:]), CUT_POSE_STALL_ITER, self._ik_memo)
+        if not ik.success:
+            return None
+        msg = self.check(ik.q, base_x, target) or msg
+        if self.tool_blocked is not None and self.tool_blocked(msg):  # as the check after the IK records it
+            self._blocked_poses[_pose_key(target, self.mount.world_from_base(base_x), Tc)] = msg
+        return msg
 
     def _approach_room(self, path: LinePath, base_x: float, target: CutTarget) -> float:
         """[m] the least :attr:`clearance` along the straight approach (every other waypoint and the cut pose)."""
@@ -535,5 +570,5 @@ class Planner:
 
 __all__ = [
     "COLLISION", "REASONS", "TOO_THICK", "UNREACHABLE", "BaseStop", "CollisionCheck", "CutPlan", "CutTarget",
-    "PlannedCut", "Planner", "Refusal", "joint_limits_check", "order_cuts", "target_from_axes",
+    "PlannedCut", "Planner", "Refusal", "ToolCheck", "joint_limits_check", "order_cuts", "target_from_axes",
 ]

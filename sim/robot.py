@@ -228,6 +228,12 @@ def _excused(target, geom_organ: np.ndarray, geom_s: np.ndarray | None) -> Calla
 TOUCH = " would touch "  # collision_checker's report: "<robot body> would touch <geom>"
 
 
+def _touch_report(model: mujoco.MjModel, robot_geom: int, other: int) -> str:
+    """The checkers' report of a contact: "<robot body> would touch <geom>"."""
+    name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, other) or f"geom {other}"
+    return f"{mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.geom_bodyid[robot_geom])}{TOUCH}{name}"
+
+
 def collision_checker(robot_sim: MujocoRobot, scene=None) -> Callable[[np.ndarray, float, object], str | None]:
     """A planner ``collision_check(q, base_x, target)`` that places the robot in a scratch copy of the
     scene and reports the first robot contact with anything but the target's organ (vine geoms named
@@ -257,9 +263,72 @@ def collision_checker(robot_sim: MujocoRobot, scene=None) -> Callable[[np.ndarra
             mine = g1 if g1 in robot_geoms else g2
             if excused(other):
                 continue
-            name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, other) or f"geom {other}"
-            body = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.geom_bodyid[mine])
-            return f"{body}{TOUCH}{name}"
+            return _touch_report(model, mine, other)
+        return None
+
+    return check
+
+
+def tool_checker(robot_sim: MujocoRobot, scene=None) -> Callable[..., str | None]:
+    """``check(T, target, blade=0.0)``: what :func:`collision_checker` would report for the parts rigid
+    with the tool (the shear's housing, its fixed and moving blades) with the tool frame at world pose
+    ``T`` (4x4) and the moving blade at ``blade`` [rad], whatever the arm's joints and the platform's
+    position: a cut pose it refuses is refused from every configuration, so a planner may drop it
+    before solving the arm's IK (``control.planner.Planner(tool_check=...)``). The same contact bits,
+    excuses (``target.organ_id``, ``touch_ok``, ``touch_beyond`` with ``scene``) and report text
+    ("robot/shear would touch vine/o3/s0") as :func:`collision_checker`; the scene (vine, cut-away wood)
+    is read as it is now. Geometry: MuJoCo's signed distance between each tool geom and each geom whose
+    bounding sphere it may reach (contact iff below 0: the scene's geoms have no margin)."""
+    from sim.scene import geom_maps
+
+    model = robot_sim.model
+    scratch = mujoco.MjData(model)
+    geom_organ, _ = geom_maps(model)
+    shear_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"{robot_sim.prefix}shear")
+    rigid = {shear_body}
+    for b in range(model.nbody):  # bodies are numbered parents first
+        if model.body_parentid[b] in rigid:
+            rigid.add(b)
+    robot = robot_sim.robot_geoms()
+    tool_geoms = np.array([g for g in robot if model.geom_bodyid[g] in rigid], int)
+    on_platform = model.body_rootid[model.geom_bodyid] == model.body_rootid[robot_sim.platform_body]
+    others = np.flatnonzero(~on_platform)
+    plane = model.geom_type[others] == mujoco.mjtGeom.mjGEOM_PLANE
+    geom_s = geom_arc_lengths(scene, model.ngeom) if scene is not None else None
+    in_tool: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # blade angle -> tool-frame positions, rotations
+    state = {"qpos": None}
+
+    def tool_frame_geoms(blade: float) -> tuple[np.ndarray, np.ndarray]:
+        if blade not in in_tool:
+            _place(robot_sim, scratch, robot_sim.robot.q_home, robot_sim.base_x(), blade)
+            R0 = scratch.xmat[robot_sim.tool_body].reshape(3, 3)
+            p0 = scratch.xpos[robot_sim.tool_body]
+            pos = (scratch.geom_xpos[tool_geoms] - p0) @ R0
+            rot = np.einsum("ji,njk->nik", R0, scratch.geom_xmat[tool_geoms].reshape(-1, 3, 3))
+            in_tool[blade] = (pos, rot)
+            state["qpos"] = None  # the scratch now holds the arm at home
+        return in_tool[blade]
+
+    def check(T: np.ndarray, target, blade: float = 0.0) -> str | None:
+        pos, rot = tool_frame_geoms(float(blade))
+        if state["qpos"] is None or not np.array_equal(state["qpos"], robot_sim.data.qpos):
+            scratch.qpos[:] = robot_sim.data.qpos  # the vine as it is now
+            mujoco.mj_kinematics(model, scratch)
+            state["qpos"] = robot_sim.data.qpos.copy()
+        R, p = np.asarray(T[:3, :3], float), np.asarray(T[:3, 3], float)
+        scratch.geom_xpos[tool_geoms] = pos @ R.T + p
+        scratch.geom_xmat[tool_geoms] = np.einsum("ij,njk->nik", R, rot).reshape(-1, 9)
+        excused = _excused(target, geom_organ, geom_s)
+        gap = (np.linalg.norm(scratch.geom_xpos[tool_geoms][:, None] - scratch.geom_xpos[others][None], axis=2)
+               - model.geom_rbound[tool_geoms][:, None] - model.geom_rbound[others][None])
+        gap[:, plane] = -np.inf  # a plane's bounding radius is 0: it reaches everywhere
+        for i, j in zip(*np.nonzero(gap < 0.0)):
+            g, h = int(tool_geoms[i]), int(others[j])
+            if not (model.geom_contype[g] & model.geom_conaffinity[h] or model.geom_contype[h] & model.geom_conaffinity[g]):
+                continue
+            if excused(h) or mujoco.mj_geomDistance(model, scratch, g, h, 0.0, None) >= 0.0:
+                continue
+            return _touch_report(model, g, h)
         return None
 
     return check
@@ -326,5 +395,5 @@ def beyond_ok(beyond, organ_id: int, s: float) -> bool:
     return any(o == organ_id and s >= s_cut for o, s_cut in beyond)
 
 
-__all__ = ["DEFAULT_PREFIX", "MujocoRobot", "PLATFORM_MASS", "attach_robot", "beyond_ok", "clearance_meter", "collision_checker", "touching_body",
+__all__ = ["DEFAULT_PREFIX", "MujocoRobot", "PLATFORM_MASS", "attach_robot", "beyond_ok", "clearance_meter", "collision_checker", "tool_checker", "touching_body",
            "geom_arc_lengths", "touch_rule"]

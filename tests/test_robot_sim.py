@@ -274,3 +274,63 @@ def test_clearance_meter_measures_the_gap_to_what_the_shear_must_not_touch():
     assert clearance_meter(sim, reach_m=0.05)(robot.q_home, 0.0, other) == pytest.approx(0.0175, abs=1e-3)
     assert clearance_meter(sim, reach_m=0.01)(robot.q_home, 0.0, other) == 0.01
     assert clearance_meter(sim, reach_m=0.05)(robot.q_home, 0.0, own) == 0.05
+
+
+def test_tool_checker_agrees_with_the_collision_checker_on_the_shear():
+    """With the tool frame where the arm puts it, the tool checker refuses exactly the configurations
+    in which the shear (housing, fixed or moving blade, open or part closed) touches something: near
+    cut poses on the canes, spurs and arms of vine 0, jittered by 0.01 rad a joint."""
+    from control.ik import solve_cut_pose
+    from sim.robot import _place, tool_checker
+
+    vine, robot, sim = _vine_world("panda")
+    tool = tool_checker(sim)
+    m = sim.model
+    scratch = mujoco.MjData(m)
+    rigid = {mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"robot/{n}") for n in ("shear", "shear_blade", "tool")}
+    robot_geoms = set(sim.robot_geoms().tolist())
+    shear = {g for g in robot_geoms if m.geom_bodyid[g] in rigid}
+    base = robot.info.mount.world_from_base(0.0)
+    rng = np.random.default_rng(0)
+    verdicts = []
+    organs = [o for o in vine.organs if o.type in ("cane", "spur", "arm") and abs(o.point_at(0.5 * o.length)[0]) < 0.4]
+    for o in organs[:8]:
+        s = 0.3 * o.length
+        t = target_from_axes("t", o.point_at(s), o.tangent_at(s), [0, 1, 0], 0.005)
+        sol = solve_cut_pose(robot, np.linalg.inv(base) @ t.pose(), robot.q_home)
+        if sol is None:
+            continue
+        for blade in (0.0, 0.3, 0.0, 0.3):
+            _place(sim, scratch, sol.ik.q + rng.normal(0.0, 0.01, robot.nq), 0.0, blade)
+            mujoco.mj_collision(m, scratch)
+            touched = any((c.geom1 in shear and c.geom2 not in robot_geoms) or (c.geom2 in shear and c.geom1 not in robot_geoms)
+                          for c in scratch.contact[: scratch.ncon])
+            T = np.eye(4)
+            T[:3, :3] = scratch.xmat[sim.tool_body].reshape(3, 3)
+            T[:3, 3] = scratch.xpos[sim.tool_body]
+            verdicts.append((touched, tool(T, None, blade=blade) is not None))
+    assert len(verdicts) >= 20
+    assert all(a == b for a, b in verdicts)
+    assert 0 < sum(a for a, _ in verdicts) < len(verdicts), "the sample should hold both clear and touching poses"
+
+
+def test_a_tool_check_before_ik_leaves_the_plan_as_it_was():
+    """Cut poses the tool check drops are those the full check would refuse: the same cuts, angles and
+    refusal reasons for cane cuts of vine 0 near the wood, with and without it."""
+    from sim.robot import tool_checker
+
+    vine, robot, sim = _vine_world("panda")
+    check = collision_checker(sim)
+    tool = tool_checker(sim)
+    targets = []
+    for o in vine.organs:
+        if o.type == "cane" and len(o.nodes) >= 2 and abs(o.point_at(0.0)[0]) < 0.5 and len(targets) < 6:
+            s = 0.5 * o.nodes[0]  # below the first bud: close to the parent
+            targets.append(target_from_axes(f"o{o.id}", o.point_at(s), o.tangent_at(s), [0, 1, 0],
+                                            2 * o.radius_at(s), organ_id=o.id))
+
+    def plan(tool_check):
+        p = Planner(robot, collision_check=check, rng=np.random.default_rng(3), tool_check=tool_check).plan(targets, 0.0)
+        return ([(c.target.id, round(c.angle, 6)) for c in p.cuts], sorted((r.target.id, r.reason) for r in p.refusals))
+
+    assert plan(tool) == plan(None)

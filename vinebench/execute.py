@@ -313,6 +313,31 @@ def jaw_clear_check(world: SimWorld, base_check, soft_depth_m: float = 0.0, tol_
     return check
 
 
+def tool_pose_check(world: SimWorld, base_tool_check, soft_depth_m: float = 0.0, close_sweep: bool = False):
+    """A planner ``tool_check(T, target)`` (``control.planner.Planner(tool_check=...)``): the verdict of
+    :func:`jaw_clear_check` on a cut pose that needs the tool's world pose ``T`` (4x4) alone: the shear's
+    housing or open blade touching something (``base_tool_check``, :func:`sim.robot.tool_checker`), another
+    organ between the blades, the closing blade's sweep (with ``close_sweep``). None when ``soft_depth_m``
+    > 0: pressing into canes is judged with the whole robot placed, so no pose is dropped early."""
+    if soft_depth_m > 0:
+        return None
+
+    def check(T: np.ndarray, target) -> str | None:
+        msg = base_tool_check(T, target)
+        if msg is not None:
+            return msg
+        others = jaw_others(world, T[:3, 3], T[:3, 0], {target.organ_id, *target.touch_ok})
+        if others:
+            return f"{JAW_OTHERS} organ(s) {others} (inside the jaw)"
+        for frac in CLOSE_SWEEP if close_sweep else ():
+            msg = base_tool_check(T, target, blade=frac * world.robot.shear.close_angle)
+            if msg is not None:
+                return f"{CLOSING}{msg}"
+        return None
+
+    return check
+
+
 def tool_pose_blocked(msg: str) -> bool:
     """Whether a refusal of :func:`jaw_clear_check` (over :func:`sim.robot.collision_checker`) comes from a
     part rigid with the tool: the shear's housing or blade touching something (open or closing), or

@@ -427,9 +427,10 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     from pruning.scoring import label_cuts, score as score_pruning
     from sim.cutting import prune_spec
     from sim.render import SceneRenderer
-    from sim.robot import clearance_meter, collision_checker
+    from sim.robot import clearance_meter, collision_checker, tool_checker
     from vinebench.approach import ApproachParams
-    from vinebench.execute import MotionParams, execute_plan, hidden_robot, jaw_clear_check, tool_pose_blocked
+    from vinebench.execute import (MotionParams, execute_plan, hidden_robot, jaw_clear_check, tool_pose_blocked,
+                                   tool_pose_check)
     from vinebench.io import write_json
     from vinebench.report import draw_outcomes, render_report
     from vinebench.scoring import ScoringParams, score_trial
@@ -495,6 +496,8 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
                           tool_blocked=tool_pose_blocked, order_key=removal_order(vine, cuts) if removed_first else None,
                           clearance=clearance_meter(world.sim, scene=world.scene),
                           side_deg=SIDE_DEG, refine_steps=REFINE_STEPS,
+                          tool_check=tool_pose_check(world, tool_checker(world.sim, scene=world.scene), soft_depth_m,
+                                                     close_sweep=close_sweep),
                           **(approach.planner_kwargs() if approach is not None else {}))
         # side approaches (SIDE_DEG) in the last pass: once wood is cut away a cut refused now may
         # have a way in from the front (vine 9005 organ 3)
