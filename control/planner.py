@@ -232,7 +232,7 @@ class Planner:
                  clearance: Callable[[np.ndarray, float, CutTarget], float] | None = None,
                  roomy_m: float = 0.006, tool_blocked: Callable[[str], bool] | None = None,
                  side_deg: tuple[float, ...] = (), refine_steps: int = 0,
-                 tool_check: ToolCheck | None = None) -> None:
+                 tool_check: ToolCheck | None = None, steep_tilt_deg: tuple[float, ...] = ()) -> None:
         if standoff <= 0:
             raise ValueError(f"standoff {standoff} m: must be positive")
         self.robot = robot
@@ -240,6 +240,8 @@ class Planner:
         self.standoff = standoff
         self.clear_back = clear_back  # [m] extra draw-backs used to route around the vine between cuts
         self.tilt_deg = tilt_deg  # [deg] blade-plane tilts tried when the square pose is refused
+        # [deg] steeper tilts, tried at the point and then each fallback point once all of those collide
+        self.steep_tilt_deg = steep_tilt_deg
         # [deg] rotations about the organ axis beyond cut_pose_candidates' +-60 deg, tried last (both signs)
         self.side_deg = side_deg
         self.refine_steps = refine_steps  # halvings of a fallback move towards the last point that collided
@@ -302,6 +304,12 @@ class Planner:
             if isinstance(res, PlannedCut):
                 return self._refine(target, res, p, blocked, base_from_world, base_x)
             blocked.append(p)
+        for deg in self.steep_tilt_deg:  # a cut nearer the window's limit of square beats a steep one
+            for p in blocked:
+                alt = dataclasses.replace(target, position=p, alternatives=())
+                res = self._plan_tilted(alt, base_from_world @ alt.pose(), base_x, square=False, tilts=(deg,))
+                if isinstance(res, PlannedCut):
+                    return res
         res = self.plan_side(target, base_x) if sides else None
         return res if isinstance(res, PlannedCut) else first
 
@@ -351,13 +359,14 @@ class Planner:
                 lo = mid
         return best
 
-    def _plan_tilted(self, target: CutTarget, T: np.ndarray, base_x: float, square: bool) -> PlannedCut | Refusal | None:
-        """The cut at ``T`` (square first when ``square``), then tilted by each of :attr:`tilt_deg`
-        about the tool's y and z axes, both ways; the first plan found, else the last refusal."""
+    def _plan_tilted(self, target: CutTarget, T: np.ndarray, base_x: float, square: bool,
+                     tilts: tuple[float, ...] | None = None) -> PlannedCut | Refusal | None:
+        """The cut at ``T`` (square first when ``square``), then tilted by each of ``tilts`` [deg] (default
+        :attr:`tilt_deg`) about the tool's y and z axes, both ways; the first plan found, else the last refusal."""
         res = self._plan_pose(target, T, base_x, angles=TILT_ANGLES) if square else None
         if isinstance(res, PlannedCut):
             return res
-        for deg in self.tilt_deg:
+        for deg in self.tilt_deg if tilts is None else tilts:
             for axis in ((0.0, 1.0, 0.0), (0.0, 0.0, 1.0)):
                 for sign in (1.0, -1.0):
                     Tt = T.copy()

@@ -353,6 +353,34 @@ def test_a_blocked_target_is_cut_tilted_at_an_alternative_when_square_ones_colli
     assert tilt == pytest.approx(15.0, abs=0.2)
 
 
+def test_steep_tilts_come_last_after_every_fallback_point():
+    """Only blade planes more than 20 deg from square are clear at the requested point: with
+    ``steep_tilt_deg=(25,)`` it is cut there 25 deg from square; when a fallback point is clear square,
+    that is cut instead (a square cut a little further along beats a steep one)."""
+    import dataclasses
+
+    robot = load_robot_model("panda")
+    t = target_from_axes("t", [0.0, 0.0, 1.1], [1, 0, 0], [0, 1, 0], 0.01)
+    base = robot.info.mount.world_from_base(0.0)
+
+    def steep_only(q, base_x, target):
+        T = base @ robot.tool_pose(q)
+        at_point = np.linalg.norm(T[:3, 3] - t.position) < 0.03 and T[0, 3] < 0.005
+        if target is not None and at_point and abs(T[0, 0]) > np.cos(np.deg2rad(20.0)):
+            return "shear would touch vine/o3/s0"
+        return None
+
+    assert Planner(robot, collision_check=steep_only, tilt_deg=(15.0,)).plan_at(t, 0.0).reason == COLLISION
+    cut = Planner(robot, collision_check=steep_only, tilt_deg=(15.0,), steep_tilt_deg=(25.0,)).plan_at(t, 0.0)
+    tilt = np.rad2deg(np.arccos(abs(cut.tool_pose[:3, 0] @ np.array([1.0, 0.0, 0.0]))))
+    assert tilt == pytest.approx(25.0, abs=0.2)
+    assert np.linalg.norm(cut.tool_pose[:3, 3] - t.position) < 1e-3
+    alt = dataclasses.replace(t, alternatives=((0.008, 0.0, 1.1),))
+    cut = Planner(robot, collision_check=steep_only, tilt_deg=(15.0,), steep_tilt_deg=(25.0,)).plan_at(alt, 0.0)
+    assert np.linalg.norm(cut.tool_pose[:3, 3] - [0.008, 0.0, 1.1]) < 1e-3
+    assert abs(cut.tool_pose[0, 0]) > np.cos(np.deg2rad(1.0))
+
+
 def test_a_tool_pose_the_shear_blocks_is_not_solved_again_from_another_platform_position(monkeypatch):
     """The shear touches wood at every pose of the target: from the second platform position plan() tries,
     the poses already found blocked are not solved again, and the refusal is the same. A block by an arm

@@ -46,6 +46,11 @@ VIDEO_SIZE = (512, 384)  # multiples of 16: H.264 macro blocks, no padding
 #: Blade-plane tilts [deg] the planner tries when a square cut is refused: half the scoring's 30 deg
 #: limit, the rest is margin for a cane the approach bends.
 TILT_DEG = (15.0,)
+#: Steeper blade-plane tilts [deg] (``Planner(steep_tilt_deg=...)``), the planner's last resort before a side
+#: approach, once every square and TILT_DEG pose at the point and at its fallback points collides: at an
+#: acute fork the blade plane leaning 25 deg away from the neighbour meets it about 1.5 times as far from the
+#: cutting point as a square one (15 deg: 1.2 times; a 30 deg fork). 5 deg left for the axis error.
+STEEP_TILT_DEG = (25.0,)
 #: Rotations about the organ axis [deg] the planner tries last, both ways, when every pose within
 #: +-60 deg of the requested approach and every fallback point collides, from every platform position
 #: tried, in the trial's second planning pass (in its only one with ``replan=False``): the shear comes
@@ -492,7 +497,7 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
             targets = [approach.tilt(t) for t in targets]
         checker = jaw_clear_check(world, collision_checker(world.sim, scene=world.scene), soft_depth_m,
                                   close_sweep=close_sweep)
-        planner = Planner(world.robot, collision_check=checker, rng=rng_plan, tilt_deg=TILT_DEG,
+        planner = Planner(world.robot, collision_check=checker, rng=rng_plan, tilt_deg=TILT_DEG, steep_tilt_deg=STEEP_TILT_DEG,
                           tool_blocked=tool_pose_blocked, order_key=removal_order(vine, cuts) if removed_first else None,
                           clearance=clearance_meter(world.sim, scene=world.scene),
                           side_deg=SIDE_DEG, refine_steps=REFINE_STEPS,
