@@ -210,7 +210,7 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
                     t1 = io.time()
                     aborted = executor.shear(True, cut.q_cut, on_step=on_step).aborted
                     closed = io.shear_closed()
-                    executor.shear(False, cut.q_cut, timeout=0.0)
+                    executor.shear(False, cut.q_cut, timeout=0.0, on_step=on_step)  # opens on the way out; that step is watched too
                     report.arm_time += io.time() - t1
                 retreat = approach if retreat_speed is None else time_line(cut.approach, limits, dt, speed=retreat_speed)
                 aborted = aborted or arm(retreat.reversed(), "retreat").aborted
