@@ -64,7 +64,7 @@ def main() -> int:
     if args.perception == "learned":
         from perception.learned import LearnedSegmenter
         learned = LearnedSegmenter(args.weights, threads=1)  # one thread: other jobs share the two cores
-    policy = load_policy(args.policy) if args.policy else Policy()
+    policy = (load_policy(args.policy) if args.policy else Policy()).for_segmenter(learned)
     n_est = n_gt = n_match = 0
     errors: list[float] = []
     times: list[float] = []

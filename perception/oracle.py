@@ -13,6 +13,8 @@ from perception.io import instances_from_coco
 class OracleSegmenter:
     """Serves the renderer's COCO annotations of a view through the :class:`Segmenter` interface."""
 
+    mask_edge_px = 0.0  # [px] the renderer's masks are exact (pruning.Policy.mask_edge_px)
+
     def __init__(self, coco: dict, image_id: int | None = None):
         self._instances = instances_from_coco(coco, image_id)
 

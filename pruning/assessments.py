@@ -155,7 +155,7 @@ def _one_run_per_row(rows: np.ndarray, cols: np.ndarray, row0: float, col0: floa
 
 
 def vigor(mask: np.ndarray, frame: Frame, origin_px: np.ndarray | None = None, at_m: float | None = None,
-          occluders: np.ndarray | None = None, others: np.ndarray | None = None) -> float | None:
+          occluders: np.ndarray | None = None, others: np.ndarray | None = None, edge_px: float = 0.0) -> float | None:
     """Thickness [m] of an organ from its mask and depth (paper's row-by-row equation).
 
     For each row (columns if the bounding box is wider than tall), the mask's extreme
@@ -179,6 +179,8 @@ def vigor(mask: np.ndarray, frame: Frame, origin_px: np.ndarray | None = None, a
     Rows whose first or last pixel borders ``others`` (a mask of the other organs' pixels)
     where that organ is not clearly behind this one (:data:`BEHIND_M`) are left out too: a
     cane running in front of the organ along its side hides part of its width there.
+    ``edge_px`` [px]: how much wider than the organ the mask runs (both edges together, the
+    segmenter's calibration, ``Policy.mask_edge_px``) is taken off every row's width.
     """
     rr, cc = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
     if rr.size == 0:
@@ -231,7 +233,7 @@ def vigor(mask: np.ndarray, frame: Frame, origin_px: np.ndarray | None = None, a
         hidden = _edge_hidden(others if not horizontal else others.T, depth, r, cmin, cmax, z)
         if (~hidden).sum() >= 3:
             r, cmin, cmax, cmean, z = r[~hidden], cmin[~hidden], cmax[~hidden], cmean[~hidden], z[~hidden]
-    width = (cmax - cmin + 1).astype(float)
+    width = (cmax - cmin + 1).astype(float) - edge_px
     slope = _local_lean(r.astype(float), cmean)
     thickness = width * z / f / np.sqrt(1.0 + slope**2)
     # The depth reads the organ's near surface; its silhouette lies at the centreline's

@@ -186,20 +186,21 @@ def build_model(frame: Frame, instances: list[Instance], policy: Policy) -> tupl
         off_by_cane.setdefault(cane, []).append(items[k])
     # Vigor (all organs: it also gives the centreline offset for depth) and 3D points.
     seen = np.zeros_like(next(iter(items.values())).mask) if items else None
+    edge_px = policy.mask_edge_px or 0.0
     for it in items.values():
         seen |= it.mask
     for it in items.values():
         if it.organ_type == "node":
             continue
         if it.organ_type == "main_cordon":
-            it.thickness_m = vigor(it.mask, frame)
+            it.thickness_m = vigor(it.mask, frame, edge_px=edge_px)
         else:
             # A cane's buds are instances of their own and occlude it: rows through them are left out.
             buds = np.zeros_like(it.mask)
             for c in model.children(it.id, "node") + off_by_cane.get(it.id, []):
                 buds |= c.mask
             it.thickness_m = vigor(it.mask, frame, it.origin_px, policy.vigor_length_m / 2, occluders=buds,
-                                   others=seen & ~it.mask)
+                                   others=seen & ~it.mask, edge_px=edge_px)
         half = (it.thickness_m or 0.0) / 2
         it.origin_3d = point_3d(frame, it.mask, it.origin_px, half, policy.depth_window_px)
         it.endpoint_3d = point_3d(frame, it.mask, it.endpoint_px, half, policy.depth_window_px)

@@ -123,6 +123,11 @@ class Policy:
     #: a learned segmenter splits a cane where a wire, a bud or another cane crosses it, and the far
     #: piece (a cane cannot be a cane's parent) was an orphan, the near one too short to cut.
     join_gap_px: float | None = 8.0
+    #: [px] how much wider than the organ a segmenter's masks run, both edges together: vigor takes it off
+    #: each row's width before back-projecting it. None (the default): the segmenter's own calibration
+    #: (:meth:`for_segmenter`: 0 for the renderer's exact masks, ``LearnedSegmenter.mask_edge_px`` for the
+    #: network's); a number here overrides it.
+    mask_edge_px: float | None = None
     #: Paper's user distance d [m] from the origin when nodes are missing (at least 15 mm past the
     #: farthest node seen). On generated canes (seeds 3000-3059, 1022 canes) 0.05 m lies short of
     #: node 2 (a kept bud removed) on 100 % of them; 0.085 m lies between node 2 and 3 on 64 %,
@@ -146,6 +151,13 @@ class Policy:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+    def for_segmenter(self, segmenter) -> "Policy":
+        """This policy with :attr:`mask_edge_px` set from ``segmenter``'s ``mask_edge_px`` (0 without one)
+        unless it is set already."""
+        if self.mask_edge_px is not None:
+            return self
+        return dataclasses.replace(self, mask_edge_px=float(getattr(segmenter, "mask_edge_px", 0.0)))
 
 
 def _optional_fields() -> set[str]:

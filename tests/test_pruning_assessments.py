@@ -61,6 +61,26 @@ def test_vigor_of_a_vertical_bar_is_its_width_at_depth():
     assert vigor(m, flat_frame()) == pytest.approx(at_centreline(0.010), abs=1e-6)
 
 
+def test_vigor_takes_the_segmenters_mask_edge_off_each_row():
+    """A mask 5 px wide from a segmenter whose masks run 0.5 px wide (both edges) reads 4.5 px: 9 mm."""
+    m = np.zeros((200, 200), bool)
+    m[20:180, 98:103] = True
+    assert vigor(m, flat_frame(), edge_px=0.5) == pytest.approx(at_centreline(0.009), abs=1e-6)
+
+
+def test_a_policy_takes_the_mask_edge_of_its_segmenter_unless_it_sets_one():
+    from perception.oracle import OracleSegmenter
+    from pruning.policy import Policy, policy_from_dict
+
+    class Wide:
+        mask_edge_px = 0.3
+
+    assert Policy().for_segmenter(Wide()).mask_edge_px == 0.3
+    assert Policy().for_segmenter(None).mask_edge_px == 0.0
+    assert Policy().for_segmenter(OracleSegmenter).mask_edge_px == 0.0  # exact masks
+    assert policy_from_dict({"mask_edge_px": 0.0}).for_segmenter(Wide()).mask_edge_px == 0.0
+
+
 def test_vigor_of_a_leaning_bar_is_corrected_for_the_lean():
     m = np.zeros((200, 200), bool)
     for r in range(20, 180):  # 45 deg lean, 7 px across each row: diameter 7 / sqrt(2) px

@@ -460,10 +460,11 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
         write_json(out / "camera.json", camera.to_json())
 
     with clock("perception"):
-        instances = [_segmenter(perception, v.coco).segment(f) for v, f in zip(pviews, frames)]
+        segmenters = [_segmenter(perception, v.coco) for v in pviews]
+        instances = [s.segment(f) for s, f in zip(segmenters, frames)]
 
     with clock("pruning"):
-        policy = Policy()
+        policy = Policy().for_segmenter(segmenters[0])
         if multi:
             pr = run_multiview(list(zip(frames, instances)), policy)
             gt, gt_regions = multiview_ground_truth(vine, policy, pr)

@@ -23,6 +23,13 @@ def pick_device(device: str | None) -> torch.device:
     return torch.device(device)
 
 
+#: [px] The shipped weights' masks run this much wider than the organ, both edges together: the median
+#: of (vigor from the masks - true diameter) in pixels over the 203 basal canes that pruning measures on
+#: the val vines of the training seeds (0.27-0.40 px in each band of 5-15 mm canes; the renderer's exact
+#: masks: about 0). Vigor takes it off each row's width (pruning.Policy.mask_edge_px).
+MASK_EDGE_PX = 0.3
+
+
 class LearnedSegmenter:
     """RGB-D frame -> organ instances (category, full-resolution bool mask, score in [0, 1]).
 
@@ -39,6 +46,9 @@ class LearnedSegmenter:
         self.model, self.meta = load_weights(self.weights, self.device)
         self.model = self.model.to(memory_format=torch.channels_last)
         self.grouping = grouping or GroupingParams()
+        # [px] how much wider than the organ the masks run (both edges): the weights' own calibration, else
+        # the shipped weights' (pruning.Policy.mask_edge_px)
+        self.mask_edge_px = float(self.meta.get("mask_edge_px", MASK_EDGE_PX))
 
     @torch.inference_mode()
     def predict(self, frame: Frame) -> tuple[np.ndarray, np.ndarray]:

@@ -114,7 +114,8 @@ def _capture(args: argparse.Namespace, folder: Path, masks: Path | None, learned
 
 
 def _captures(args: argparse.Namespace):
-    """(frame, instances) per view of --images (one folder, or view_<k>/ subfolders) and the perception name."""
+    """(frame, instances) per view of --images (one folder, or view_<k>/ subfolders), the perception name and
+    the learned segmenter (None: the masks are given)."""
     if not args.images.is_dir():
         raise UsageError(f"--images {args.images}: not a folder (expected rgb.png, depth.png, camera.json)")
     if args.views is not None:
@@ -130,9 +131,9 @@ def _captures(args: argparse.Namespace):
     learned = _learned(args.weights) if perception == "learned" else None
     if not folders:
         frame, instances, name = _capture(args, args.images, args.masks, learned)
-        return [(frame, instances)], name
+        return [(frame, instances)], name, learned
     views = [_capture(args, f, f / "annotations.json", learned) for f in folders]
-    return [(f, i) for f, i, _ in views], views[0][2]
+    return [(f, i) for f, i, _ in views], views[0][2], learned
 
 
 def _write_png(path: Path, rgb: np.ndarray) -> None:
@@ -211,7 +212,7 @@ def run(args: argparse.Namespace) -> int:
     if args.images is not None:
         if args.no_noise:
             raise UsageError("--no-noise applies to rendered vines (--seed/--vine), not to --images")
-        pairs, perception = _captures(args)
+        pairs, perception, learned = _captures(args)
         source = {"images": str(args.images), "masks": None if args.masks is None else str(args.masks), "perception": perception}
         timings["perception_s"] = time.perf_counter() - t
     else:
@@ -235,6 +236,7 @@ def run(args: argparse.Namespace) -> int:
                   "name": vine.name, "perception": perception, "depth_noise": not args.no_noise}
         if len(pairs) > 1:
             source["views"] = len(pairs)
+    policy = policy.for_segmenter(learned)  # the learned masks' edge calibration; given masks are exact
     if len(pairs) == 1:
         frame, instances = pairs[0]
         result = run_pruning(frame, instances, policy)
