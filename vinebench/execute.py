@@ -301,16 +301,23 @@ def jaw_clear_check(world: SimWorld, base_check, soft_depth_m: float = 0.0, tol_
             msg = base_check(q, base_x, target)
         if msg is not None or dist > tol_m:
             return msg
-        others = jaw_others(world, T[:3, 3], T[:3, 0], own)
-        if others:
-            return f"{JAW_OTHERS} organ(s) {others} (inside the jaw)"
-        for frac in CLOSE_SWEEP if close_sweep else ():
-            msg = base_check(q, base_x, target, blade=frac * world.robot.shear.close_angle)
-            if msg is not None:
-                return f"{CLOSING}{msg}"
-        return None
+        return _jaw_verdict(world, T, own, (lambda blade: base_check(q, base_x, target, blade=blade)) if close_sweep else None)
 
     return check
+
+
+def _jaw_verdict(world: SimWorld, T: np.ndarray, own: set, closing=None) -> str | None:
+    """At a cut pose ``T`` (world), why closing there is refused: another organ than ``own`` between the
+    blades, else the first report of ``closing(blade)`` (the check with the moving blade at ``blade`` [rad],
+    None when clear) at each of :data:`CLOSE_SWEEP` (no sweep without ``closing``); None when neither."""
+    others = jaw_others(world, T[:3, 3], T[:3, 0], own)
+    if others:
+        return f"{JAW_OTHERS} organ(s) {others} (inside the jaw)"
+    for frac in CLOSE_SWEEP if closing is not None else ():
+        msg = closing(frac * world.robot.shear.close_angle)
+        if msg is not None:
+            return f"{CLOSING}{msg}"
+    return None
 
 
 def tool_pose_check(world: SimWorld, base_tool_check, soft_depth_m: float = 0.0, close_sweep: bool = False):
@@ -323,17 +330,9 @@ def tool_pose_check(world: SimWorld, base_tool_check, soft_depth_m: float = 0.0,
         return None
 
     def check(T: np.ndarray, target) -> str | None:
-        msg = base_tool_check(T, target)
-        if msg is not None:
-            return msg
-        others = jaw_others(world, T[:3, 3], T[:3, 0], {target.organ_id, *target.touch_ok})
-        if others:
-            return f"{JAW_OTHERS} organ(s) {others} (inside the jaw)"
-        for frac in CLOSE_SWEEP if close_sweep else ():
-            msg = base_tool_check(T, target, blade=frac * world.robot.shear.close_angle)
-            if msg is not None:
-                return f"{CLOSING}{msg}"
-        return None
+        return base_tool_check(T, target) or _jaw_verdict(
+            world, T, {target.organ_id, *target.touch_ok},
+            (lambda blade: base_tool_check(T, target, blade=blade)) if close_sweep else None)
 
     return check
 

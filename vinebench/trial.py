@@ -460,7 +460,9 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
         write_json(out / "camera.json", camera.to_json())
 
     with clock("perception"):
-        segmenters = [_segmenter(perception, v.coco) for v in pviews]
+        # one network for every view (its weights load once); the oracle serves each view's own annotations
+        learned = _segmenter("learned", {}) if perception == "learned" else None
+        segmenters = [learned if learned is not None else _segmenter(perception, v.coco) for v in pviews]
         instances = [s.segment(f) for s, f in zip(segmenters, frames)]
 
     with clock("pruning"):
