@@ -314,10 +314,20 @@ def test_tool_checker_agrees_with_the_collision_checker_on_the_shear():
     assert 0 < sum(a for a, _ in verdicts) < len(verdicts), "the sample should hold both clear and touching poses"
 
 
-def test_a_tool_check_before_ik_leaves_the_plan_as_it_was():
+def test_a_tool_check_before_ik_leaves_the_plan_as_it_was(monkeypatch):
     """Cut poses the tool check drops are those the full check would refuse: the same cuts, angles and
-    refusal reasons for cane cuts of vine 0 near the wood, with and without it."""
+    refusal reasons for cane cuts of vine 0 near the wood, with and without it, and fewer IK solves with it."""
+    import control.ik as ik
     from sim.robot import tool_checker
+
+    solves = [0]
+    solve_from = ik.solve_from
+
+    def counted(*a, **kw):
+        solves[0] += 1
+        return solve_from(*a, **kw)
+
+    monkeypatch.setattr(ik, "solve_from", counted)
 
     vine, robot, sim = _vine_world("panda")
     check = collision_checker(sim)
@@ -330,7 +340,11 @@ def test_a_tool_check_before_ik_leaves_the_plan_as_it_was():
                                             2 * o.radius_at(s), organ_id=o.id))
 
     def plan(tool_check):
+        solves[0] = 0
         p = Planner(robot, collision_check=check, rng=np.random.default_rng(3), tool_check=tool_check).plan(targets, 0.0)
-        return ([(c.target.id, round(c.angle, 6)) for c in p.cuts], sorted((r.target.id, r.reason) for r in p.refusals))
+        return ([(c.target.id, round(c.angle, 6)) for c in p.cuts], sorted((r.target.id, r.reason) for r in p.refusals)), solves[0]
 
-    assert plan(tool) == plan(None)
+    (with_check, n_with), (without, n_without) = plan(tool), plan(None)
+    assert with_check == without
+    assert any(reason == COLLISION for _, reason in with_check[1]), "the sample should hold a refused cut"
+    assert n_with < n_without
