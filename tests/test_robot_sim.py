@@ -317,17 +317,10 @@ def test_tool_checker_agrees_with_the_collision_checker_on_the_shear():
 def test_a_tool_check_before_ik_leaves_the_plan_as_it_was(monkeypatch):
     """Cut poses the tool check drops are those the full check would refuse: the same cuts, angles and
     refusal reasons for cane cuts of vine 0 near the wood, with and without it, and fewer IK solves with it."""
-    import control.ik as ik
     from sim.robot import tool_checker
+    from test_control import count_ik_solves
 
-    solves = [0]
-    solve_from = ik.solve_from
-
-    def counted(*a, **kw):
-        solves[0] += 1
-        return solve_from(*a, **kw)
-
-    monkeypatch.setattr(ik, "solve_from", counted)
+    solves = count_ik_solves(monkeypatch)
 
     vine, robot, sim = _vine_world("panda")
     check = collision_checker(sim)
