@@ -1,7 +1,7 @@
 """Pruning-stage benchmark: oracle (or learned) perception with depth noise on generated vines.
 
     python benchmarks/bench_pruning.py [--seeds 1000:1020] [--views N|auto] [--policy FILE] [--no-noise] [--size WxH]
-                                       [--perception oracle|learned] [--weights W] [--trial-views] [--verbose]
+                                       [--perception oracle|learned] [--weights W] [--trial-views] [--rooms] [--verbose]
 
 Seeds 1000 and up are not used by the tests. ``--views 1`` is the single whole-vine
 view; ``auto`` (default) the close row views of ``sim.camera.row_views`` fused by
@@ -13,6 +13,9 @@ rendering and scoring excluded; fusion reported apart) on this machine. With
 views a trial of that seed renders (``vinebench.trial.trial_scene``: the trial's world and random
 streams; the default draws them as ``vinebench prune`` does), so the figures are those of the
 trials' pruning stage; camera poses differ between the two by the platform's pose jitter.
+``--rooms`` also prints how far each end of a cut's estimated room (``room_m``, where a trial may move
+the cut) lies from its exact window, by rule (parent cuts split by what ends their exact window: the
+4 cm, the parent's end or the next organ), for the estimated cuts on a ground-truth cut's organ and rule.
 """
 
 from __future__ import annotations
@@ -34,12 +37,31 @@ from perception.base import Frame
 from perception.oracle import OracleSegmenter
 from pruning.multiview import multiview_ground_truth, run_multiview
 from pruning.policy import Policy, load_policy
+from pruning.rules import PARENT_WINDOW_M
 from pruning.scoring import label_cuts, match_cuts
 from sim.camera import DEFAULT_SIZE
 from sim.generator import generate
 from vinebench.commands.prune import parse_views, render_views
 from vinebench.io import parse_seed_range
 from vinebench.trial import trial_scene
+
+
+def room_errors(vine, cuts: list[dict], gt: list[dict]) -> dict[str, list[tuple[float, float]]]:
+    """(estimated room start - window s_min, room end - window s_max) [m] of each labelled estimated cut
+    with a ground-truth cut of the same organ and rule, keyed by rule (parent rules by what ends the window)."""
+    exact = {(g["organ"], g["rule"]): g for g in gt}
+    out: dict[str, list[tuple[float, float]]] = collections.defaultdict(list)
+    for c in cuts:
+        g = exact.get((c.get("organ"), c["rule"]))
+        if g is None or c.get("room_m") is None or c.get("s") is None:
+            continue
+        w, key = g["window"], c["rule"]
+        if key.endswith(":parent"):
+            organ = vine.organ(int(c["organ"]))
+            key += (" (parent's end)" if abs(w["s_max"] - organ.length) < 1e-4
+                    else " (4 cm)" if abs(w["s_max"] - w["s_min"] - PARENT_WINDOW_M) < 1e-4 else " (next organ)")
+        out[key].append((c["s"] + c["room_m"][0] - w["s_min"], c["s"] + c["room_m"][1] - w["s_max"]))
+    return out
 
 
 def main() -> int:
@@ -54,6 +76,8 @@ def main() -> int:
     ap.add_argument("--weights", default=None, help="with --perception learned: weights file (default: shipped)")
     ap.add_argument("--trial-views", action="store_true",
                     help="the views a trial of each seed renders (its world, camera poses and depth noise)")
+    ap.add_argument("--rooms", action="store_true",
+                    help="also print each estimated room's ends against the exact windows, by rule")
     args = ap.parse_args()
     width, height = (int(x) for x in args.size.lower().split("x"))
     if args.trial_views and (args.no_noise or (width, height) != DEFAULT_SIZE):
@@ -72,6 +96,7 @@ def main() -> int:
     n_views: list[int] = []
     views = parse_views(args.views)
     missed = collections.Counter()
+    rooms: collections.defaultdict = collections.defaultdict(list)
     spurious = collections.Counter()
     seeds = [int(x) for x in args.seeds.split(",")] if "," in args.seeds else parse_seed_range(args.seeds)
     for seed in tqdm(seeds, file=sys.stderr, desc="vines"):
@@ -95,6 +120,9 @@ def main() -> int:
         label_cuts(res.cuts, vine)
         m = match_cuts(res.cuts, gt)
         n_est, n_gt, n_match = n_est + len(res.cuts), n_gt + len(gt), n_match + len(m)
+        if args.rooms:
+            for key, ends in room_errors(vine, res.cuts, gt).items():
+                rooms[key] += ends
         errors += [d * 1000 for _, _, d in m]
         got_e, got_g = {i for i, _, _ in m}, {j for _, j, _ in m}
         for j, g in enumerate(gt):
@@ -117,6 +145,13 @@ def main() -> int:
     print(f"pruning stage s/view: mean {statistics.mean(times):.3f}, max {max(times):.3f}; fusion s/vine: mean {statistics.mean(fusion):.4f}")
     print(f"missed gt cuts by rule: {dict(missed)}")
     print(f"unmatched estimated cuts by rule: {dict(spurious)}")
+    if args.rooms:
+        print("estimated room - exact window [mm], (start, end): median (p10, p90), by rule:")
+        for key, ends in sorted(rooms.items()):
+            a = np.array(ends) * 1000
+            print(f"  {key:24s} n {len(a):4d}  start {np.median(a[:, 0]):+5.1f} ({np.percentile(a[:, 0], 10):+5.1f}, "
+                  f"{np.percentile(a[:, 0], 90):+5.1f})  end {np.median(a[:, 1]):+5.1f} ({np.percentile(a[:, 1], 10):+5.1f}, "
+                  f"{np.percentile(a[:, 1], 90):+5.1f})")
     return 0
 
 

@@ -41,6 +41,12 @@ from pruning.policy import Policy
 NODE_MARGIN_M = 0.005
 ORIGIN_WINDOW_M = 0.03
 PARENT_WINDOW_M = 0.04
+#: [m] taken off a parent cut's room where the next organ on the parent ends it: the gap to that
+#: organ, measured in the image from the basal cane's origin to the next organ's, runs long. Oracle
+#: trial views, parent cuts whose exact window the next organ ends: the room's far end lay a median
+#: 2.8 mm (p90 6.3 mm) beyond the window's on seeds 3000-3039 (138 cuts), 2.9 mm on 2000-2019 (60);
+#: where 4 cm ends it, 0.7 / 0.4 mm (benchmarks/bench_pruning.py --trial-views --rooms).
+NEXT_ORGAN_BIAS_M = 0.003
 #: [m] a fallback cut (too few nodes seen) stays at least this far beyond the farthest seen node.
 FALLBACK_PAST_NODE_M = 0.015
 
@@ -372,7 +378,7 @@ def _parent_cut(model: PlantModel, B: GrapevineItem, region: int, policy: Policy
         nxt = min(beyond, key=lambda c: _along(P, c))
         gap = _along(P, nxt) - max(s_b, 0.0)
         d = min(d, max(gap / 2, half))
-        top = min(top, gap - (nxt.thickness_m or 0.0) / 2)
+        top = min(top, gap - (nxt.thickness_m or 0.0) / 2 - NEXT_ORGAN_BIAS_M)
     cut_type = "spur" if P.organ_type == "spur" else "replacement"
     plans.append(CutPlan(P.id, cut_type, region, f"{cut_type}:parent", attach, P.endpoint_3d, d, {"kind": "parent", "child": B.id},
                          attach_px, P.endpoint_px, room=(half, max(top, half))))

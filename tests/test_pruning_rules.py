@@ -223,3 +223,40 @@ def test_a_piece_seen_under_min_basal_seen_m_is_neither_the_basal_cane_nor_cut_a
     assert any("cane 3 seen for 0.010 m only" in r for r in reports[0].reasons)
     plans, reports = plan_cuts(model, Policy(min_basal_seen_m=None))
     assert reports[0].basal_cane == 3 and any(p.item == 3 and p.rule.startswith("base_bud") for p in plans)
+
+
+def test_a_parent_cuts_room_ends_short_of_the_next_organ_by_its_half_thickness_and_the_bias():
+    """Rule 5 on a spur whose basal cane leaves it 2 cm up and a second cane 5 cm up: the parent cut's
+    room reaches from the basal cane's surface to the second cane's, less NEXT_ORGAN_BIAS_M (the image
+    gap to the next organ runs long, see its comment); with the second cane gone, 4 cm past the surface."""
+    from pruning.model import GrapevineItem, PlantModel
+    from pruning.rules import NEXT_ORGAN_BIAS_M, PARENT_WINDOW_M, plan_cuts
+
+    def item(i, t, o, e, **kw):
+        o, e = np.array(o, float), np.array(e, float)
+        px = lambda p: np.array([100 + 1000 * p[0], 1300 - 1000 * p[2]])  # noqa: E731  1 mm per px
+        return GrapevineItem(id=i, organ_type=t, origin_3d=o, endpoint_3d=e, origin_px=px(o), endpoint_px=px(e),
+                             m_per_px=0.001, **kw)
+
+    def room(with_next: bool) -> tuple[float, float]:
+        items = [item(0, "main_cordon", (-0.5, 0, 0.95), (0.5, 0, 0.95), thickness_m=0.04),
+                 item(1, "arm", (0, 0, 0.97), (0, 0, 1.10), thickness_m=0.018),
+                 item(2, "cane", (0, 0, 0.99), (0.1, 0, 1.3), thickness_m=0.009, cordon_distance_m=0.02)]
+        items += [item(10 + k, "node", (0.01 * k, 0, z), (0.01 * k, 0, z)) for k, z in enumerate((1.02, 1.07, 1.12))]
+        links = [(0, 1), (1, 2), (2, 10), (2, 11), (2, 12)]
+        if with_next:
+            items.append(item(3, "cane", (0, 0, 1.02), (-0.1, 0, 1.3), thickness_m=0.008, cordon_distance_m=0.05))
+            links.append((1, 3))
+        model = PlantModel({it.id: it for it in items}, 0)
+        for p, c in links:
+            model.link(p, c)
+        model.sort_children()
+        items[1].location = "dorsal"
+        parent = [p for p in plan_cuts(model, Policy())[0] if p.rule.endswith(":parent")]
+        assert len(parent) == 1, parent
+        return parent[0].room
+
+    back, on = room(True)
+    assert back == pytest.approx(0.0045)  # the basal cane's half thickness past its axis
+    assert on == pytest.approx(0.03 - 0.004 - NEXT_ORGAN_BIAS_M)  # next cane 3 cm along, less its half thickness
+    assert room(False)[1] == pytest.approx(0.0045 + PARENT_WINDOW_M)
