@@ -35,7 +35,10 @@ PLATFORM_KV = 5.0e4  # [N s/m]
 SHEAR_KP = 2.0  # [N m/rad] blade servo
 SHEAR_ARMATURE = 1e-3  # [kg m^2] blade motor's reflected inertia (blade dof only)
 SHEAR_DAMPING = 0.05  # [N m s/rad] blade joint (implicit in MuJoCo's Euler step)
-SHEAR_TORQUE = 5.0  # [N m] blade servo torque limit
+SHEAR_TORQUE = 5.0  # [N m] blade servo torque limit, closing
+#: [N m] torque that opens the blade (as a pneumatic or electric shear's return spring does): weak, so
+#: that a kept cane in the opening blade's way is pushed aside at a few newtons, not struck at tens.
+SHEAR_OPEN_TORQUE = 0.15
 DEFAULT_PREFIX = "robot/"
 
 
@@ -90,7 +93,7 @@ def attach_robot(
         act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
     shear = world.add_actuator(name=f"{prefix}shear", target=f"{prefix}{SHEAR_JOINT}", trntype=mujoco.mjtTrn.mjTRN_JOINT)
     shear.set_to_position(kp=SHEAR_KP)
-    shear.forcerange = [-SHEAR_TORQUE, SHEAR_TORQUE]
+    shear.forcerange = [-SHEAR_OPEN_TORQUE, SHEAR_TORQUE]  # + closes
     shear.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
     drive = world.add_actuator(name=f"{prefix}platform", target=f"{prefix}platform_x", trntype=mujoco.mjtTrn.mjTRN_JOINT)
     drive.set_to_position(kp=PLATFORM_KP, kv=PLATFORM_KV)

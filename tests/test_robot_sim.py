@@ -101,6 +101,28 @@ def test_shear_closes_and_opens_on_command():
     assert not sim.shear_closed()
 
 
+def test_the_blade_opens_on_a_weak_torque_and_is_open_within_half_a_second():
+    """The shear closes hard (SHEAR_TORQUE) and opens as a return spring would (SHEAR_OPEN_TORQUE): the
+    servo never pushes the opening blade harder, and the blade is open (< 0.02 rad) in 0.5 s."""
+    from sim.robot import SHEAR_OPEN_TORQUE, SHEAR_TORQUE
+
+    robot, sim = _bare_world("panda")
+    ex = Executor(robot, sim)
+    act = sim.shear_act
+    ex.shear(True, robot.q_home)
+    assert sim.shear_closed()
+    sim.command_shear(False)
+    forces, angles = [], []
+    for _ in range(int(round(0.5 / sim.control_dt))):
+        ex.hold(robot.q_home, sim.control_dt)
+        forces.append(float(sim.data.actuator_force[act]))
+        angles.append(float(sim.data.qpos[sim.blade_qadr]))
+    assert min(forces) >= -SHEAR_OPEN_TORQUE - 1e-9  # opening: negative torque, limited
+    assert min(forces) <= -0.9 * SHEAR_OPEN_TORQUE  # and used: the limit, not the servo's gain, sets the pace
+    assert angles[-1] < 0.02
+    assert SHEAR_OPEN_TORQUE < SHEAR_TORQUE / 10
+
+
 def test_platform_moves_along_the_row_and_the_plan_counts_its_time():
     robot, sim = _bare_world("panda")
     ex = Executor(robot, sim)
