@@ -226,7 +226,7 @@ def test_a_piece_seen_under_min_basal_seen_m_is_neither_the_basal_cane_nor_cut_a
 
 
 def test_a_parent_cuts_room_ends_short_of_the_next_organ_by_its_half_thickness_and_the_bias():
-    """Rule 5 on a spur whose basal cane leaves it 2 cm up and a second cane 5 cm up: the parent cut's
+    """Rule 5 on an arm whose basal cane leaves it 2 cm up and a second cane 5 cm up: the parent cut's
     room reaches from the basal cane's surface to the second cane's, less NEXT_ORGAN_BIAS_M (the image
     gap to the next organ runs long, see its comment); with the second cane gone, 4 cm past the surface."""
     from pruning.model import GrapevineItem, PlantModel
