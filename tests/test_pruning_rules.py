@@ -193,20 +193,25 @@ def test_of_two_buds_too_close_the_one_nearer_the_canes_middle_is_counted():
     assert [n.id for n in _count_nodes(cane, [a, b, nodes[2], nodes[3]], policy)[0]] == [2, 4, 5]
 
 
+def _seen_item(i: int, t: str, o, e, **kw):
+    """A model item from its 3D origin and endpoint [m], seen in an image at 1 mm per px
+    (u = 100 + 1000 x, v = 1300 - 1000 z)."""
+    from pruning.model import GrapevineItem
+
+    o, e = np.array(o, float), np.array(e, float)
+    px = lambda p: np.array([100 + 1000 * p[0], 1300 - 1000 * p[2]])  # noqa: E731
+    return GrapevineItem(id=i, organ_type=t, origin_3d=o, endpoint_3d=e, origin_px=px(o), endpoint_px=px(e),
+                         m_per_px=0.001, **kw)
+
+
 def test_a_piece_seen_under_min_basal_seen_m_is_neither_the_basal_cane_nor_cut_as_another():
     """A learned segmenter leaves a few pixels of cane where it leaves its spur, nearest the cordon
     of all: taken as the basal cane its vigor read ~0 and drew a base-bud cut; passed over, it was cut
     as another cane at its base, taking the basal cane's buds (vine 1008). Now it is left alone."""
-    from pruning.model import GrapevineItem, PlantModel
+    from pruning.model import PlantModel
     from pruning.rules import plan_cuts
 
-    def item(i, t, o, e, **kw):
-        o, e = np.array(o, float), np.array(e, float)
-        # image: 1 mm per px, u = 100 + 1000 x, v = 1300 - 1000 z
-        px = lambda p: np.array([100 + 1000 * p[0], 1300 - 1000 * p[2]])  # noqa: E731
-        return GrapevineItem(id=i, organ_type=t, origin_3d=o, endpoint_3d=e, origin_px=px(o), endpoint_px=px(e),
-                             m_per_px=0.001, **kw)
-
+    item = _seen_item
     items = [item(0, "main_cordon", (-0.5, 0, 0.95), (0.5, 0, 0.95), thickness_m=0.04),
              item(1, "spur", (0, 0, 0.97), (0, 0, 1.0), thickness_m=0.015),
              item(2, "cane", (0, 0, 1.0), (0, 0, 1.3), thickness_m=0.009, cordon_distance_m=0.03),
@@ -229,15 +234,10 @@ def test_a_parent_cuts_room_ends_short_of_the_next_organ_by_its_half_thickness_a
     """Rule 5 on an arm whose basal cane leaves it 2 cm up and a second cane 5 cm up: the parent cut's
     room reaches from the basal cane's surface to the second cane's, less NEXT_ORGAN_BIAS_M (the image
     gap to the next organ runs long, see its comment); with the second cane gone, 4 cm past the surface."""
-    from pruning.model import GrapevineItem, PlantModel
+    from pruning.model import PlantModel
     from pruning.rules import NEXT_ORGAN_BIAS_M, PARENT_WINDOW_M, plan_cuts
 
-    def item(i, t, o, e, **kw):
-        o, e = np.array(o, float), np.array(e, float)
-        px = lambda p: np.array([100 + 1000 * p[0], 1300 - 1000 * p[2]])  # noqa: E731  1 mm per px
-        return GrapevineItem(id=i, organ_type=t, origin_3d=o, endpoint_3d=e, origin_px=px(o), endpoint_px=px(e),
-                             m_per_px=0.001, **kw)
-
+    item = _seen_item
     def room(with_next: bool) -> tuple[float, float]:
         items = [item(0, "main_cordon", (-0.5, 0, 0.95), (0.5, 0, 0.95), thickness_m=0.04),
                  item(1, "arm", (0, 0, 0.97), (0, 0, 1.10), thickness_m=0.018),
