@@ -268,6 +268,28 @@ def test_fallback_moves_spread_over_the_estimated_room_and_stay_inside_it():
     node = slides("node", [-0.03, 0.03])
     assert min(node) == pytest.approx(-max(abs(d) for d in SLIDES_M["node"]))
     assert max(node) == pytest.approx(0.03 - ROOM_MARGIN_M)
-    assert slides("node", None) == SLIDES_M["node"]  # ground-truth targets carry no room
+    assert slides("node", None) == SLIDES_M["node"]  # a cut without a room
     assert jaw_shifts("parent", [-0.01, 0.018]) == (0.01,)
     assert jaw_shifts("parent", None) == JAW_SHIFTS_M["parent"]
+
+
+def test_ground_truth_targets_carry_their_exact_window_as_room():
+    """``--targets ground_truth``: each exact cut's room is its window, so its fallback points stay in it."""
+    from pruning.ground_truth import gt_cuts
+    from vinebench.trial import ground_truth_targets, slides
+
+    vine = load_spec(VINE)
+    gt = gt_cuts(vine)
+    cuts = ground_truth_targets(vine, gt)
+    assert len(cuts) == len(gt) >= 3
+    moved = 0
+    for g, c in zip(gt, cuts):
+        back, on = c["room_m"]
+        assert g["s"] + back == pytest.approx(g["window"]["s_min"], abs=1e-5)
+        assert g["s"] + on == pytest.approx(g["window"]["s_max"], abs=1e-5)
+        assert c["diameter_m"] == pytest.approx(2 * vine.organ(g["organ"]).radius_at(g["s"]))
+        kind = "parent" if c["rule"].endswith(":parent") else "node" if c["rule"].endswith(":node") else "origin"
+        for d in slides(kind, c["room_m"]):
+            assert g["window"]["s_min"] < g["s"] + d < g["window"]["s_max"]
+            moved += 1
+    assert moved >= len(cuts)

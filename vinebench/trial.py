@@ -187,6 +187,22 @@ def jaw_shifts(kind: str, room_m: list[float] | None) -> tuple[float, ...]:
     return tuple(d for d in JAW_SHIFTS_M[kind] if back <= d <= on)
 
 
+def ground_truth_targets(vine: VineSpec, gt: list[dict]) -> list[dict]:
+    """The ground-truth cuts as pruning cuts for ``--targets ground_truth``: the exact point, pose,
+    diameter and organ direction, and as the cut's room (``room_m``, [back, on] [m] along the organ
+    from the point) its exact window, so the fallback points spread over the window as a pipeline
+    cut's spread over its estimated room (an empty window gives none)."""
+    out = []
+    for g in gt:
+        organ = vine.organ(g["organ"])
+        w, s = g.get("window"), float(g["s"])
+        room = ([round(float(w["s_min"]) - s, 5), round(float(w["s_max"]) - s, 5)]
+                if w is not None and w.get("organ", g["organ"]) == g["organ"] else None)
+        out.append({**g, "item": None, "diameter_m": 2 * organ.radius_at(s), "along": organ.tangent_at(s).tolist(),
+                    "room_m": room})
+    return out
+
+
 def plan_removal(vine: VineSpec, cuts: list[dict]) -> tuple[set[int], dict[int, float]]:
     """What the planned cuts remove: (organs removed whole, organ id -> arc length [m] beyond which it goes).
 
@@ -476,8 +492,7 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
             gt, gt_regions = gt_cuts_and_regions(vine, policy, frames[0])
             models = [pr.model]
         if targets_from == "ground_truth":
-            pr.cuts[:] = [{**g, "item": None, "diameter_m": 2 * vine.organ(g["organ"]).radius_at(g["s"]),
-                           "along": vine.organ(g["organ"]).tangent_at(g["s"]).tolist()} for g in gt]
+            pr.cuts[:] = ground_truth_targets(vine, gt)
         for c in extra_targets or []:
             k = _view_of(c["position"], frames)
             (uv,), _ = frames[k].project(np.asarray(c["position"], float)[None])
