@@ -4,7 +4,8 @@
 
 DIR_A and DIR_B (each one folder or several, comma separated) hold ``results.json`` files
 (``vinebench.trial/1``) at any depth: the folders of ``vinebench trials --out DIR`` or of
-``benchmarks/bench_trial.py --keep DIR``. Vines found in both
+``benchmarks/bench_trial.py --keep DIR`` (hidden folders, an interrupted run's unfinished trials, are
+skipped). Vines found in both
 are compared; every ground-truth cut of a vine is the same in both runs (the scoring lists them
 from the vine alone), so they pair by position in ``scoring.gt``.
 
@@ -39,7 +40,9 @@ def load_runs(folders: str) -> dict[int, dict[str, Any]]:
         folder = Path(name)
         if not folder.is_dir():
             raise CompareError(f"{folder}: no such folder")
-        paths.extend(sorted(folder.rglob("results.json")))
+        # hidden folders are unfinished trials (``.000012.tmp-*`` of an interrupted ``vinebench trials``)
+        paths.extend(p for p in sorted(folder.rglob("results.json"))
+                     if not any(part.startswith(".") for part in p.relative_to(folder).parts))
     for path in paths:
         try:
             doc = json.loads(path.read_text())

@@ -25,6 +25,7 @@ def test_pairs_cuts_by_vine_and_counts_each_cell(tmp_path, capsys):
     _write(a, 1, [(3, None), (4, "collision"), (5, None), (6, "outside_window")])
     _write(b, 1, [(3, None), (4, "collision"), (5, "collision"), (6, None)])
     _write(a, 2, [(2, None)])  # only in A: not compared
+    _write(b / ".000001.tmp-x", 1, [(3, "missed")])  # an interrupted run's unfinished trial: skipped
     pairs = compare.pair_cuts(compare.load_runs(str(a)), compare.load_runs(str(b)))
     assert [(s, x["organ"]) for s, x, _ in pairs] == [(1, 3), (1, 4), (1, 5), (1, 6)]
     table = compare.tabulate(pairs)
