@@ -293,3 +293,23 @@ def test_ground_truth_targets_carry_their_exact_window_as_room():
             assert g["window"]["s_min"] < g["s"] + d < g["window"]["s_max"]
             moved += 1
     assert moved >= len(cuts)
+
+
+def test_trial_command_cuts_the_exact_targets_with_targets_ground_truth(tmp_path, monkeypatch):
+    """``vinebench trial --targets ground_truth``: the robot cuts the exact pruning points (each ground-truth
+    cut is a target once), and the files say so; ``vinebench trials`` passes the option to each trial."""
+    out = tmp_path / "exact"
+    assert main(["trial", "--vine", str(VINE), "--targets", "ground_truth", "--out", str(out)]) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert results["targets_from"] == "ground_truth"
+    planned = sorted((c["organ"], round(c["s"], 5)) for c in results["cuts"])
+    assert planned == sorted((g["organ"], round(g["s"], 5)) for g in results["gt_cuts"])
+    assert all(c.get("room_m") is not None for c in results["cuts"])
+    assert results["metrics"]["cut_success_rate"] == 1.0
+    assert "exact pruning points" in (out / "report.html").read_text()
+
+    seen = {}
+    monkeypatch.setattr("vinebench.runner.run_trials", lambda seeds, out, fn, options, **kw: seen.update(options) or {})
+    monkeypatch.setattr("vinebench.runner.format_table", lambda summary: "")
+    assert main(["trials", "--seeds", "0:1", "--targets", "ground_truth", "--out", str(tmp_path / "many")]) == 0
+    assert seen["targets"] == "ground_truth"

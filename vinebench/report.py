@@ -58,7 +58,9 @@ def render_report(results: dict[str, Any], folder: Path,
     rate = m.get("cut_success_rate")
     parts.append(f"<p>Cut success rate <b>{_fmt(rate)}</b> ({m.get('cuts_succeeded')} of {m.get('gt_cuts')} "
                  f"ground-truth cuts); damaging cuts <b>{m.get('damaging_cuts')}</b>; robot {html.escape(str(results.get('robot')))}, "
-                 f"perception {html.escape(str(results.get('source', {}).get('perception')))}.</p>")
+                 f"perception {html.escape(str(results.get('source', {}).get('perception')))}"
+                 + ("; targets: the exact pruning points of the ground truth" if results.get("targets_from") == "ground_truth" else "")
+                 + ".</p>")
     figs = [f"<figure>{_img(folder / name)}<figcaption>{html.escape(cap)}</figcaption></figure>"
             for name, cap in images if (folder / name).is_file()]
     parts.append(f"<div class='imgs'>{''.join(figs)}</div>")

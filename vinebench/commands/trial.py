@@ -13,6 +13,9 @@ def add_parser(sub) -> None:
     p.add_argument("--perception", choices=("oracle", "learned"), default="oracle",
                    help="instance masks from the renderer (oracle) or the learned segmenter")
     p.add_argument("--robot", default="panda", help="example-robot-data arm carrying the shear (panda, ur5)")
+    p.add_argument("--targets", choices=("pipeline", "ground_truth"), default="pipeline",
+                   help="cut the pipeline's pruning points (default) or the exact ones of the ground truth, "
+                        "each with its window as its room (measures the robot alone)")
     p.add_argument("--video", action="store_true", help="also write video.mp4 of the arm at work")
     p.add_argument("--approach", type=Path, default=None,
                    help="approach parameters JSON (vinebench.approach/1, e.g. vinebench tune's best_params.json)")
@@ -37,7 +40,7 @@ def run(args) -> int:
     vine, seed = load_vine_source(args)
     with atomic_output_dir(args.out) as tmp:
         results = run_trial(vine, seed, tmp, perception=args.perception, robot=args.robot, video=args.video,
-                            approach=approach, views="auto" if n_views is None else n_views)
+                            approach=approach, views="auto" if n_views is None else n_views, targets_from=args.targets)
         write_json(tmp / "results.json", results)
     m = results["metrics"]
     print(f"{vine.name}: cut success {m['cut_success_rate']:.2f} ({m['cuts_succeeded']}/{m['gt_cuts']}), "

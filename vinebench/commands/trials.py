@@ -15,6 +15,8 @@ def add_parser(sub) -> None:
     p.add_argument("--perception", choices=("oracle", "learned"), default="oracle")
     p.add_argument("--robot", default="panda", help="example-robot-data arm (default panda)")
     p.add_argument("--approach", type=Path, default=None, help="approach parameters JSON (vinebench.approach/1)")
+    p.add_argument("--targets", choices=("pipeline", "ground_truth"), default="pipeline",
+                   help="cut the pipeline's pruning points (default) or the exact ones (measures the robot alone)")
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
                    help="run the trials as Ray tasks (pip install '.[ray]'): on this machine with --workers CPUs, "
                         "or on the cluster at ADDRESS")
@@ -28,6 +30,8 @@ def run(args) -> int:
 
     seeds = parse_seed_range(args.seeds)
     options = {"perception": args.perception, "robot": args.robot}
+    if args.targets != "pipeline":
+        options["targets"] = args.targets
     check_options(options)
     if args.approach is not None:
         from vinebench.approach import ApproachParams
