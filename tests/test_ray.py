@@ -53,9 +53,12 @@ def test_trials_on_ray_match_the_runner_layout_and_resume(tmp_path, local_ray):
     assert summary == json.loads((out / "summary.json").read_text()) == runner.summarize(out, range(3, 6))
     with pytest.raises(UsageError, match="--resume"):
         run_trials_ray(range(3, 6), out, _tiny_trial, options={"tag": "x"}, progress=False)
-    more = run_trials_ray(range(3, 8), out, _tiny_trial, options={"tag": "y"}, resume=True, progress=False)
+    with pytest.raises(UsageError, match="other options"):  # one folder, one setting
+        run_trials_ray(range(3, 8), out, _tiny_trial, options={"tag": "y"}, resume=True, progress=False)
+    before = (runner.trial_dir(out, 3) / "results.json").stat().st_mtime_ns
+    more = run_trials_ray(range(3, 8), out, _tiny_trial, options={"tag": "x"}, resume=True, progress=False)
     assert more["finished"] == [3, 4, 5, 6, 7]
-    assert (runner.trial_dir(out, 3) / "marker.txt").read_text() == "3 x"  # finished vines are kept
+    assert (runner.trial_dir(out, 3) / "results.json").stat().st_mtime_ns == before  # finished vines are kept
 
 
 def test_tune_backend_ray_fills_the_optuna_study(tmp_path, local_ray):

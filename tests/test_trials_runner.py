@@ -91,7 +91,7 @@ def test_resume_after_kill_9_loses_and_duplicates_nothing(tmp_path):
     proc.wait()
     partial = finished_seeds(out)
     assert 3 <= len(partial) < 12, "the run must be cut off mid-way"
-    summary = run_trials(range(0, 12), out, fake_trial, resume=True, progress=False)
+    summary = run_trials(range(0, 12), out, fake_trial, options={"sleep": 0.25}, resume=True, progress=False)
     assert summary["finished"] == list(range(12))
     assert _seed_folders(out) == [f"{s:06d}" for s in range(12)]  # no leftovers, no duplicates
     for s in range(12):
@@ -110,3 +110,14 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, needle):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and needle in err
     assert not (tmp_path / "o").exists()
+
+
+def test_resume_with_other_options_is_refused(tmp_path):
+    """``options.json`` records the run's options; resuming with others would mix two settings in one folder."""
+    run_trials(range(0, 2), tmp_path, fake_trial, options={"perception": "oracle"}, progress=False)
+    assert json.loads((tmp_path / "options.json").read_text()) == {"perception": "oracle"}
+    with pytest.raises(UsageError, match=r"perception 'oracle' \(now 'learned'\)"):
+        run_trials(range(0, 3), tmp_path, fake_trial, options={"perception": "learned"}, resume=True, progress=False)
+    assert finished_seeds(tmp_path) == {0, 1}  # nothing ran
+    summary = run_trials(range(0, 3), tmp_path, fake_trial, options={"perception": "oracle"}, resume=True, progress=False)
+    assert summary["finished"] == [0, 1, 2]

@@ -60,10 +60,7 @@ def run_trials_ray(seeds: Sequence[int], out: Path, trial_fn: Callable, *, optio
 
     out = Path(out)
     options = dict(options or {})
-    done = runner.finished_seeds(out)
-    if done and not resume:
-        raise UsageError(f"--out {out}: already holds {len(done)} finished trials; pass --resume to continue them or choose another folder")
-    runner._remove_partial(out)
+    done = runner.prepare_out(out, options, resume)
     todo = [s for s in seeds if s not in done]
     if todo:
         ray = init_ray(address, workers)

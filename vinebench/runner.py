@@ -6,6 +6,9 @@ Layout of ``--out DIR``::
                             written through :func:`vinebench.io.atomic_output_dir`,
                             so it appears whole (one rename) or not at all
     DIR/summary.json        recomputed from every finished trial's results.json
+    DIR/options.json        the trial options of the run (perception, robot, targets, ...):
+                            ``--resume`` with other options is refused, so one folder
+                            never mixes trials of two settings
 
 A trial folder that exists is finished: an interruption (kill -9 included) leaves
 at most hidden ``.000012.tmp-*`` folders, which ``--resume`` removes and redoes.
@@ -29,6 +32,7 @@ from vinebench.errors import UsageError
 from vinebench.io import atomic_output_dir, write_json
 
 SUMMARY_FORMAT = "vinebench.trials/1"
+OPTIONS_FILE = "options.json"  # the run's trial options (prepare_out)
 
 #: A trial function: (seed, output folder to fill, options) -> results dict.
 TrialFn = Callable[[int, Path, dict], dict]
@@ -64,6 +68,28 @@ def _remove_partial(out: Path) -> None:
     for d in root.iterdir():
         if d.name.startswith(".") and (".tmp-" in d.name or ".old-" in d.name):
             shutil.rmtree(d, ignore_errors=True)
+
+
+def prepare_out(out: Path, options: dict, resume: bool) -> set[int]:
+    """Check ``out`` for a run with ``options`` and return its finished seeds: a folder holding trials needs
+    ``resume``, and those trials must have been run with the same options (``options.json``; folders from
+    before it was written are taken as they are). Leftovers of an interrupted run are removed."""
+    done = finished_seeds(out)
+    if done and not resume:
+        raise UsageError(f"--out {out}: already holds {len(done)} finished trials; pass --resume to continue them or choose another folder")
+    path = out / OPTIONS_FILE
+    wanted = json.loads(json.dumps(options))  # as stored: tuples become lists
+    if done and path.is_file():
+        stored = json.loads(path.read_text())
+        if stored != wanted:
+            diff = ", ".join(f"{k} {stored.get(k)!r} (now {wanted.get(k)!r})"
+                             for k in sorted(set(stored) | set(wanted)) if stored.get(k) != wanted.get(k))
+            raise UsageError(f"--resume: {out} holds trials run with other options: {diff}; "
+                             f"run them again with those options or choose another folder")
+    _remove_partial(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(path, wanted)
+    return done
 
 
 def _run_one(trial_fn: TrialFn, seed: int, out: Path, options: dict) -> tuple[int, dict]:
@@ -152,10 +178,7 @@ def run_trials(
     options = dict(options or {})
     if workers < 1:
         raise UsageError(f"--workers {workers}: need at least 1")
-    done = finished_seeds(out)
-    if done and not resume:
-        raise UsageError(f"--out {out}: already holds {len(done)} finished trials; pass --resume to continue them or choose another folder")
-    _remove_partial(out)
+    done = prepare_out(out, options, resume)
     todo = [s for s in seeds if s not in done]
     bar = tqdm(total=len(seeds), initial=len(seeds) - len(todo), desc="trials", unit="vine",
                file=sys.stderr, disable=not progress)
