@@ -29,9 +29,7 @@ def run(args) -> int:
     from vinebench.trial import check_options, trial_for_seed
 
     seeds = parse_seed_range(args.seeds)
-    options = {"perception": args.perception, "robot": args.robot}
-    if args.targets != "pipeline":
-        options["targets"] = args.targets
+    options = {"perception": args.perception, "robot": args.robot, "targets": args.targets}
     check_options(options)
     if args.approach is not None:
         from vinebench.approach import ApproachParams
