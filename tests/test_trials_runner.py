@@ -121,3 +121,6 @@ def test_resume_with_other_options_is_refused(tmp_path):
     assert finished_seeds(tmp_path) == {0, 1}  # nothing ran
     summary = run_trials(range(0, 3), tmp_path, fake_trial, options={"perception": "oracle"}, resume=True, progress=False)
     assert summary["finished"] == [0, 1, 2]
+    (tmp_path / "options.json").write_text("{not json")
+    with pytest.raises(UsageError, match="options.json is not valid JSON"):
+        run_trials(range(0, 3), tmp_path, fake_trial, options={"perception": "oracle"}, resume=True, progress=False)

@@ -80,7 +80,11 @@ def prepare_out(out: Path, options: dict, resume: bool) -> set[int]:
     path = out / OPTIONS_FILE
     wanted = json.loads(json.dumps(options))  # as stored: tuples become lists
     if done and path.is_file():
-        stored = json.loads(path.read_text())
+        try:
+            stored = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise UsageError(f"--resume: {path} is not valid JSON ({exc.msg}, line {exc.lineno}); "
+                             f"delete it to resume with this run's options") from None
         if stored != wanted:
             diff = ", ".join(f"{k} {stored.get(k)!r} (now {wanted.get(k)!r})"
                              for k in sorted(set(stored) | set(wanted)) if stored.get(k) != wanted.get(k))
