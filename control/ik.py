@@ -162,6 +162,7 @@ def cut_pose_candidates(
     stall_iter: int = STALL_ITER,
     memo: dict | None = None,
     skip: Callable[[np.ndarray], bool] | None = None,
+    shallow_m: float = 0.0,
 ) -> list[CutPoseSolution]:
     """IK solutions over the free rotation about the target's x axis, best score first.
 
@@ -175,12 +176,16 @@ def cut_pose_candidates(
     one robot, reusing the solves of exactly the same pose, starts and stall test (IK does not depend on
     the world, and a planner asks for the same poses again when it plans refused cuts a second time).
     ``skip(T)``: asked before each rotation's IK; True drops that rotation unsolved (the caller already
-    knows the tool cannot stand at ``T``).
+    knows the tool cannot stand at ``T``). ``shallow_m`` [m]: each rotation's tool point moved this far back
+    along its own approach axis (z): the organ sits that much deeper in the jaw and the blade tips reach
+    that much less past it; the blade plane, and so the cut, stay.
     """
     out: list[CutPoseSolution] = []
     for flip in (False, True):
         for a in angles:
             T = rotate_about_x(target, float(a), flip)
+            if shallow_m:
+                T[:3, 3] -= shallow_m * T[:3, 2]
             if skip is not None and skip(T):
                 continue
             ik = solve_cached(robot, T, (q0, *seeds), stall_iter, memo)

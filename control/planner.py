@@ -232,7 +232,8 @@ class Planner:
                  clearance: Callable[[np.ndarray, float, CutTarget], float] | None = None,
                  roomy_m: float = 0.006, tool_blocked: Callable[[str], bool] | None = None,
                  side_deg: tuple[float, ...] = (), refine_steps: int = 0,
-                 tool_check: ToolCheck | None = None, steep_tilt_deg: tuple[float, ...] = ()) -> None:
+                 tool_check: ToolCheck | None = None, steep_tilt_deg: tuple[float, ...] = (),
+                 shallow_m: float = 0.0) -> None:
         if standoff <= 0:
             raise ValueError(f"standoff {standoff} m: must be positive")
         self.robot = robot
@@ -245,6 +246,10 @@ class Planner:
         # [deg] rotations about the organ axis beyond cut_pose_candidates' +-60 deg, tried last (both signs)
         self.side_deg = side_deg
         self.refine_steps = refine_steps  # halvings of a fallback move towards the last point that collided
+        # [m] when every pose of a cut collides, all of them again with the tool point this far back along
+        # the approach (the organ deeper in the jaw, the blade tips less far past it); 0: off
+        self.shallow_m = shallow_m
+        self._shallow = 0.0  # the shift of the search under way
         self.order_key = order_key
         self.clearance = clearance  # [m] distance from the robot to what it must not touch (e.g. sim.robot.clearance_meter)
         self.roomy_m = roomy_m  # [m] cut poses with less clearance are tried after the roomier ones
@@ -311,7 +316,17 @@ class Planner:
                 if isinstance(res, PlannedCut):
                     return res
         res = self.plan_side(target, base_x) if sides else None
-        return res if isinstance(res, PlannedCut) else first
+        if isinstance(res, PlannedCut):
+            return res
+        if self.shallow_m > 0.0 and self._shallow == 0.0:
+            self._shallow = self.shallow_m
+            try:
+                res = self.plan_at(target, base_x, sides)
+            finally:
+                self._shallow = 0.0
+            if isinstance(res, PlannedCut):
+                return res
+        return first
 
     def plan_side(self, target: CutTarget, base_x: float) -> PlannedCut | Refusal | None:
         """The point, then each fallback point, square at :attr:`side_deg` about the organ axis, both
@@ -408,7 +423,8 @@ class Planner:
         cands = cut_pose_candidates(robot, T, robot.q_home, clearance=clearance, seeds=self.seeds[1:],
                                     stall_iter=CUT_POSE_STALL_ITER, memo=self._ik_memo,
                                     skip=known_blocked if self.tool_blocked is not None or self.tool_check is not None else None,
-                                    roomy_m=self.roomy_m if self.clearance is not None else None, **ik_kw)
+                                    roomy_m=self.roomy_m if self.clearance is not None else None,
+                                    shallow_m=self._shallow, **ik_kw)
         cands = [c for c in cands if not any(_same_angle(c.turn, a) for a in target.avoid_angles)]
         if not cands:
             first = next((m for m in (self._reported(c, base_x, target) for c in collisions) if m is not None), None)

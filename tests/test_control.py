@@ -478,3 +478,24 @@ def test_home_pose_is_free_of_self_collision(robot):
     sc = SelfCollision(robot)
     assert sc.n_pairs > 0
     assert sc.check(robot.q_home) is None
+
+
+def test_a_cut_whose_blade_tips_would_touch_is_planned_shallower_with_shallow_m():
+    """Every pose whose tool point lies less than 2 mm back from the cut point along its approach is refused
+    (the blade tips would touch something behind the organ): refused without ``shallow_m``; with 3 mm, planned
+    with the tool point 3 mm back along its own approach and the blade plane, so the cut, where it was."""
+    robot = load_robot_model("panda")
+    t = target_from_axes("t", [0.0, 0.0, 1.1], [1, 0, 0], [0, 1, 0], 0.01)
+
+    def tips_touch(q, base_x, target):
+        T = robot.info.mount.world_from_base(base_x) @ robot.tool_pose(q)
+        behind = float((t.position - T[:3, 3]) @ T[:3, 2])  # [m] the cut point ahead of the tool point
+        near = np.linalg.norm(T[:3, 3] - t.position) < 0.05
+        return "shear_blade would touch vine/o9/s0" if near and behind < 0.002 else None
+
+    assert Planner(robot, collision_check=tips_touch).plan_at(t, 0.0).reason == COLLISION
+    cut = Planner(robot, collision_check=tips_touch, shallow_m=0.003).plan_at(t, 0.0)
+    assert abs(cut.tool_pose[:3, 0] @ np.array([1.0, 0.0, 0.0])) == pytest.approx(1.0, abs=1e-6)  # still square
+    back = t.position - cut.tool_pose[:3, 3]
+    assert back @ cut.tool_pose[:3, 2] == pytest.approx(0.003, abs=1e-4)  # 3 mm back along its approach
+    assert abs(back @ cut.tool_pose[:3, 0]) < 1e-4  # the blade plane through the cut point

@@ -62,6 +62,13 @@ SIDE_DEG = (90.0,)
 #: window, 7 of them moved over the whole room.
 #: With SIDE_DEG, oracle vines 6000-9019: 1059 -> 1064 of 1211 cuts, the same 6 damaging cuts.
 REFINE_STEPS = 2
+#: [m] the planner's last resort (``Planner(shallow_m=...)``): when every pose of a cut collides, the whole
+#: search again with the tool point this far back along each pose's approach axis. The organ then sits 3 mm
+#: deeper in the jaw (its far side stays inside the 15 mm the blade tips reach past the cutting point, for
+#: organs up to 20 mm) and the tips reach 3 mm less far past it, into what lies behind. Oracle vines
+#: 2000-2019, 9200-9219 and 9300-9319: 774 -> 776 of 879 cuts; learned 1000-1009 and 9100-9319: 768 -> 769
+#: of 1033; as many damaging cuts on every set.
+SHALLOW_M = 0.003
 
 
 def check_options(options: dict[str, Any]) -> None:
@@ -518,7 +525,7 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
         planner = Planner(world.robot, collision_check=checker, rng=rng_plan, tilt_deg=TILT_DEG, steep_tilt_deg=STEEP_TILT_DEG,
                           tool_blocked=tool_pose_blocked, order_key=removal_order(vine, cuts) if removed_first else None,
                           clearance=clearance_meter(world.sim, scene=world.scene),
-                          side_deg=SIDE_DEG, refine_steps=REFINE_STEPS,
+                          side_deg=SIDE_DEG, refine_steps=REFINE_STEPS, shallow_m=SHALLOW_M,
                           tool_check=tool_pose_check(world, tool_checker(world.sim, scene=world.scene), soft_depth_m,
                                                      close_sweep=close_sweep),
                           **(approach.planner_kwargs() if approach is not None else {}))
