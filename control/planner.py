@@ -285,7 +285,8 @@ class Planner:
         its organ) in turn, each square and then tilted the same ways; the first clear one is moved
         back towards the last blocked point by :attr:`refine_steps` halvings (:meth:`_refine`). When
         those collide too and ``sides``, :meth:`plan_side` (:meth:`plan` asks for it only once every
-        platform position has failed without)."""
+        platform position has failed without). When all of that collides and :attr:`shallow_m` is set, the
+        whole search once more with each pose's tool point that far back along its approach."""
         robot = self.robot
         base_from_world = np.linalg.inv(self.mount.world_from_base(base_x))
         T = base_from_world @ target.pose()
