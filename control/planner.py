@@ -233,7 +233,7 @@ class Planner:
                  roomy_m: float = 0.006, tool_blocked: Callable[[str], bool] | None = None,
                  side_deg: tuple[float, ...] = (), refine_steps: int = 0,
                  tool_check: ToolCheck | None = None, steep_tilt_deg: tuple[float, ...] = (),
-                 shallow_m: float = 0.0) -> None:
+                 shallow_m: float = 0.0, plough_check: CollisionCheck | None = None) -> None:
         if standoff <= 0:
             raise ValueError(f"standoff {standoff} m: must be positive")
         self.robot = robot
@@ -250,6 +250,10 @@ class Planner:
         # the approach (the organ deeper in the jaw, the blade tips less far past it); 0: off
         self.shallow_m = shallow_m
         self._shallow = 0.0  # the shift of the search under way
+        # A stricter check for the straight approach: what it reports is wood the plan removes, which the
+        # shear may push through (it goes anyway) but which pushes back, tens of N, and bends the arm off
+        # its line by mm at the cut. Of two clear approaches, one that passes it by is taken first.
+        self.plough_check = plough_check
         self.order_key = order_key
         self.clearance = clearance  # [m] distance from the robot to what it must not touch (e.g. sim.robot.clearance_meter)
         self.roomy_m = roomy_m  # [m] cut poses with less clearance are tried after the roomier ones
@@ -434,8 +438,10 @@ class Planner:
             return Refusal(target, UNREACHABLE, f"no joint configuration reaches the cut from base x = {base_x:.2f} m")
         refusal: Refusal | None = None
         tight: PlannedCut | None = None  # the first plan whose approach passes closer than roomy_m
+        ploughing: PlannedCut | None = None  # the first roomy plan whose approach pushes through removed wood
         for sol in cands:  # best first; a later angle may have a reachable, clear approach
-            if tight is not None and sol.clearance is not None and sol.clearance < self.roomy_m:
+            if ((tight is not None or ploughing is not None) and self.clearance is not None
+                    and sol.clearance is not None and sol.clearance < self.roomy_m):
                 break  # roomy cut poses come first, and no approach has more room than its cut pose
             T_pre = sol.target.copy()
             T_pre[:3, 3] -= self.standoff * sol.target[:3, 2]
@@ -470,10 +476,14 @@ class Planner:
                 continue
             planned = PlannedCut(target, base_x, world_pose, sol.turn,
                                  path.q[0].copy(), path.q[-1].copy(), path, tuple(q_back))
-            if self.clearance is None or self._approach_room(path, base_x, target) >= self.roomy_m:
+            roomy = self.clearance is None or self._approach_room(path, base_x, target) >= self.roomy_m
+            if roomy and not self._ploughs(path, base_x, target):
                 return planned
-            tight = tight or planned
-        return tight or refusal
+            if roomy:
+                ploughing = ploughing or planned
+            else:
+                tight = tight or planned
+        return ploughing or tight or refusal
 
     def _reported(self, refused: tuple[np.ndarray | None, str], base_x: float, target: CutTarget) -> str | None:
         """What the check reports for a refused cut pose ``(Tc, msg)`` of :meth:`_plan_pose`: ``msg``, or for a
@@ -489,6 +499,12 @@ class Planner:
         if self.tool_blocked is not None and self.tool_blocked(msg):  # as the check after the IK records it
             self._blocked_poses[_pose_key(target, self.mount.world_from_base(base_x), Tc)] = msg
         return msg
+
+    def _ploughs(self, path: LinePath, base_x: float, target: CutTarget) -> bool:
+        """Whether :attr:`plough_check` reports anything along the straight approach (every other waypoint)."""
+        if self.plough_check is None:
+            return False
+        return any(self.plough_check(q, base_x, target) is not None for q in list(path.q[::2]))
 
     def _approach_room(self, path: LinePath, base_x: float, target: CutTarget) -> float:
         """[m] the least :attr:`clearance` along the straight approach (every other waypoint and the cut pose)."""

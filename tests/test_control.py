@@ -196,23 +196,41 @@ def test_refused_square_cut_is_planned_with_the_blade_plane_tilted_within_the_li
     assert np.linalg.norm(cut.tool_pose[:3, 3] - t.position) < 1e-3
 
 
+def _cut_from_above():
+    """A level cane at 1.1 m whose unweighted plan comes from above: (robot, target, the approach axis in
+    the world of a configuration, that plan)."""
+    robot = load_robot_model("panda")
+    t = target_from_axes("t", [0.0, 0.0, 1.1], [1, 0, 0], [0, 1, 0], 0.01)
+    base = robot.info.mount.world_from_base(0.0)
+    plain = Planner(robot).plan_at(t, 0.0)
+    assert plain.tool_pose[2, 2] < 0.0, "the test needs the unweighted choice to come from above"
+    return robot, t, (lambda q: (base @ robot.tool_pose(q))[:3, 2]), plain
+
+
 def test_the_planner_prefers_a_roomy_cut_pose_and_falls_back_on_a_tight_one():
     """``clearance`` [m] below ``roomy_m`` wherever the approach axis points down (the shear coming
     from above): the planner takes a level or rising approach instead; when every pose is tight it
     still plans the cut."""
-    robot = load_robot_model("panda")
-    t = target_from_axes("t", [0.0, 0.0, 1.1], [1, 0, 0], [0, 1, 0], 0.01)
-    base = robot.info.mount.world_from_base(0.0)
-    z_of = lambda q: (base @ robot.tool_pose(q))[:3, 2]  # noqa: E731 - approach axis in the world
-
-    plain = Planner(robot).plan_at(t, 0.0)
-    assert plain.tool_pose[2, 2] < 0.0, "the test needs the unweighted choice to come from above"
+    robot, t, z_of, _ = _cut_from_above()
     down_is_tight = Planner(robot, clearance=lambda q, x, tg: 0.002 if z_of(q)[2] < 0.0 else 0.02)
     cut = down_is_tight.plan_at(t, 0.0)
     assert cut.tool_pose[2, 2] >= 0.0
     assert all(z_of(q)[2] >= 0.0 for q in cut.approach.q)
     all_tight = Planner(robot, clearance=lambda q, x, tg: 0.002).plan_at(t, 0.0)
     assert np.linalg.norm(all_tight.tool_pose[:3, 3] - t.position) < 1e-3
+
+
+def test_the_planner_prefers_an_approach_that_pushes_no_removed_wood():
+    """``plough_check`` reports removed wood wherever the approach axis points down: of the clear
+    approaches the planner takes a level or rising one; when every approach would push removed wood it
+    still plans the cut (that wood goes anyway), the same one as without the check."""
+    robot, t, z_of, plain = _cut_from_above()
+    from_above = Planner(robot, plough_check=lambda q, x, tg: "vine/o9/s0" if z_of(q)[2] < 0.0 else None)
+    cut = from_above.plan_at(t, 0.0)
+    assert cut.tool_pose[2, 2] >= 0.0
+    assert all(z_of(q)[2] >= 0.0 for q in cut.approach.q)
+    everywhere = Planner(robot, plough_check=lambda q, x, tg: "vine/o9/s0").plan_at(t, 0.0)
+    assert np.allclose(everywhere.tool_pose, plain.tool_pose)
 
 
 def test_a_cut_blocked_from_the_front_is_planned_from_the_side_with_side_deg():
