@@ -170,6 +170,33 @@ def test_plan_removal_names_the_wood_the_planned_cuts_take_off():
     assert beyond[4] == pytest.approx(0.1, abs=1e-3) and beyond[2] == pytest.approx(0.01, abs=1e-3)
 
 
+def test_removed_wood_starts_at_each_cuts_farthest_fallback_point():
+    """A cut may be made at any of its fallback points, so the wood it removes for the other cuts' plans
+    (``touch_beyond``) starts at the farthest of them: cane 4 cut at 0.1 m with a fallback at 0.12 m keeps
+    0.1-0.12 m for the cut on cane 7 (vine 9215: a kept bud pressed at 45 N). A spur cut at 1 cm takes
+    cane 3 whole, and a cut without an organ label is passed on as it is."""
+    from control.planner import CutTarget
+    from vinebench.trial import farthest_removal
+
+    vine = load_spec(VINE)
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    cuts = [{"organ": 2, "position": vine.organ(2).point_at(0.01).tolist()},
+            {"organ": 4, "position": vine.organ(4).point_at(0.1).tolist()},
+            {"organ": 7, "position": vine.organ(7).point_at(0.1).tolist()},
+            {"organ": None, "position": vine.organ(7).point_at(0.2).tolist()}]
+    targets = [CutTarget(f"cut{i}", np.asarray(c["position"]), q, 0.01, organ_id=c["organ"],
+                         touch_beyond=((4, 0.1),)) for i, c in enumerate(cuts)]
+    targets[1] = CutTarget("cut1", targets[1].position, q, 0.01, organ_id=4,
+                           alternatives=(tuple(vine.organ(4).point_at(0.12)), tuple(vine.organ(4).point_at(0.09))))
+    out = farthest_removal(vine, cuts, targets)
+    beyond = dict(out[2].touch_beyond)
+    assert beyond[4] == pytest.approx(0.12, abs=1e-3) and beyond[3] == -1.0
+    assert beyond[2] == pytest.approx(0.01, abs=1e-3)
+    assert 7 not in beyond  # a cut's own organ is its own, not removed wood
+    assert dict(out[1].touch_beyond)[7] == pytest.approx(0.1, abs=1e-3)
+    assert out[3] is targets[3]
+
+
 def test_the_shears_own_blocks_are_told_from_the_arms():
     """A tool pose the shear's housing, blade or jaw blocks is blocked from anywhere (the planner tries it
     from one platform position only); a block by an arm link or the arm itself depends on the joints."""

@@ -264,7 +264,8 @@ def _targets(cuts: list[dict], models: list, frames: list, instances: list[list]
     ``models``, ``frames``, ``instances``: per pruning view; a cut's ``view`` says which one it came from.
 
     Targets on the perceived main cordon are refused as damaging. Wood the other cuts remove
-    (:func:`plan_removal`) may be touched and may be in the jaw (``touch_ok``, ``touch_beyond``). A target with another organ between the blades
+    (:func:`plan_removal`, from each cut's farthest fallback point: :func:`farthest_removal`) may be
+    touched and may be in the jaw (``touch_ok``, ``touch_beyond``). A target with another organ between the blades
     is moved along its organ to the first clear spot (:data:`JAW_SHIFTS_M`); if none is clear it
     stays, and the planner's jaw check refuses it.
     """
@@ -320,7 +321,44 @@ def _targets(cuts: list[dict], models: list, frames: list, instances: list[list]
             target = dataclasses.replace(target, alternatives=tuple(
                 tuple(float(v) for v in target.position + d * unit) for d in slides(kind, room)))
         targets.append(target)
-    return targets, refused, moved
+    return farthest_removal(world.scene.vine, cuts, targets), refused, moved
+
+
+def farthest_removal(vine: VineSpec, cuts: list[dict], targets: list) -> list:
+    """``targets`` whose ``touch_beyond`` (and a parent cut's ``touch_ok``) count as removed only the wood
+    beyond the farthest point each cut may be made at: its point or a fallback point (``alternatives``).
+
+    The plan is made once, before any cut, so an approach planned past a neighbour's stub cannot know
+    where on its window that neighbour's cut will land; wood up to the farthest fallback point may stay
+    (vine 9215: a base-bud cut made 11 mm up its window kept the first bud, which the next cut's
+    approach, planned as if it went, pressed at 45 N). The scoring counts all of a window as kept."""
+    from sim.cutting import removed_by_cut
+
+    far: list[dict | None] = []  # per target its cut at its farthest point (None: no organ)
+    for t in targets:
+        c = cuts[int(t.id[3:])]
+        if c.get("organ") is None:
+            far.append(None)
+            continue
+        organ = vine.organ(int(c["organ"]))
+        points = [np.asarray(t.position, float), *(np.asarray(a, float) for a in t.alternatives)]
+        far.append({**c, "position": max(points, key=lambda p: float(organ.project(p)[0]))})
+    removed, beyond = plan_removal(vine, [c for c in far if c is not None])
+    near = sorted([(o, -1.0) for o in removed] + list(beyond.items()))
+    clean = {int(c["organ"]) for c in far if c is not None and c.get("cut_type") == "clean"}
+    out = []
+    for t, c in zip(targets, far):
+        if c is None:
+            out.append(t)
+            continue
+        ok = {o for o in clean if o != t.organ_id}
+        if str(c.get("rule", "")).endswith(":parent"):
+            # what this very cut takes off, from its farthest point, may be in its jaw
+            organ = vine.organ(int(c["organ"]))
+            ok |= removed_by_cut(vine, organ.id, float(organ.project(np.asarray(c["position"], float))[0]))[0] - {organ.id}
+        out.append(dataclasses.replace(t, touch_ok=tuple(sorted(ok)),
+                                       touch_beyond=tuple((o, s) for o, s in near if o != t.organ_id)))
+    return out
 
 
 def replan_targets(plan) -> list:
