@@ -69,6 +69,11 @@ REFINE_STEPS = 2
 #: 2000-2019, 9200-9219 and 9300-9319: 774 -> 776 of 879 cuts; learned 1000-1009 and 9100-9319: 768 -> 769
 #: of 1033; as many damaging cuts on every set.
 SHALLOW_M = 0.003
+#: Whether the planner takes, of two clear straight approaches, one that pushes through no wood the plan
+#: removes (``Planner(plough_check=...)``): such wood pushes back, tens of N, and bends the arm off its line
+#: by mm at the cut. Oracle vines 9200-9219: attempts with more than 1 mm of tracking error at the cut
+#: 22 -> 13 of 274, cuts 252 -> 253 of 303.
+PREFER_CLEAN_APPROACH = True
 
 
 def check_options(options: dict[str, Any]) -> None:
@@ -560,7 +565,11 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
             targets = [approach.tilt(t) for t in targets]
         checker = jaw_clear_check(world, collision_checker(world.sim, scene=world.scene), soft_depth_m,
                                   close_sweep=close_sweep)
+        strict = collision_checker(world.sim, scene=world.scene)
+        plough = ((lambda q, x, t: strict(q, x, dataclasses.replace(t, touch_ok=(), touch_beyond=())))
+                  if PREFER_CLEAN_APPROACH else None)
         planner = Planner(world.robot, collision_check=checker, rng=rng_plan, tilt_deg=TILT_DEG, steep_tilt_deg=STEEP_TILT_DEG,
+                          plough_check=plough,
                           tool_blocked=tool_pose_blocked, order_key=removal_order(vine, cuts) if removed_first else None,
                           clearance=clearance_meter(world.sim, scene=world.scene),
                           side_deg=SIDE_DEG, refine_steps=REFINE_STEPS, shallow_m=SHALLOW_M,
