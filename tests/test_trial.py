@@ -223,16 +223,17 @@ def test_second_pass_replans_only_collision_refusals_of_a_plan_that_cut():
 
 
 def test_a_withheld_cut_comes_back_from_another_angle_and_both_approaches_are_scored():
-    """Withheld (a neighbour pushed into the jaw) with contacts under the force limit: retried, with the
-    requested target's fallback points and the first rotation about the organ avoided. Over the limit:
-    failed already, not retried. The merged record keeps the first approach's contacts and time."""
+    """Withheld (a neighbour pushed into the jaw) or closed on no wood, with contacts under the force
+    limit: retried, with the requested target's fallback points and the first rotation about the organ
+    avoided. Over the limit: failed already, not retried; an attempt that cut: not retried. The merged
+    record keeps the first approach's contacts and time."""
     import dataclasses
 
     from control.planner import BaseStop, CutPlan, PlannedCut, target_from_axes
     from vinebench.trial import merge_retry, withheld_targets
 
     asked = [dataclasses.replace(target_from_axes(f"cut{i}", [0.0, 0.0, 1.0], [1, 0, 0], [0, 1, 0], 0.01),
-                                 alternatives=((0.004, 0.0, 1.0),)) for i in range(3)]
+                                 alternatives=((0.004, 0.0, 1.0),)) for i in range(4)]
     cuts = [PlannedCut(dataclasses.replace(t, alternatives=()), 0.0, np.eye(4), 0.7 + i, None, None, None)
             for i, t in enumerate(asked)]
     plan = CutPlan([BaseStop(0.0, cuts=cuts)], [], 0.0)
@@ -241,11 +242,14 @@ def test_a_withheld_cut_comes_back_from_another_angle_and_both_approaches_are_sc
         {"target": {"id": "cut0"}, "status": "executed", "contacts": soft, "withheld": "not closed: organ(s) [19] pushed into the jaw",
          "phase_time_s": {"approach": 1.1}, "sim_time_s": 3.0},
         {"target": {"id": "cut1"}, "status": "executed", "contacts": [{"peak_force_n": 30.0}], "withheld": "not closed: ..."},
-        {"target": {"id": "cut2"}, "status": "executed", "contacts": soft},
+        {"target": {"id": "cut2"}, "status": "executed", "contacts": soft, "cuts": [{"organ": 5}]},
+        {"target": {"id": "cut3"}, "status": "executed", "contacts": soft, "cuts": [], "sim_time_s": 3.0},
     ]
     retry = withheld_targets(asked, plan, attempts, 5.0)
-    assert [t.id for t in retry] == ["cut0"]
+    assert [t.id for t in retry] == ["cut0", "cut3"]
     assert retry[0].avoid_angles == (0.7,) and retry[0].alternatives == asked[0].alternatives
+    assert retry[1].avoid_angles == (3.7,)
+    assert merge_retry(attempts[3], {**attempts[3], "cuts": [{"organ": 8}]})["retry"] == "first approach closed without cutting"
     again = {"target": {"id": "cut0"}, "status": "executed", "contacts": [{"peak_force_n": 0.4}],
              "phase_time_s": {"approach": 1.1, "close": 0.05}, "sim_time_s": 2.5, "cuts": [{"organ": 21}]}
     merged = merge_retry(attempts[0], again)

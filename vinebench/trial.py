@@ -376,8 +376,9 @@ def replan_targets(plan) -> list:
 
 
 def withheld_targets(targets: list, plan, attempts: list[dict], force_limit_n: float) -> list:
-    """Of the requested ``targets``, those whose attempt in ``plan`` was withheld (a neighbour pushed
-    into the jaw, the shear left open) without pressing kept wood or the trellis harder than
+    """Of the requested ``targets``, those whose attempt in ``plan`` cut nothing, withheld (a neighbour
+    pushed into the jaw, the shear left open) or closed on no wood (the approach or the closing blade
+    pushed the cane aside), without pressing kept wood or the trellis harder than
     ``force_limit_n`` [N]: worth a second approach from another rotation about the organ
     (``CutTarget.avoid_angles``), with their fallback points. One that pressed harder has failed
     already (vinebench.scoring), and coming back would only hide that; pressing the target's own
@@ -387,7 +388,7 @@ def withheld_targets(targets: list, plan, attempts: list[dict], force_limit_n: f
     out = []
     for a in attempts:
         cut = planned.get(a["target"]["id"])
-        if cut is None or "withheld" not in a:
+        if cut is None or a.get("status") != "executed" or ("withheld" not in a and a.get("cuts")):
             continue
         t = by_id[cut.target.id]
         if any(c["peak_force_n"] > force_limit_n and not _removed_wood(t, c) for c in a["contacts"]):
@@ -417,7 +418,7 @@ def merge_retry(first: dict, again: dict) -> dict:
     for k, v in again.get("phase_time_s", {}).items():
         phases[k] = round(phases.get(k, 0.0) + v, 3)
     return {**again, "contacts": first["contacts"] + again["contacts"], "phase_time_s": dict(sorted(phases.items())),
-            "sim_time_s": round(first["sim_time_s"] + again["sim_time_s"], 4), "retry": f"first approach {first['withheld']}"}
+            "sim_time_s": round(first["sim_time_s"] + again["sim_time_s"], 4), "retry": f"first approach {first.get('withheld', 'closed without cutting')}"}
 
 
 @dataclasses.dataclass
