@@ -377,8 +377,8 @@ def replan_targets(plan) -> list:
 
 def withheld_targets(targets: list, plan, attempts: list[dict], force_limit_n: float) -> list:
     """Of the requested ``targets``, those whose attempt in ``plan`` cut nothing, withheld (a neighbour
-    pushed into the jaw, the shear left open) or closed on no wood (the approach or the closing blade
-    pushed the cane aside), without pressing kept wood or the trellis harder than
+    pushed into the jaw, the shear left open) or closed on no wood (the arm pushed off its line, the
+    target off its organ's axis), without pressing kept wood or the trellis harder than
     ``force_limit_n`` [N]: worth a second approach from another rotation about the organ
     (``CutTarget.avoid_angles``), with their fallback points. One that pressed harder has failed
     already (vinebench.scoring), and coming back would only hide that; pressing the target's own
