@@ -275,18 +275,12 @@ def _targets(cuts: list[dict], models: list, frames: list, instances: list[list]
     stays, and the planner's jaw check refuses it.
     """
     from control.planner import CutTarget
-    from sim.cutting import removed_by_cut
     from vinebench.execute import jaw_clear_target
 
     view = [int(c["view"]) if c.get("view") is not None else _view_of(c["position"], frames) for c in cuts]
     on_main = [(c.get("item") is not None and models[k].item(c["item"]).organ_type == "main_cordon")
                or on_cordon(frames[k], instances[k], np.asarray(c["position"], float)) for c, k in zip(cuts, view)]
-    removed, beyond = plan_removal(world.scene.vine, [c for c, bad in zip(cuts, on_main) if not bad])
-    # In the jaw only organs cut at their own base: an organ the plan removes by cutting its parent is
-    # kept when that cut is refused, and a wrong plan must not turn into a cut of wood the vine keeps
-    # (measured: allowing all removed wood in the jaw gave 10 damaging cuts instead of 4, seeds 2000-2009).
-    clean = {c["organ"] for c, bad in zip(cuts, on_main) if c.get("cut_type") == "clean" and c.get("organ") is not None and not bad}
-    near = sorted([(o, -1.0) for o in removed] + list(beyond.items()))
+    near, clean = _removed_wood_of(world.scene.vine, [c for c, bad in zip(cuts, on_main) if not bad])
     targets, refused, moved = [], [], {}
     for i, c in enumerate(cuts):
         item = models[view[i]].item(c["item"]) if c.get("item") is not None else None
@@ -296,14 +290,9 @@ def _targets(cuts: list[dict], models: list, frames: list, instances: list[list]
         own = c.get("organ")
         rule = str(c.get("rule", ""))
         kind = "parent" if rule.endswith(":parent") else "node" if rule.endswith(":node") else "origin"
-        ok = {o for o in clean if o != own}
-        if kind == "parent" and own is not None and not on_main[i]:
-            # what this very cut takes off (the organs beyond it on the parent) may be in its jaw
-            organ = world.scene.vine.organ(int(own))
-            ok |= removed_by_cut(world.scene.vine, organ.id, float(organ.project(pos)[0]))[0] - {own}
+        touch_ok, touch_beyond = _touch_sets(world.scene.vine, c, pos, near, clean)
         target = CutTarget(tid, pos, np.asarray(c["orientation"], float), diameter, organ_id=own,
-                           touch_ok=tuple(sorted(ok)),
-                           touch_beyond=tuple((o, s) for o, s in near if o != own))
+                           touch_ok=touch_ok, touch_beyond=touch_beyond)
         if on_main[i]:
             refused.append({"index": i, "target": {"id": tid, "organ": c.get("organ"), "point": [round(float(v), 5) for v in pos],
                                                    "diameter": round(diameter, 5)},
@@ -329,6 +318,31 @@ def _targets(cuts: list[dict], models: list, frames: list, instances: list[list]
     return farthest_removal(world.scene.vine, cuts, targets), refused, moved
 
 
+def _removed_wood_of(vine: VineSpec, cuts: list[dict]) -> tuple[list[tuple[int, float]], set[int]]:
+    """What ``cuts`` (none on the cordon, each at the point to count from) remove, as ``touch_beyond``
+    pairs for every target (``(organ, -1)``: the whole organ), and the organs they cut clean at their base."""
+    removed, beyond = plan_removal(vine, cuts)
+    # In the jaw only organs cut at their own base: an organ the plan removes by cutting its parent is
+    # kept when that cut is refused, and a wrong plan must not turn into a cut of wood the vine keeps
+    # (measured: allowing all removed wood in the jaw gave 10 damaging cuts instead of 4, seeds 2000-2009).
+    clean = {int(c["organ"]) for c in cuts if c.get("cut_type") == "clean" and c.get("organ") is not None}
+    return sorted([(o, -1.0) for o in removed] + list(beyond.items())), clean
+
+
+def _touch_sets(vine: VineSpec, cut: dict, position: np.ndarray, near: list[tuple[int, float]],
+                clean: set[int]) -> tuple[tuple[int, ...], tuple[tuple[int, float], ...]]:
+    """(``touch_ok``, ``touch_beyond``) of ``cut`` made at ``position`` [m, world], from :func:`_removed_wood_of`."""
+    from sim.cutting import removed_by_cut
+
+    own = cut.get("organ")
+    ok = {o for o in clean if o != own}
+    if str(cut.get("rule", "")).endswith(":parent") and own is not None:
+        # what this very cut takes off (the organs beyond it on the parent) may be in its jaw
+        organ = vine.organ(int(own))
+        ok |= removed_by_cut(vine, organ.id, float(organ.project(np.asarray(position, float))[0]))[0] - {organ.id}
+    return tuple(sorted(ok)), tuple((o, s) for o, s in near if o != own)
+
+
 def farthest_removal(vine: VineSpec, cuts: list[dict], targets: list) -> list:
     """``targets`` whose ``touch_beyond`` (and a parent cut's ``touch_ok``) count as removed only the wood
     beyond the farthest point each cut may be made at: its point or a fallback point (``alternatives``).
@@ -337,8 +351,6 @@ def farthest_removal(vine: VineSpec, cuts: list[dict], targets: list) -> list:
     where on its window that neighbour's cut will land; wood up to the farthest fallback point may stay
     (vine 9215: a base-bud cut made 11 mm up its window kept the first bud, which the next cut's
     approach, planned as if it went, pressed at 45 N). The scoring counts all of a window as kept."""
-    from sim.cutting import removed_by_cut
-
     far: list[dict | None] = []  # per target its cut at its farthest point (None: no organ)
     for t in targets:
         c = cuts[int(t.id[3:])]
@@ -348,21 +360,14 @@ def farthest_removal(vine: VineSpec, cuts: list[dict], targets: list) -> list:
         organ = vine.organ(int(c["organ"]))
         points = [np.asarray(t.position, float), *(np.asarray(a, float) for a in t.alternatives)]
         far.append({**c, "position": max(points, key=lambda p: float(organ.project(p)[0]))})
-    removed, beyond = plan_removal(vine, [c for c in far if c is not None])
-    near = sorted([(o, -1.0) for o in removed] + list(beyond.items()))
-    clean = {int(c["organ"]) for c in far if c is not None and c.get("cut_type") == "clean"}
+    near, clean = _removed_wood_of(vine, [c for c in far if c is not None])
     out = []
     for t, c in zip(targets, far):
         if c is None:
             out.append(t)
             continue
-        ok = {o for o in clean if o != t.organ_id}
-        if str(c.get("rule", "")).endswith(":parent"):
-            # what this very cut takes off, from its farthest point, may be in its jaw
-            organ = vine.organ(int(c["organ"]))
-            ok |= removed_by_cut(vine, organ.id, float(organ.project(np.asarray(c["position"], float))[0]))[0] - {organ.id}
-        out.append(dataclasses.replace(t, touch_ok=tuple(sorted(ok)),
-                                       touch_beyond=tuple((o, s) for o, s in near if o != t.organ_id)))
+        touch_ok, touch_beyond = _touch_sets(vine, c, c["position"], near, clean)
+        out.append(dataclasses.replace(t, touch_ok=touch_ok, touch_beyond=touch_beyond))
     return out
 
 
@@ -564,10 +569,10 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
         targets, damaging_refusals, moved = _targets(cuts, models, frames, instances, world)
         if approach is not None:
             targets = [approach.tilt(t) for t in targets]
-        checker = jaw_clear_check(world, collision_checker(world.sim, scene=world.scene), soft_depth_m,
-                                  close_sweep=close_sweep)
-        strict = collision_checker(world.sim, scene=world.scene)
-        plough = ((lambda q, x, t: strict(q, x, dataclasses.replace(t, touch_ok=(), touch_beyond=())))
+        contacts = collision_checker(world.sim, scene=world.scene)
+        checker = jaw_clear_check(world, contacts, soft_depth_m, close_sweep=close_sweep)
+        # the same contacts with only the target's own organ excused: the wood the plan removes counts
+        plough = ((lambda q, x, t: contacts(q, x, dataclasses.replace(t, touch_ok=(), touch_beyond=())))
                   if PREFER_CLEAN_APPROACH else None)
         planner = Planner(world.robot, collision_check=checker, rng=rng_plan, tilt_deg=TILT_DEG, steep_tilt_deg=STEEP_TILT_DEG,
                           plough_check=plough,
