@@ -195,6 +195,38 @@ def multiview_ground_truth(vine: VineSpec, policy: Policy, result: MultiViewResu
     return out, reports
 
 
+def vigor_errors(vine: VineSpec, policy: Policy, result: MultiViewResult,
+                 gt_regions: list[RegionReport] | None = None) -> list[dict[str, Any]]:
+    """Each fused region's measured vigor against the exact one, for calibrating a segmenter's masks.
+
+    A fused region is paired with the exact region whose origin (world) lies nearest its own, within
+    :data:`FUSE_DISTANCE_M`; regions with no vigor on either side are left out. Each dict: ``region``
+    (exact organ id), ``view``, ``measured_m`` and ``true_m`` (diameter [m], ``Policy.vigor_length_m``
+    basal mean), ``m_per_px`` (one pixel [m] at the origin's depth in that view: z / f), so
+    ``(measured_m - true_m) / m_per_px`` is how many pixels wider than the organ the masks read
+    (``Policy.mask_edge_px`` is that excess, both edges together). ``gt_regions``: the exact region
+    reports of :func:`multiview_ground_truth`, when already at hand.
+    """
+    if gt_regions is None:
+        _, gt_regions = multiview_ground_truth(vine, policy, result)
+    exact = plant_model_from_spec(vine, policy)
+    truth = [(g, exact.item(g.region).origin_3d) for g in gt_regions if g.vigor_m is not None]
+    truth = [(g, np.asarray(o, float)) for g, o in truth if o is not None]
+    out = []
+    for rep, origin, k in zip(result.regions, result.region_origins, result.region_views):
+        if rep.vigor_m is None or origin is None or not truth:
+            continue
+        d = [float(np.linalg.norm(o - origin)) for _, o in truth]
+        i = int(np.argmin(d))
+        if d[i] > FUSE_DISTANCE_M:
+            continue
+        frame = result.frames[k]
+        z = float(frame.project(origin[None])[1][0])
+        out.append({"region": truth[i][0].region, "view": k, "measured_m": float(rep.vigor_m),
+                    "true_m": float(truth[i][0].vigor_m), "m_per_px": z / float(frame.K[0, 0])})
+    return out
+
+
 def multiview_document(result: MultiViewResult, policy: Policy, source: dict[str, Any],
                        gt_cuts: list[dict[str, Any]] | None = None, gt_regions: list[RegionReport] | None = None,
                        metrics: dict[str, Any] | None = None, timings_s: dict[str, float] | None = None) -> dict[str, Any]:

@@ -21,6 +21,11 @@ class PolicyError(ValueError):
     """A policy file or value that cannot be used; the message names the key and the fix."""
 
 
+#: [m] :attr:`Policy.vigor_doubt_m` for a segmenter that names none (the renderer's exact masks among
+#: them): chosen on trial seeds 2010-2019 and oracle dev vines (docs/pruning.md).
+VIGOR_DOUBT_M = 0.0002
+
+
 @dataclass(frozen=True)
 class ConnectionParams:
     """Parameters of the paper's Algorithm 1 for one kind of connection.
@@ -73,8 +78,10 @@ class Policy:
     max_vigor_m: float = 0.014
     #: [m] a vigor measured from images this little under ``min_vigor_m`` still counts as in range
     #: (the exact model keeps the threshold): a base-bud cut on a cane the rule keeps takes its
-    #: kept buds, a spur left on a thin cane takes nothing (docs/pruning.md).
-    vigor_doubt_m: float = 0.0002
+    #: kept buds, a spur left on a thin cane takes nothing (docs/pruning.md). None (the default): the
+    #: segmenter's own margin (:meth:`for_segmenter`: its ``vigor_doubt_m``, else :data:`VIGOR_DOUBT_M`);
+    #: a number here overrides it.
+    vigor_doubt_m: float | None = None
     #: New regions whose origins lie closer than this [m] to an adjacent region compete.
     min_region_distance_m: float = 0.08
     #: Nodes kept on the basal cane (spur and replacement cuts).
@@ -153,11 +160,15 @@ class Policy:
         return dataclasses.asdict(self)
 
     def for_segmenter(self, segmenter) -> "Policy":
-        """This policy with :attr:`mask_edge_px` set from ``segmenter``'s ``mask_edge_px`` (0 without one)
-        unless it is set already."""
-        if self.mask_edge_px is not None:
-            return self
-        return dataclasses.replace(self, mask_edge_px=float(getattr(segmenter, "mask_edge_px", 0.0)))
+        """This policy with :attr:`mask_edge_px` and :attr:`vigor_doubt_m` set from ``segmenter``'s
+        attributes of those names (0 and :data:`VIGOR_DOUBT_M` without them), each unless set already."""
+        edge = self.mask_edge_px if self.mask_edge_px is not None else float(getattr(segmenter, "mask_edge_px", 0.0))
+        doubt = self.vigor_doubt_m if self.vigor_doubt_m is not None else float(getattr(segmenter, "vigor_doubt_m", VIGOR_DOUBT_M))
+        return dataclasses.replace(self, mask_edge_px=edge, vigor_doubt_m=doubt)
+
+    def vigor_doubt(self) -> float:
+        """[m] :attr:`vigor_doubt_m`, or :data:`VIGOR_DOUBT_M` where no segmenter set it."""
+        return VIGOR_DOUBT_M if self.vigor_doubt_m is None else self.vigor_doubt_m
 
 
 def _optional_fields() -> set[str]:

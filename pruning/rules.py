@@ -220,10 +220,11 @@ def plan_cuts(model: PlantModel, policy: Policy, nodes_complete: bool = False) -
             rep.reasons.append(f"basal cane {B.id}: vigor unknown (no valid depth): treated as in range")
         # A measured vigor just under the minimum keeps the cane as a spur: a base-bud cut on a cane
         # the rule keeps takes its kept buds, a spur left on a thin one takes nothing (exact model: 0).
-        low = policy.min_vigor_m - (0.0 if nodes_complete else policy.vigor_doubt_m)
+        doubt = 0.0 if nodes_complete else policy.vigor_doubt()
+        low = policy.min_vigor_m - doubt
         weak = B.thickness_m is not None and not (low <= B.thickness_m <= policy.max_vigor_m)
         if B.thickness_m is not None and low <= B.thickness_m < policy.min_vigor_m:
-            rep.reasons.append(f"basal cane {B.id}: vigor {B.thickness_m * 1000:.2f} mm, within {policy.vigor_doubt_m * 1000:.1f} mm "
+            rep.reasons.append(f"basal cane {B.id}: vigor {B.thickness_m * 1000:.2f} mm, within {doubt * 1000:.1f} mm "
                                f"under the minimum: kept as a spur (benefit of the doubt)")
         if weak or not rep.vertical:
             why = "too thin" if weak and B.thickness_m < low else "too thick" if weak else "not vertical"

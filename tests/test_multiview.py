@@ -9,7 +9,7 @@ import pytest
 
 from perception.base import Frame
 from pruning.ground_truth import plant_model_from_spec
-from pruning.multiview import BORDER_MARGIN_PX, multiview_ground_truth, run_multiview
+from pruning.multiview import BORDER_MARGIN_PX, multiview_ground_truth, run_multiview, vigor_errors
 from pruning.policy import Policy
 from pruning.scoring import label_cuts, score
 from pruning.synthetic import default_frame_geometry, look_at_camera, rasterize
@@ -109,6 +109,39 @@ def test_a_region_at_the_border_of_every_view_is_not_pruned():
     # The same view alone is today's single-view pipeline: nothing is dropped.
     single = run_multiview(_views(vine, (0.2,)))
     assert len(single.cuts) == len(single.views[0].cuts) and {c["view"] for c in single.cuts} == {0}
+
+
+def test_vigor_errors_pair_regions_with_the_exact_ones_and_read_a_known_mask_edge():
+    """The calibration of ``Policy.mask_edge_px``: canes' masks one pixel wider on each side read
+    about 2 px wide, and taking 2 px off gives back the exact masks' vigor."""
+    import dataclasses
+
+    import cv2
+
+    from perception.base import Instance
+
+    vine = load_spec(VINES / "rules_regions.json")
+    views = _views(vine, (-0.15, 0.15))
+    cross = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)
+    wide = [(f, [Instance(i.category, cv2.dilate(i.mask.astype(np.uint8), cross).astype(bool), i.score, i.organ_id,
+                          i.node_index) if i.category == "cane" else i for i in inst]) for f, inst in views]
+
+    def excess(v, edge_px):
+        policy = dataclasses.replace(Policy(), mask_edge_px=edge_px)
+        pairs = vigor_errors(vine, policy, run_multiview(v, policy))
+        return pairs, np.array([(p["measured_m"] - p["true_m"]) / p["m_per_px"] for p in pairs])
+
+    pairs, exact = excess(views, 0.0)
+    assert len(pairs) >= 3
+    regions = {r.id for r in plant_model_from_spec(vine).regions()}
+    assert len({p["region"] for p in pairs}) == len(pairs) and {p["region"] for p in pairs} <= regions
+    for p in pairs:
+        assert 0.003 < p["true_m"] < 0.02 and 0.75 / 615 < p["m_per_px"] < 0.85 / 615  # views 0.8 m from the vine
+    assert abs(np.median(exact)) < 0.5  # rasterized masks are exact to a pixel's rounding
+    _, widened = excess(wide, 0.0)
+    assert 1.3 < np.median(widened) - np.median(exact) < 2.2  # two pixels wider, less the lean's cosine
+    _, corrected = excess(wide, 2.0)
+    assert np.allclose(corrected, exact, atol=0.05)
 
 
 @pytest.fixture(scope="module")

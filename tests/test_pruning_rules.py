@@ -79,6 +79,14 @@ def test_a_vigor_measured_just_under_the_minimum_keeps_the_spur_the_exact_one_do
     strict = policy_from_dict({"min_vigor_m": 0.0041, "vigor_doubt_m": 0.0})
     assert {p.item: p.rule for p in plan_cuts(plant_model_from_spec(vine), strict)[0]}[4] == "base_bud:too_thin"
 
+    class Sure:  # a segmenter whose vigor needs no margin
+        vigor_doubt_m = 0.0
+
+    unset = policy_from_dict({"min_vigor_m": 0.0041})  # no margin set: the default one, or the segmenter's
+    assert {p.item: p.rule for p in plan_cuts(plant_model_from_spec(vine), unset)[0]}[4] == "spur:node"
+    sure = unset.for_segmenter(Sure())
+    assert {p.item: p.rule for p in plan_cuts(plant_model_from_spec(vine), sure)[0]}[4] == "base_bud:too_thin"
+
 
 def test_policy_files_toml_and_json(tmp_path):
     (tmp_path / "p.toml").write_text("keep_nodes = 3\n[organ_connections]\nmax_iter = 4\n")
