@@ -68,17 +68,21 @@ def test_vigor_takes_the_segmenters_mask_edge_off_each_row():
     assert vigor(m, flat_frame(), edge_px=0.5) == pytest.approx(at_centreline(0.009), abs=1e-6)
 
 
-def test_a_policy_takes_the_mask_edge_of_its_segmenter_unless_it_sets_one():
+def test_a_policy_takes_the_mask_edge_and_vigor_doubt_of_its_segmenter_unless_it_sets_them():
     from perception.oracle import OracleSegmenter
-    from pruning.policy import Policy, policy_from_dict
+    from pruning.policy import VIGOR_DOUBT_M, Policy, policy_from_dict
 
     class Wide:
         mask_edge_px = 0.3
+        vigor_doubt_m = 0.0004
 
     assert Policy().for_segmenter(Wide()).mask_edge_px == 0.3
     assert Policy().for_segmenter(None).mask_edge_px == 0.0
     assert Policy().for_segmenter(OracleSegmenter).mask_edge_px == 0.0  # exact masks
     assert policy_from_dict({"mask_edge_px": 0.0}).for_segmenter(Wide()).mask_edge_px == 0.0
+    assert Policy().for_segmenter(Wide()).vigor_doubt_m == 0.0004
+    assert Policy().for_segmenter(OracleSegmenter).vigor_doubt_m == VIGOR_DOUBT_M == Policy().vigor_doubt()
+    assert policy_from_dict({"vigor_doubt_m": 0.0}).for_segmenter(Wide()).vigor_doubt_m == 0.0
 
 
 def test_vigor_of_a_leaning_bar_is_corrected_for_the_lean():

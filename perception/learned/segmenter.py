@@ -28,6 +28,13 @@ def pick_device(device: str | None) -> torch.device:
 #: the val vines of the training seeds (0.27-0.40 px in each band of 5-15 mm canes; the renderer's exact
 #: masks: about 0). Vigor takes it off each row's width (pruning.Policy.mask_edge_px).
 MASK_EDGE_PX = 0.3
+#: [m] How far under pruning's vigor minimum a vigor from these weights' masks still counts as in range
+#: (pruning.Policy.vigor_doubt_m): 0.2 mm, as for exact masks. On the val vines of the training seeds
+#: (``benchmarks/bench_vigor.py``; trial views 203 basal canes, dataset views 206), counting a kept cane
+#: read too thin (a base-bud cut that takes its kept buds) twice and a thin cane read in range once,
+#: 0.4 mm scored 19 + 17 against 21 + 25; the learned trials then lost 3 cuts of 1033 and one damaging
+#: cut, so 0.2 mm stays (docs/pruning.md).
+VIGOR_DOUBT_M = 0.0002
 
 
 class LearnedSegmenter:
@@ -49,6 +56,7 @@ class LearnedSegmenter:
         # [px] how much wider than the organ the masks run (both edges): the weights' own calibration, else
         # the shipped weights' (pruning.Policy.mask_edge_px)
         self.mask_edge_px = float(self.meta.get("mask_edge_px", MASK_EDGE_PX))
+        self.vigor_doubt_m = float(self.meta.get("vigor_doubt_m", VIGOR_DOUBT_M))  # [m], likewise
 
     @torch.inference_mode()
     def predict(self, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
