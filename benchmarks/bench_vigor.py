@@ -15,8 +15,8 @@ as a spur (a missed cut). Another edge is applied as its pixels at each region's
 ``--edge-px`` is the mask edge [px] taken off every row (``Policy.mask_edge_px``); the default 0 measures
 the raw masks, and their median excess in pixels is then the calibration for these weights: put it in
 the weights' metadata (``mask_edge_px``) or a policy file. With another value the printed excess is what
-remains after it. Seeds 3000 and up are dev vines (oracle); the learned model's val vines are listed in
-``vinebench dataset``'s split of its training data. ``--trial-views`` renders the views a trial of that
+remains after it. Seeds 3000 and up are dev vines (oracle); for learned weights use the val vines of
+their training data (``split.val`` in the dataset's ``dataset.json``), never the vines they are scored on. ``--trial-views`` renders the views a trial of that
 seed renders (``vinebench.trial.trial_scene``), as ``bench_pruning.py`` does.
 """
 
