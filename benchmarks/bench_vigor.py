@@ -16,8 +16,9 @@ as a spur (a missed cut). Another edge is applied as its pixels at each region's
 the raw masks, and their median excess in pixels is then the calibration for these weights: put it in
 the weights' metadata (``mask_edge_px``) or a policy file. With another value the printed excess is what
 remains after it. Seeds 3000 and up are dev vines (oracle); for learned weights use the val vines of
-their training data (``split.val`` in the dataset's ``dataset.json``), never the vines they are scored on. ``--trial-views`` renders the views a trial of that
-seed renders (``vinebench.trial.trial_scene``), as ``bench_pruning.py`` does.
+their training data (``split.val`` in the dataset's ``dataset.json``), never the vines they are scored
+on. ``--trial-views`` renders the views a trial of that seed renders (``vinebench.trial.trial_scene``),
+as ``bench_pruning.py`` does.
 """
 
 from __future__ import annotations
@@ -130,7 +131,8 @@ def main(argv: list[str] | None = None) -> int:
     own = float(getattr(learned, "mask_edge_px", 0.0))  # the segmenter's calibration in use
     print("\n".join(summary(pairs, policy, (own,))))
     if args.json:
-        tmp = Path(args.json).with_suffix(".tmp")
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(args.json).with_suffix(".tmp")  # written whole, then renamed
         tmp.write_text(json.dumps(pairs, indent=1))
         tmp.replace(args.json)
     return 0
