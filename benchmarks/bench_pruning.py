@@ -46,6 +46,24 @@ from vinebench.io import parse_seed_range
 from vinebench.trial import trial_scene
 
 
+def segmented_views(vine, seed: int, learned=None, trial_views: bool = False, views: int | None = None, *,
+                    noise: bool = True, width: int | None = None, height: int | None = None) -> list[tuple[Frame, list]]:
+    """(frame, instances) of each view of ``vine``: the views a trial of ``seed`` renders (``trial_views``:
+    ``vinebench.trial.trial_scene``, its own noise and size) or the draw ``vinebench prune`` makes; masks
+    from the ``learned`` segmenter, else the renderer's exact ones (oracle)."""
+    if trial_views:
+        ts = trial_scene(vine, seed, views="auto" if views is None else views)
+        ts.renderer.close()
+        rendered = ts.pviews  # each with its camera
+    else:
+        rendered = render_views(vine, np.random.default_rng(seed), views, noise=noise, width=width, height=height)
+    pairs = []
+    for r in rendered:
+        frame = Frame(r.rgb, r.depth_m, r.camera.K, r.camera.world_from_camera)
+        pairs.append((frame, (learned if learned is not None else OracleSegmenter(r.coco)).segment(frame)))
+    return pairs
+
+
 def room_errors(vine, cuts: list[dict], gt: list[dict]) -> dict[str, list[tuple[float, float]]]:
     """(estimated room start - window s_min, room end - window s_max) [m] of each labelled estimated cut
     with a ground-truth cut of the same organ and rule, keyed by rule (parent rules by what ends the window)."""
@@ -101,17 +119,8 @@ def main() -> int:
     seeds = [int(x) for x in args.seeds.split(",")] if "," in args.seeds else parse_seed_range(args.seeds)
     for seed in tqdm(seeds, file=sys.stderr, desc="vines"):
         vine = generate(seed)
-        if args.trial_views:
-            ts = trial_scene(vine, seed, views="auto" if views is None else views)
-            ts.renderer.close()
-            rendered = ts.pviews  # each with its camera
-        else:
-            rendered = render_views(vine, np.random.default_rng(seed), views, noise=not args.no_noise, width=width, height=height)
-        pairs = []
-        for r in rendered:
-            frame = Frame(r.rgb, r.depth_m, r.camera.K, r.camera.world_from_camera)
-            segmenter = learned if learned is not None else OracleSegmenter(r.coco)
-            pairs.append((frame, segmenter.segment(frame)))
+        pairs = segmented_views(vine, seed, learned, args.trial_views, views, noise=not args.no_noise,
+                                width=width, height=height)
         res = run_multiview(pairs, policy)
         n_views.append(len(pairs))
         times += [res.timings_s[f"view{k}_model_s"] + res.timings_s[f"view{k}_cuts_s"] for k in range(len(pairs))]

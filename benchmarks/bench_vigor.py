@@ -34,14 +34,11 @@ from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, not an installed copy
 
-from perception.base import Frame
-from perception.oracle import OracleSegmenter
+from bench_pruning import segmented_views  # this folder: the script's own
 from pruning.multiview import run_multiview, vigor_errors
 from pruning.policy import Policy, load_policy
 from sim.generator import generate
-from vinebench.commands.prune import render_views
 from vinebench.io import UsageError, parse_seed_range
-from vinebench.trial import trial_scene
 
 #: Margins under ``min_vigor_m`` [mm] (``Policy.vigor_doubt_m``) the threshold calls are counted for.
 DOUBTS_MM = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.7)
@@ -112,16 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     pairs: list[dict] = []
     for seed in tqdm(seeds, file=sys.stderr, desc="vines"):
         vine = generate(seed)
-        if args.trial_views:
-            ts = trial_scene(vine, seed, views="auto")
-            ts.renderer.close()
-            rendered = ts.pviews
-        else:
-            rendered = render_views(vine, np.random.default_rng(seed), None, noise=True)
-        views = []
-        for r in rendered:
-            frame = Frame(r.rgb, r.depth_m, r.camera.K, r.camera.world_from_camera)
-            views.append((frame, (learned or OracleSegmenter(r.coco)).segment(frame)))
+        views = segmented_views(vine, seed, learned, args.trial_views)
         pairs += [{"seed": seed, **p} for p in vigor_errors(vine, policy, run_multiview(views, policy))]
     if not pairs:
         print("bench_vigor: no region with a measured vigor", file=sys.stderr)
