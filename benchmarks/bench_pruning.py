@@ -16,6 +16,9 @@ trials' pruning stage; camera poses differ between the two by the platform's pos
 ``--rooms`` also prints how far each end of a cut's estimated room (``room_m``, where a trial may move
 the cut) lies from its exact window, by rule (parent cuts split by what ends their exact window: the
 4 cm, the parent's end or the next organ), for the estimated cuts on a ground-truth cut's organ and rule.
+It also counts, by rule, the estimated cuts that would be damaging cuts in a trial (made where they
+are estimated: on the main cordon, or removing a bud the exact cuts keep, ``vinebench.scoring``): a
+rule that trades a missed cut for one of these trades a failure for damage.
 """
 
 from __future__ import annotations
@@ -40,9 +43,11 @@ from pruning.policy import Policy, load_policy
 from pruning.rules import PARENT_WINDOW_M
 from pruning.scoring import label_cuts, match_cuts
 from sim.camera import DEFAULT_SIZE
+from sim.cutting import removed_by_cut
 from sim.generator import generate
 from vinebench.commands.prune import parse_views, render_views
 from vinebench.io import parse_seed_range
+from vinebench.scoring import kept_parts
 from vinebench.trial import trial_scene
 
 
@@ -62,6 +67,19 @@ def segmented_views(vine, seed: int, learned=None, trial_views: bool = False, vi
         frame = Frame(r.rgb, r.depth_m, r.camera.K, r.camera.world_from_camera)
         pairs.append((frame, (learned if learned is not None else OracleSegmenter(r.coco)).segment(frame)))
     return pairs
+
+
+def damaging_estimates(vine, cuts: list[dict], gt: list[dict]) -> list[int]:
+    """Indices of the labelled estimated cuts that, made at their estimated point, cut the main cordon or
+    remove a bud that the exact cuts ``gt`` keep (a trial's damaging cut, ``vinebench.scoring``)."""
+    _, kept_buds, _ = kept_parts(vine, gt)
+    out = []
+    for i, c in enumerate(cuts):
+        if c.get("organ") is None or c.get("s") is None:
+            continue
+        if vine.organ(int(c["organ"])).type == "main_cordon" or removed_by_cut(vine, int(c["organ"]), float(c["s"]))[1] & kept_buds:
+            out.append(i)
+    return out
 
 
 def room_errors(vine, cuts: list[dict], gt: list[dict]) -> dict[str, list[tuple[float, float]]]:
@@ -116,6 +134,7 @@ def main() -> int:
     missed = collections.Counter()
     rooms: collections.defaultdict = collections.defaultdict(list)
     spurious = collections.Counter()
+    damaging = collections.Counter()
     seeds = [int(x) for x in args.seeds.split(",")] if "," in args.seeds else parse_seed_range(args.seeds)
     for seed in tqdm(seeds, file=sys.stderr, desc="vines"):
         vine = generate(seed)
@@ -133,6 +152,12 @@ def main() -> int:
             for key, ends in room_errors(vine, res.cuts, gt).items():
                 rooms[key] += ends
         errors += [d * 1000 for _, _, d in m]
+        for i in damaging_estimates(vine, res.cuts, gt):
+            damaging[res.cuts[i]["rule"]] += 1
+            if args.verbose:
+                c = res.cuts[i]
+                print(f"seed {seed} damaging est organ {c['organ']} {c['rule']} s={c['s']} region {c['region']} "
+                      f"view {c['view']} px {c['image_xy']}", file=sys.stderr)
         got_e, got_g = {i for i, _, _ in m}, {j for _, j, _ in m}
         for j, g in enumerate(gt):
             if j not in got_g:
@@ -154,6 +179,7 @@ def main() -> int:
     print(f"pruning stage s/view: mean {statistics.mean(times):.3f}, max {max(times):.3f}; fusion s/vine: mean {statistics.mean(fusion):.4f}")
     print(f"missed gt cuts by rule: {dict(missed)}")
     print(f"unmatched estimated cuts by rule: {dict(spurious)}")
+    print(f"damaging estimated cuts (cordon or a kept bud): {sum(damaging.values())}, by rule: {dict(damaging)}")
     if args.rooms:
         print("estimated room - exact window [mm], (start, end): median (p10, p90), by rule:")
         for key, ends in sorted(rooms.items()):
