@@ -107,6 +107,15 @@ class Policy:
     #: wire, or its own cane) is counted at its middle: internodes grow from the base,
     #: so an internode about twice its successor holds two.
     missing_node_ratio: float | None = 1.6
+    #: Internodes grow from the base, so a virtual node (``missing_node_ratio``) must leave them growing:
+    #: the two halves may be at most this many times the next internode, and the internode before at
+    #: most this many times the halves (slack for the image's foreshortening). A sibling's bud just
+    #: past a node makes a "next" internode far shorter than half (a node put in the true first
+    #: internode takes its bud); one in the third internode halves it behind two long ones. Oracle dev
+    #: seeds 3000-3039 (trial views): the 11 true fills were within 1.02 either way, the 2 false ones
+    #: 1.7 and 2.0; 576 of 594 cuts against 574 (learned val 286 of 354 either way, damaging estimates
+    #: 17 -> 16; learned seeds 0-179 2154 -> 2158 of 2643, 97 -> 91). docs/pruning.md. None: no check.
+    missing_node_slack: float | None = 1.3
     #: Detected nodes scoring below this (the segmenter's confidence, 0-1) are not used. A false
     #: bud shifts the count and the cut lands an internode short, taking a kept bud; a missed
     #: one is often restored by ``missing_node_ratio``. The oracle's scores are 1. Chosen with the

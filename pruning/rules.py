@@ -292,15 +292,20 @@ def _nearer_path(a: GrapevineItem, b: GrapevineItem, margin_px: float = 1.0) -> 
 
 def _fill_missing(nodes: list[GrapevineItem], m_per_px: float | None, policy: Policy) -> list[GrapevineItem]:
     """Nodes with a virtual one (id -1, at the middle) in each of the first ``keep_nodes``
-    internodes longer than ``missing_node_ratio`` times the next internode."""
-    ratio = policy.missing_node_ratio
+    internodes longer than ``missing_node_ratio`` times the next internode, where the halves keep the
+    internodes growing from the base within ``missing_node_slack``."""
+    ratio, slack = policy.missing_node_ratio, policy.missing_node_slack
     if ratio is None:
         return nodes
     out = list(nodes)
     k = 0
     while k + 2 < len(out) and k < policy.keep_nodes:
         a, b, c = out[k], out[k + 1], out[k + 2]
-        if _dist(a, b, m_per_px) > ratio * _dist(b, c, m_per_px):
+        ab, bc = _dist(a, b, m_per_px), _dist(b, c, m_per_px)
+        # the internode before a (none for the first node: the origin's distance is not an internode)
+        before = _dist(out[k - 1], a, m_per_px) if k > 0 else 0.0
+        growing = slack is None or (ab / 2 <= slack * bc and before <= slack * ab / 2)
+        if ab > ratio * bc and growing:
             mid = GrapevineItem(id=-1, organ_type="node", origin_3d=(a.origin_3d + b.origin_3d) / 2,
                                 endpoint_3d=(a.origin_3d + b.origin_3d) / 2,
                                 origin_px=None if a.origin_px is None or b.origin_px is None else (a.origin_px + b.origin_px) / 2)
