@@ -102,6 +102,20 @@ def test_policy_files_toml_and_json(tmp_path):
     assert Policy().to_dict()["organ_connections"]["n_slots"] == 3
 
 
+def test_the_documented_policy_file_loads_as_the_defaults_and_names_every_key(tmp_path):
+    """docs/pruning.md, "Policy file": "any of these keys (defaults shown)". Copied as it stands it must
+    load, give Policy(), and name each key (unset ones commented out)."""
+    import re
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "pruning.md").read_text()
+    section = doc[doc.index("### Policy file"):]
+    block = section[section.index("```toml") + len("```toml"):section.index("```", section.index("```toml") + 3)]
+    (tmp_path / "policy.toml").write_text(block)
+    assert load_policy(tmp_path / "policy.toml") == Policy()
+    named = set(re.findall(r"^(?:# )?\[?([a-z_]+)\]?\s*(?:=|#|$)", block, re.M))
+    assert {f.name for f in dataclasses.fields(Policy)} <= named
+
+
 def test_a_bud_hidden_in_an_internode_twice_the_next_is_counted():
     """Internodes grow from the base: a gap about twice its successor holds a hidden bud."""
     from pruning.model import GrapevineItem
