@@ -43,11 +43,10 @@ from pruning.policy import Policy, load_policy
 from pruning.rules import PARENT_WINDOW_M
 from pruning.scoring import label_cuts, match_cuts
 from sim.camera import DEFAULT_SIZE
-from sim.cutting import removed_by_cut
 from sim.generator import generate
 from vinebench.commands.prune import parse_views, render_views
 from vinebench.io import parse_seed_range
-from vinebench.scoring import kept_parts
+from vinebench.scoring import damaging_cuts, kept_parts
 from vinebench.trial import trial_scene
 
 
@@ -73,13 +72,10 @@ def damaging_estimates(vine, cuts: list[dict], gt: list[dict]) -> list[int]:
     """Indices of the labelled estimated cuts that, made at their estimated point, cut the main cordon or
     remove a bud that the exact cuts ``gt`` keep (a trial's damaging cut, ``vinebench.scoring``)."""
     _, kept_buds, _ = kept_parts(vine, gt)
-    out = []
-    for i, c in enumerate(cuts):
-        if c.get("organ") is None or c.get("s") is None:
-            continue
-        if vine.organ(int(c["organ"])).type == "main_cordon" or removed_by_cut(vine, int(c["organ"]), float(c["s"]))[1] & kept_buds:
-            out.append(i)
-    return out
+    # each labelled cut as an attempt that made it, for the trials' own judgement
+    made = [{"index": i, "cuts": [{"organ": c["organ"], "s": c["s"]}]} for i, c in enumerate(cuts)
+            if c.get("organ") is not None and c.get("s") is not None]
+    return sorted({d["attempt"] for d in damaging_cuts(vine, made, kept_buds)})
 
 
 def room_errors(vine, cuts: list[dict], gt: list[dict]) -> dict[str, list[tuple[float, float]]]:

@@ -116,21 +116,24 @@ def test_the_documented_policy_file_loads_as_the_defaults_and_names_every_key(tm
     assert {f.name for f in dataclasses.fields(Policy)} <= named
 
 
+def _node(z: float):
+    """A detected node at height z [m] on a straight vertical cane, its id z in mm."""
+    from pruning.model import GrapevineItem
+
+    p = np.array([0.0, 0.0, z])
+    return GrapevineItem(id=int(round(z * 1000)), organ_type="node", origin_3d=p, endpoint_3d=p)
+
+
 def test_a_bud_hidden_in_an_internode_twice_the_next_is_counted():
     """Internodes grow from the base: a gap about twice its successor holds a hidden bud."""
-    from pruning.model import GrapevineItem
     from pruning.rules import _fill_missing
 
-    def node(z):
-        p = np.array([0.0, 0.0, z])
-        return GrapevineItem(id=int(z * 1000), organ_type="node", origin_3d=p, endpoint_3d=p)
-
     policy = Policy()
-    seen = [node(z) for z in (0.02, 0.11, 0.16, 0.215)]  # the bud at ~0.065 is hidden
+    seen = [_node(z) for z in (0.02, 0.11, 0.16, 0.215)]  # the bud at ~0.065 is hidden
     filled = _fill_missing(seen, None, policy)
     assert [n.id for n in filled] == [20, -1, 110, 160, 215]
     assert filled[1].origin_3d[2] == pytest.approx(0.065)
-    regular = [node(z) for z in (0.02, 0.06, 0.105, 0.155)]
+    regular = [_node(z) for z in (0.02, 0.06, 0.105, 0.155)]
     assert _fill_missing(regular, None, policy) == regular
     assert _fill_missing(seen, None, dataclasses.replace(policy, missing_node_ratio=None)) == seen
 
@@ -139,21 +142,16 @@ def test_a_virtual_bud_must_leave_the_internodes_growing_from_the_base():
     """A sibling's bud 2.5 cm past node 2 makes the next internode far under half the first: a bud put
     in the first would be cut off as node 2. A false bud halving the third internode, behind two long
     ones, would put one in the second. Neither is filled; without the slack check both are."""
-    from pruning.model import GrapevineItem
     from pruning.rules import _fill_missing
 
-    def node(z):
-        p = np.array([0.0, 0.0, z])
-        return GrapevineItem(id=int(round(z * 1000)), organ_type="node", origin_3d=p, endpoint_3d=p)
-
     policy = Policy()
-    sibling = [node(z) for z in (0.02, 0.114, 0.139, 0.21)]
-    third = [node(z) for z in (0.029, 0.143, 0.257, 0.316, 0.371)]
+    sibling = [_node(z) for z in (0.02, 0.114, 0.139, 0.21)]
+    third = [_node(z) for z in (0.029, 0.143, 0.257, 0.316, 0.371)]
     for seen in (sibling, third):
         assert _fill_missing(seen, None, policy) == seen
         assert -1 in [n.id for n in _fill_missing(seen, None, dataclasses.replace(policy, missing_node_slack=None))]
     # foreshortening: halves 1.25 times the next internode are still taken as a hidden bud
-    assert [n.id for n in _fill_missing([node(z) for z in (0.02, 0.12, 0.16, 0.205)], None, policy)] == [20, -1, 120, 160, 205]
+    assert [n.id for n in _fill_missing([_node(z) for z in (0.02, 0.12, 0.16, 0.205)], None, policy)] == [20, -1, 120, 160, 205]
 
 
 def test_fallback_cut_never_lies_short_of_a_seen_node():
