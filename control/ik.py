@@ -10,9 +10,11 @@ All poses are 4x4 in the arm's base frame [m].
 
 from __future__ import annotations
 
+from ctypes import c_int
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
+import daqp
 import numpy as np
 import pinocchio as pin
 import pink
@@ -47,6 +49,30 @@ def pose_error(robot: RobotModel, q: np.ndarray, target: np.ndarray) -> tuple[fl
     return dp, float(np.linalg.norm(pin.log3(dR)))
 
 
+QP_DAMPING = 1e-12  # [cost]^2/[rad] pink.solve_ik's default Tikhonov damping, as solve_ik adds it
+NO_LOWER_BOUND = -1e30  # qpsolvers' daqp wrapper: a one-sided inequality's lower bound
+
+
+def qp_velocity(conf: pink.Configuration, tasks: Sequence, limit: ConfigurationLimit, dt: float) -> np.ndarray:
+    """Joint velocity [rad/s] of one differential-IK step: ``pink.solve_ik(conf, tasks, dt, solver="daqp",
+    limits=[limit], safety_break=False)``, value for value, without qpsolvers' problem checks and
+    wrapper. The QP is pink's own (its tasks' objectives and the limit's inequalities, summed in
+    solve_ik's order); only the hand-over to DAQP is made here, as qpsolvers makes it for an
+    inequality-only problem: that layer was a fifth of each step's time, and IK is much of a
+    trial's planning. Raises :class:`pink.exceptions.NoSolutionFound` as solve_ik does."""
+    H = QP_DAMPING * conf.tangent.eye
+    c = conf.tangent.zeros.copy()
+    for task in tasks:
+        H_task, c_task = task.compute_qp_objective(conf)
+        H += H_task
+        c += c_task
+    G, h = limit.compute_qp_inequalities(conf, dt)
+    x, _, exitflag, _ = daqp.solve(H, c, G, h, np.full(h.size, NO_LOWER_BOUND), np.zeros(h.size, dtype=c_int))
+    if exitflag <= 0:
+        raise NoSolutionFound(None, None)
+    return x / dt
+
+
 def solve_pose(
     robot: RobotModel,
     target: np.ndarray,
@@ -71,18 +97,22 @@ def solve_pose(
     task.set_target(pin.SE3(target[:3, :3].copy(), target[:3, 3].copy()))
     posture = PostureTask(cost=posture_cost)
     posture.set_target(np.asarray(q0, float))
-    limits = [ConfigurationLimit(robot.model, config_limit_gain=0.6)]
+    limit = ConfigurationLimit(robot.model, config_limit_gain=0.6)
+    tool = conf.data.oMf[robot.tool_frame]  # kept current by conf.update (the configuration's own data)
+    p_target, R_target = target[:3, 3], target[:3, :3]
     dp = dr = np.inf
     it = 0
     best, best_it = np.inf, 0
     for it in range(1, max_iter + 1):
         try:
-            v = pink.solve_ik(conf, [task, posture], dt, solver="daqp", limits=limits, safety_break=False)
+            v = qp_velocity(conf, (task, posture), limit, dt)
         except NoSolutionFound:  # the QP became infeasible (numerically, at a limit): report failure
             break
         # Clip: the QP's tolerance lets a joint overshoot its limit by ~1e-6 rad.
         conf.update(np.clip(pin.integrate(robot.model, conf.q, v * dt), robot.q_lower, robot.q_upper))
-        dp, dr = pose_error(robot, conf.q, target)
+        # pose_error(robot, conf.q, target), value for value, from the kinematics conf.update ran
+        dp = float(np.linalg.norm(tool.translation - p_target))
+        dr = float(np.linalg.norm(pin.log3(tool.rotation.T @ R_target)))
         if dp < position_tol and dr < rotation_tol:
             break
         err = dp + 0.1 * dr  # [m] (0.1 m per rad)

@@ -55,6 +55,35 @@ def test_ik_reaches_random_reachable_tool_poses_within_1mm_1deg(robot):
         assert robot.within_limits(res.q, -1e-9)
 
 
+def test_the_ik_step_is_pink_solve_ik_value_for_value(robot):
+    """control.ik hands pink's QP to DAQP itself (qp_velocity) and reads the pose error from the kinematics
+    the step ran: the velocities are pink.solve_ik's exactly, and a solve's errors are pose_error's."""
+    import pink
+    import pinocchio as pin
+    from pink.limits import ConfigurationLimit
+    from pink.tasks import FrameTask, PostureTask
+
+    from control.description import TOOL_LINK
+    from control.ik import qp_velocity, solve_pose
+
+    rng = np.random.default_rng(5)
+    lo, hi = _box(robot)
+    limit = ConfigurationLimit(robot.model, config_limit_gain=0.6)
+    for _ in range(10):
+        q, q0 = rng.uniform(lo, hi), rng.uniform(lo, hi)
+        target = robot.tool_pose(rng.uniform(lo, hi))
+        conf = pink.Configuration(robot.model, robot.model.createData(), q)
+        task = FrameTask(TOOL_LINK, position_cost=1.0, orientation_cost=0.3)
+        task.set_target(pin.SE3(target[:3, :3].copy(), target[:3, 3].copy()))
+        posture = PostureTask(cost=1e-6)
+        posture.set_target(q0)
+        ours = qp_velocity(conf, (task, posture), limit, 0.05)
+        theirs = pink.solve_ik(conf, [task, posture], 0.05, solver="daqp", limits=[limit], safety_break=False)
+        assert np.array_equal(ours, theirs)
+        res = solve_pose(robot, target, q0)
+        assert (res.position_error, res.rotation_error) == pose_error(robot, res.q, target)
+
+
 def test_cut_pose_uses_free_rotation_about_the_organ_axis(robot):
     mount = robot.info.mount
     T = target_from_axes("c", [0.1, 0.0, 1.1], [1, 0, 1], [0, 1, 0], 0.01).pose()
