@@ -290,7 +290,10 @@ class Planner:
         back towards the last blocked point by :attr:`refine_steps` halvings (:meth:`_refine`). When
         those collide too and ``sides``, :meth:`plan_side` (:meth:`plan` asks for it only once every
         platform position has failed without). When all of that collides and :attr:`shallow_m` is set, the
-        whole search once more with each pose's tool point that far back along its approach."""
+        whole search once more with each pose's tool point that far back along its approach.
+
+        A refusal gives the requested pose's reason: the other poses tried are looked at only for a plan
+        (working out why each was refused would cost IK solves of the poses the tool check refused)."""
         robot = self.robot
         base_from_world = np.linalg.inv(self.mount.world_from_base(base_x))
         T = base_from_world @ target.pose()
@@ -333,25 +336,24 @@ class Planner:
                 return res
         return first
 
-    def plan_side(self, target: CutTarget, base_x: float) -> PlannedCut | Refusal | None:
+    def plan_side(self, target: CutTarget, base_x: float) -> PlannedCut | None:
         """The point, then each fallback point, square at :attr:`side_deg` about the organ axis, both
-        ways (the shear coming in from the side); None without :attr:`side_deg`. A last resort: a
-        side approach crosses more of the vine than one from the front."""
+        ways (the shear coming in from the side); None when none is clear or without :attr:`side_deg`.
+        A last resort: a side approach crosses more of the vine than one from the front."""
         base_from_world = np.linalg.inv(self.mount.world_from_base(base_x))
         angles = tuple(np.deg2rad(sign * d) for d in self.side_deg for sign in (1.0, -1.0))
-        res: PlannedCut | Refusal | None = None
         for pos in [target.position, *target.alternatives] if angles else ():
             alt = dataclasses.replace(target, position=np.asarray(pos, float), alternatives=())
             T = base_from_world @ alt.pose()
             if not self.robot.can_reach(T[:3, 3]):
                 continue
-            res = self._plan_pose(alt, T, base_x, angles=angles)
-            if isinstance(res, PlannedCut):
+            res = self._plan_pose(alt, T, base_x, explain=False, angles=angles)
+            if res is not None:
                 return res
-        return res
+        return None
 
     def _plan_alternative(self, target: CutTarget, p: np.ndarray, base_from_world: np.ndarray,
-                          base_x: float) -> PlannedCut | Refusal:
+                          base_x: float) -> PlannedCut | None:
         """``target`` moved to ``p`` [m, world], square and then tilted (:meth:`_plan_tilted`)."""
         alt = dataclasses.replace(target, position=p, alternatives=())
         return self._plan_tilted(alt, base_from_world @ alt.pose(), base_x, square=True)
@@ -373,30 +375,34 @@ class Planner:
         for _ in range(self.refine_steps):
             mid = 0.5 * (lo + hi)
             res = self._plan_alternative(target, mid, base_from_world, base_x)
-            if isinstance(res, PlannedCut) and (need is None or self._approach_room(res.approach, base_x, res.target) >= need):
+            if res is not None and (need is None or self._approach_room(res.approach, base_x, res.target) >= need):
                 hi, best = mid, res
             else:
                 lo = mid
         return best
 
     def _plan_tilted(self, target: CutTarget, T: np.ndarray, base_x: float, square: bool,
-                     tilts: tuple[float, ...] | None = None) -> PlannedCut | Refusal | None:
+                     tilts: tuple[float, ...] | None = None) -> PlannedCut | None:
         """The cut at ``T`` (square first when ``square``), then tilted by each of ``tilts`` [deg] (default
-        :attr:`tilt_deg`) about the tool's y and z axes, both ways; the first plan found, else the last refusal."""
-        res = self._plan_pose(target, T, base_x, angles=TILT_ANGLES) if square else None
-        if isinstance(res, PlannedCut):
+        :attr:`tilt_deg`) about the tool's y and z axes, both ways; the first plan found, else None."""
+        res = self._plan_pose(target, T, base_x, explain=False, angles=TILT_ANGLES) if square else None
+        if res is not None:
             return res
         for deg in self.tilt_deg if tilts is None else tilts:
             for axis in ((0.0, 1.0, 0.0), (0.0, 0.0, 1.0)):
                 for sign in (1.0, -1.0):
                     Tt = T.copy()
                     Tt[:3, :3] = T[:3, :3] @ pin.exp3(np.asarray(axis) * np.deg2rad(sign * deg))
-                    res = self._plan_pose(target, Tt, base_x, angles=TILT_ANGLES)
-                    if isinstance(res, PlannedCut):
+                    res = self._plan_pose(target, Tt, base_x, explain=False, angles=TILT_ANGLES)
+                    if res is not None:
                         return res
-        return res
+        return None
 
-    def _plan_pose(self, target: CutTarget, T: np.ndarray, base_x: float, **ik_kw) -> PlannedCut | Refusal:
+    def _plan_pose(self, target: CutTarget, T: np.ndarray, base_x: float, explain: bool = True,
+                   **ik_kw) -> PlannedCut | Refusal | None:
+        """The cut at base-frame pose ``T`` over the rotations about its organ axis, or why not; with
+        ``explain`` False, None instead of a refusal (not worked out: for the attempts whose refusal
+        :meth:`plan_at` drops)."""
         robot = self.robot
         # why each refused pose was refused, in the order tried; with the pose when the tool check refused
         # it before its IK (a refusal names a collision only of a pose the arm reaches, as without the check)
@@ -432,6 +438,8 @@ class Planner:
                                     shallow_m=self._shallow, **ik_kw)
         cands = [c for c in cands if not any(_same_angle(c.turn, a) for a in target.avoid_angles)]
         if not cands:
+            if not explain:
+                return None
             first = next((m for m in (self._reported(c, base_x, target) for c in collisions) if m is not None), None)
             if first is not None:
                 return Refusal(target, COLLISION, f"every reachable cut pose collides ({first})")
@@ -483,7 +491,7 @@ class Planner:
                 ploughing = ploughing or planned
             else:
                 tight = tight or planned
-        return ploughing or tight or refusal
+        return ploughing or tight or (refusal if explain else None)
 
     def _reported(self, refused: tuple[np.ndarray | None, str], base_x: float, target: CutTarget) -> str | None:
         """What the check reports for a refused cut pose ``(Tc, msg)`` of :meth:`_plan_pose`: ``msg``, or for a

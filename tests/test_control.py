@@ -460,6 +460,35 @@ def test_a_tool_pose_the_shear_blocks_is_not_solved_again_from_another_platform_
     assert solves("panda_link5", shear_part)[0] == solves("panda_link5", None)[0]
 
 
+def test_a_refusal_explains_the_requested_pose_only(monkeypatch):
+    """The shear's own check refuses every pose of a target, tilted and at its fallback points: the refusal
+    is the one a planner without that check gives (the requested pose's first collision), and only the
+    requested pose's rotations are solved to find it (two blade orientations at seven angles at most),
+    not those of the tilted and fallback poses, whose refusals plan_at drops."""
+    import dataclasses
+
+    robot = load_robot_model("panda")
+    t = target_from_axes("t", [0.0, 0.0, 1.1], [1, 0, 0], [0, 1, 0], 0.01)
+    p = np.asarray(t.position, float)
+    t = dataclasses.replace(t, alternatives=(tuple(p + [0.0, 0.0, 0.01]), tuple(p - [0.0, 0.0, 0.01])))
+    msg = "robot/shear would touch vine/o3/s0"
+
+    def near(T):
+        return np.linalg.norm(T[:3, 3] - t.position) < 0.03
+
+    def check(q, base_x, target):
+        return msg if target is not None and near(robot.info.mount.world_from_base(base_x) @ robot.tool_pose(q)) else None
+
+    calls = count_ik_solves(monkeypatch)
+    plain = Planner(robot, collision_check=check, tilt_deg=(15.0,)).plan_at(t, 0.0)
+    calls[0] = 0
+    checked = Planner(robot, collision_check=check, tilt_deg=(15.0,),
+                      tool_check=lambda T, target: msg if near(T) else None).plan_at(t, 0.0)
+    assert (checked.reason, checked.detail) == (plain.reason, plain.detail)
+    assert checked.reason == COLLISION and msg in checked.detail
+    assert 0 < calls[0] <= 2 * 7
+
+
 def test_base_moves_along_the_row_between_groups_of_cuts():
     robot = load_robot_model("panda")
     xs = [-1.0, -0.9, 0.6, 0.7]
