@@ -208,10 +208,13 @@ def touch_rule(target) -> Callable[[int, float | None], bool]:
     allowed = set(getattr(target, "touch_ok", ()) or ())
     if getattr(target, "organ_id", None) is not None:
         allowed.add(int(target.organ_id))
-    beyond = getattr(target, "touch_beyond", ()) or ()
+    # beyond_ok(touch_beyond, organ, s) is s >= the organ's nearest cut: one lookup per contact, not a scan
+    nearest_cut: dict[int, float] = {}
+    for o, s_cut in getattr(target, "touch_beyond", ()) or ():
+        nearest_cut[o] = min(s_cut, nearest_cut.get(o, np.inf))
 
     def may_touch(organ_id: int, s: float | None) -> bool:
-        return organ_id in allowed or (s is not None and beyond_ok(beyond, organ_id, s))
+        return organ_id in allowed or (s is not None and organ_id in nearest_cut and s >= nearest_cut[organ_id])
 
     return may_touch
 

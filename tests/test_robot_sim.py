@@ -252,6 +252,23 @@ def test_collision_checker_lets_the_shear_touch_only_wood_beyond_a_planned_cut()
     assert f"vine/o{organ}/s{k}" in check(q, 0.0, dataclasses.replace(t, touch_beyond=((organ + 1, -1.0),)))
 
 
+def test_touch_rule_frees_an_organ_beyond_its_nearest_cut_as_beyond_ok_does():
+    """touch_rule looks each organ's nearest touch_beyond cut up instead of scanning them (beyond_ok's
+    rule): the same answer at every organ and arc length, with two cuts on one organ and a whole organ."""
+    import dataclasses
+
+    from sim.robot import beyond_ok, touch_rule
+
+    t = target_from_axes("t", [0.0, 0.0, 1.0], [1, 0, 0], [0, 1, 0], 0.005)
+    beyond = ((4, 0.05), (7, -1.0), (4, 0.02), (9, 0.1))
+    may_touch = touch_rule(dataclasses.replace(t, organ_id=3, touch_ok=(5,), touch_beyond=beyond))
+    for organ in range(11):
+        for s in (-2.0, 0.0, 0.01, 0.02, 0.03, 0.05, 0.099, 0.1, 0.5):
+            assert may_touch(organ, s) == (organ in (3, 5) or beyond_ok(beyond, organ, s)), (organ, s)
+        assert may_touch(organ, None) == (organ in (3, 5))
+    assert may_touch(4, 0.02) and not may_touch(4, 0.019) and may_touch(7, 0.0) and not may_touch(9, 0.05)
+
+
 def test_collision_checker_sees_the_closing_blade_sweep():
     """A 2 mm probe 1 cm behind the cutting point, between the open blades: clear with the shear open,
     struck by the moving blade when it closes (``blade=`` the closing angle)."""
