@@ -479,14 +479,18 @@ def test_a_refusal_explains_the_requested_pose_only(monkeypatch):
     def check(q, base_x, target):
         return msg if target is not None and near(robot.info.mount.world_from_base(base_x) @ robot.tool_pose(q)) else None
 
+    def tool_check(T, target):
+        return msg if near(T) else None
+
     calls = count_ik_solves(monkeypatch)
     plain = Planner(robot, collision_check=check, tilt_deg=(15.0,)).plan_at(t, 0.0)
     calls[0] = 0
-    checked = Planner(robot, collision_check=check, tilt_deg=(15.0,),
-                      tool_check=lambda T, target: msg if near(T) else None).plan_at(t, 0.0)
-    assert (checked.reason, checked.detail) == (plain.reason, plain.detail)
+    alone = Planner(robot, collision_check=check, tool_check=tool_check).plan_at(dataclasses.replace(t, alternatives=()), 0.0)
+    solves_alone, calls[0] = calls[0], 0
+    checked = Planner(robot, collision_check=check, tilt_deg=(15.0,), tool_check=tool_check).plan_at(t, 0.0)
+    assert (checked.reason, checked.detail) == (plain.reason, plain.detail) == (alone.reason, alone.detail)
     assert checked.reason == COLLISION and msg in checked.detail
-    assert 0 < calls[0] <= 2 * 7
+    assert 0 < calls[0] == solves_alone <= 2 * 7  # the four tilts and two fallback points cost no solve
 
 
 def test_base_moves_along_the_row_between_groups_of_cuts():
