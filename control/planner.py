@@ -292,8 +292,9 @@ class Planner:
         platform position has failed without). When all of that collides and :attr:`shallow_m` is set, the
         whole search once more with each pose's tool point that far back along its approach.
 
-        A refusal gives the requested pose's reason: the other poses tried are looked at only for a plan
-        (working out why each was refused would cost IK solves of the poses the tool check refused)."""
+        A refusal gives the requested pose's reason: the tilted, fallback and side poses tried after it
+        are looked at only for a plan (working out why each was refused would cost IK solves of the poses
+        the tool check refused); the shallower repeat is a plan_at of its own."""
         robot = self.robot
         base_from_world = np.linalg.inv(self.mount.world_from_base(base_x))
         T = base_from_world @ target.pose()
