@@ -44,9 +44,13 @@ class IKResult:
 def pose_error(robot: RobotModel, q: np.ndarray, target: np.ndarray) -> tuple[float, float]:
     """(position error [m], rotation angle error [rad]) of the tool at ``q`` from ``target``."""
     T = robot.tool_pose(q)
-    dp = float(np.linalg.norm(T[:3, 3] - target[:3, 3]))
-    dR = T[:3, :3].T @ target[:3, :3]
-    return dp, float(np.linalg.norm(pin.log3(dR)))
+    return _error_from(T[:3, 3], T[:3, :3], target)
+
+
+def _error_from(p: np.ndarray, R: np.ndarray, target: np.ndarray) -> tuple[float, float]:
+    """:func:`pose_error` of a tool at position ``p`` [m] and rotation ``R``."""
+    dp = float(np.linalg.norm(p - target[:3, 3]))
+    return dp, float(np.linalg.norm(pin.log3(R.T @ target[:3, :3])))
 
 
 QP_DAMPING = 1e-12  # [cost]^2/[rad] pink.solve_ik's default Tikhonov damping, as solve_ik adds it
@@ -99,7 +103,6 @@ def solve_pose(
     posture.set_target(np.asarray(q0, float))
     limit = ConfigurationLimit(robot.model, config_limit_gain=0.6)
     tool = conf.data.oMf[robot.tool_frame]  # kept current by conf.update (the configuration's own data)
-    p_target, R_target = target[:3, 3], target[:3, :3]
     dp = dr = np.inf
     it = 0
     best, best_it = np.inf, 0
@@ -110,9 +113,7 @@ def solve_pose(
             break
         # Clip: the QP's tolerance lets a joint overshoot its limit by ~1e-6 rad.
         conf.update(np.clip(pin.integrate(robot.model, conf.q, v * dt), robot.q_lower, robot.q_upper))
-        # pose_error(robot, conf.q, target), value for value, from the kinematics conf.update ran
-        dp = float(np.linalg.norm(tool.translation - p_target))
-        dr = float(np.linalg.norm(pin.log3(tool.rotation.T @ R_target)))
+        dp, dr = _error_from(tool.translation, tool.rotation, target)  # pose_error, from conf.update's kinematics
         if dp < position_tol and dr < rotation_tol:
             break
         err = dp + 0.1 * dr  # [m] (0.1 m per rad)

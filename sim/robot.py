@@ -208,13 +208,10 @@ def touch_rule(target) -> Callable[[int, float | None], bool]:
     allowed = set(getattr(target, "touch_ok", ()) or ())
     if getattr(target, "organ_id", None) is not None:
         allowed.add(int(target.organ_id))
-    # beyond_ok(touch_beyond, organ, s) is s >= the organ's nearest cut: one lookup per contact, not a scan
-    nearest_cut: dict[int, float] = {}
-    for o, s_cut in getattr(target, "touch_beyond", ()) or ():
-        nearest_cut[o] = min(s_cut, nearest_cut.get(o, np.inf))
+    nearest = nearest_cuts(getattr(target, "touch_beyond", ()) or ())  # once per target, not per contact
 
     def may_touch(organ_id: int, s: float | None) -> bool:
-        return organ_id in allowed or (s is not None and organ_id in nearest_cut and s >= nearest_cut[organ_id])
+        return organ_id in allowed or (s is not None and _beyond(nearest, organ_id, s))
 
     return may_touch
 
@@ -398,8 +395,21 @@ def geom_arc_lengths(scene, ngeom: int) -> np.ndarray:
 def beyond_ok(beyond, organ_id: int, s: float) -> bool:
     """True when arc length ``s`` [m] of ``organ_id`` lies at or beyond the cut of an ``(organ, s_cut)`` in
     ``beyond`` (s_cut < 0: the whole organ)."""
-    return any(o == organ_id and s >= s_cut for o, s_cut in beyond)
+    return _beyond(nearest_cuts(beyond), organ_id, s)
 
 
-__all__ = ["DEFAULT_PREFIX", "MujocoRobot", "PLATFORM_MASS", "attach_robot", "beyond_ok", "clearance_meter", "collision_checker", "tool_checker", "touching_body",
+def nearest_cuts(beyond) -> dict[int, float]:
+    """Each organ's nearest cut [m] of the ``(organ, s_cut)`` in ``beyond``: beyond any of its cuts is beyond that one."""
+    out: dict[int, float] = {}
+    for o, s_cut in beyond:
+        out[o] = min(s_cut, out.get(o, np.inf))
+    return out
+
+
+def _beyond(nearest: dict[int, float], organ_id: int, s: float) -> bool:
+    """:func:`beyond_ok` from :func:`nearest_cuts`."""
+    return organ_id in nearest and s >= nearest[organ_id]
+
+
+__all__ = ["DEFAULT_PREFIX", "MujocoRobot", "PLATFORM_MASS", "attach_robot", "beyond_ok", "clearance_meter", "nearest_cuts", "collision_checker", "tool_checker", "touching_body",
            "geom_arc_lengths", "touch_rule"]

@@ -253,8 +253,8 @@ def test_collision_checker_lets_the_shear_touch_only_wood_beyond_a_planned_cut()
 
 
 def test_touch_rule_frees_an_organ_beyond_its_nearest_cut_as_beyond_ok_does():
-    """touch_rule looks each organ's nearest touch_beyond cut up instead of scanning them (beyond_ok's
-    rule): the same answer at every organ and arc length, with two cuts on one organ and a whole organ."""
+    """touch_rule looks each organ's nearest touch_beyond cut up once per target (sim.robot.nearest_cuts):
+    beyond_ok's answer at every organ and arc length, with two cuts on one organ and a whole organ."""
     import dataclasses
 
     from sim.robot import beyond_ok, touch_rule
