@@ -109,6 +109,41 @@ def _join_split_canes(model: PlantModel, max_gap_px: float | None) -> list[str]:
     return notes
 
 
+#: [px] a bud's depth is compared with its cane's pixels within this radius of the bud's centre (about
+#: 2.4 cm at 1 m: both sides of the cane, past the bud's own few pixels).
+BUD_DEPTH_RADIUS_PX = 15
+
+
+def _drop_buds_behind(model: PlantModel, frame: Frame, policy: Policy) -> dict[int, float]:
+    """Unlink the buds that lie farther than ``policy.bud_depth_tol_m`` behind their cane around
+    them; {node id: how far behind [m]}. Depths are medians over valid pixels (> 0)."""
+    behind: dict[int, float] = {}
+    if policy.bud_depth_tol_m is None:
+        return behind
+    D = frame.depth_m
+    for cane in list(model.items.values()):
+        if cane.organ_type != "cane":
+            continue
+        for b in model.children(cane.id, "node"):
+            rows, cols = b.pixels()
+            z_bud = D[rows, cols]
+            z_bud = z_bud[z_bud > 0]
+            cy, cx = float(rows.mean()), float(cols.mean())
+            r0, c0 = max(int(cy) - BUD_DEPTH_RADIUS_PX, 0), max(int(cx) - BUD_DEPTH_RADIUS_PX, 0)
+            r1, c1 = int(cy) + BUD_DEPTH_RADIUS_PX + 1, int(cx) + BUD_DEPTH_RADIUS_PX + 1
+            yy, xx = np.mgrid[r0 : min(r1, D.shape[0]), c0 : min(c1, D.shape[1])]
+            near = cane.mask[yy, xx] & ~b.mask[yy, xx] & ((yy - cy) ** 2 + (xx - cx) ** 2 <= BUD_DEPTH_RADIUS_PX**2)
+            z_cane = D[yy[near], xx[near]]
+            z_cane = z_cane[z_cane > 0]
+            if z_bud.size < 3 or z_cane.size < 3:
+                continue  # too little depth to say
+            dz = float(np.median(z_bud) - np.median(z_cane))
+            if dz > policy.bud_depth_tol_m:
+                model.unlink(b.id)
+                behind[b.id] = dz
+    return behind
+
+
 def _drop_off_path_buds(model: PlantModel, policy: Policy) -> dict[int, int]:
     """Unlink the buds that lie off their cane's main path (pruning.cane_path); {node id: cane id}."""
     off: dict[int, int] = {}
@@ -180,7 +215,10 @@ def build_model(frame: Frame, instances: list[Instance], policy: Policy) -> tupl
                 it.issues.append(f"{it.organ_type} {it.id}: no parent found (orphan)")
             it.endpoint_px = _far_from(it, it.origin_px)
     issues += _join_split_canes(model, policy.join_gap_px)
-    off = _drop_off_path_buds(model, policy)
+    parents = {it.id: it.parent for it in items.values() if it.organ_type == "node"}
+    behind = _drop_buds_behind(model, frame, policy)
+    off = {k: parents[k] for k in behind}
+    off.update(_drop_off_path_buds(model, policy))
     off_by_cane: dict[int, list[GrapevineItem]] = {}
     for k, cane in off.items():
         off_by_cane.setdefault(cane, []).append(items[k])
@@ -226,7 +264,11 @@ def build_model(frame: Frame, instances: list[Instance], policy: Policy) -> tupl
             r.location = region_location(r.origin_px, items[root].mask, policy.alpha_dorsal_deg, policy.alpha_ventral_deg)
     model.sort_children()
     for k, cane in off.items():
-        issues.append(f"node {k}: off the main path of cane {cane} (a second cane merged into its mask?): not counted")
+        if k in behind:
+            issues.append(f"node {k}: {behind[k] * 1000:.0f} mm behind cane {cane} around it (a bud of a cane passing "
+                          f"behind?): not counted")
+        else:
+            issues.append(f"node {k}: off the main path of cane {cane} (a second cane merged into its mask?): not counted")
     for it in model.orphans():
         if it.id in off:
             continue

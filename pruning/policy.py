@@ -125,6 +125,15 @@ class Policy:
     #: path in the image (origin to the farthest end, pruning.cane_path) is not counted on it: two
     #: canes merged into one mask (siblings leaving a spur side by side) interleave their buds.
     bud_path_tol_px: float | None = 3.0
+    #: If set: a detected bud whose depth (median over its mask) lies more than this [m] behind its
+    #: cane's near surface around it (the cane's own pixels within ``BUD_DEPTH_RADIUS_PX`` of the bud) is
+    #: not counted on it: a bud of a cane passing behind, attached by the image alone. A bud on its cane
+    #: reads at its near surface (median -1.0 mm, p95 0.0 mm, with the trial's depth noise). Trial views,
+    #: nodes attached to canes: oracle seeds 3000-3019 and 9200-9219, 3 of 8685 of a cane's own buds lie
+    #: over 6 mm behind it, 137 of the 198 other canes' buds; learned val vines, 8 of 3996 true buds, 25
+    #: of 69 with no bud of the vine within 12 mm (docs/pruning.md). In front is not tested: a learned
+    #: cane mask's pixels off the cane read far behind, so true buds read up to cm in front.
+    bud_depth_tol_m: float | None = 0.006
     #: If set: a cane seen for less than this [m] is not taken as its region's basal cane while a
     #: longer one is in the region. A learned segmenter leaves pieces of a few pixels where canes
     #: leave their spur; nearest the cordon of all, such a piece was the basal cane, its vigor and

@@ -194,3 +194,31 @@ def test_an_orphan_cane_continuing_a_connected_one_is_joined_to_it():
     assert model.items[3].parent == 1 and 3 in model.items[1].children
     assert model.items[1].endpoint_px[1] == 40.0 and model.items[1].pixels()[0].min() == 40
     assert _join_split_canes(model, None) == []
+
+
+def test_a_bud_far_behind_its_cane_is_not_counted(view):
+    """A bud reading 3 cm behind the cane around it belongs to a cane passing behind: it is not
+    counted (the same cuts as without its instance) and the issue says so. Within the tolerance,
+    or with the test off, it counts as before."""
+    import dataclasses
+
+    frame, inst = view
+    k = next(i for i, x in enumerate(inst) if x.category == "node" and x.organ_id == 2 and x.node_index == 1)
+
+    def pushed(dz_m: float):
+        d = frame.depth_m.copy()
+        d[inst[k].mask & (d > 0)] += dz_m
+        return type(frame)(frame.rgb, d, frame.K, frame.world_from_camera)
+
+    def cuts(res):
+        return [(c["rule"], c["image_xy"], np.round(c["position"], 4).tolist()) for c in res.cuts]
+
+    orig = run_pruning(frame, inst)
+    assert not any("behind cane" in i for i in orig.issues)  # exact depth: every bud on its cane
+    back = run_pruning(pushed(0.03), inst)
+    assert any(i.startswith(f"node {k}: ") and "behind cane" in i and "not counted" in i for i in back.issues)
+    assert back.model.item(k).parent is None
+    assert cuts(back) == cuts(run_pruning(frame, [x for i, x in enumerate(inst) if i != k]))
+    assert cuts(run_pruning(pushed(0.003), inst)) == cuts(orig)
+    off = run_pruning(pushed(0.03), inst, dataclasses.replace(Policy(), bud_depth_tol_m=None))
+    assert cuts(off) == cuts(orig) and off.model.item(k).parent is not None
