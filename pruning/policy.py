@@ -105,8 +105,11 @@ class Policy:
     #: If set: when an internode among the basal cane's first detected nodes is longer
     #: than this many times the next one, a bud hidden in it (behind another cane, a
     #: wire, or its own cane) is counted at its middle: internodes grow from the base,
-    #: so an internode about twice its successor holds two.
-    missing_node_ratio: float | None = 1.6
+    #: so an internode about twice its successor holds two. 1.6 -> 1.4 in the eighteenth session: the
+    #: next internode of a hidden bud is itself longer (vine 9209 organ 16, oracle: 1.53 times), and
+    #: ``missing_node_slack`` keeps the false fills out (oracle dev seeds 3000-3039 577 -> 579 of 594,
+    #: 1.2 and 1.3 the same; learned val 287 either way; learned seeds 0-179 2161 -> 2163 of 2643).
+    missing_node_ratio: float | None = 1.4
     #: Internodes grow from the base, so a virtual node (``missing_node_ratio``) must leave them growing:
     #: the two halves may be at most this many times the next internode, and the internode before at
     #: most this many times the halves (slack for the image's foreshortening). A sibling's bud just

@@ -133,6 +133,9 @@ def test_a_bud_hidden_in_an_internode_twice_the_next_is_counted():
     filled = _fill_missing(seen, None, policy)
     assert [n.id for n in filled] == [20, -1, 110, 160, 215]
     assert filled[1].origin_3d[2] == pytest.approx(0.065)
+    # the internode after a hidden bud is longer again: 1.5 times it still holds two
+    longer = [_node(z) for z in (0.029, 0.077, 0.216, 0.307)]
+    assert [n.id for n in _fill_missing(longer, None, policy)] == [29, 77, -1, 216, 307]
     regular = [_node(z) for z in (0.02, 0.06, 0.105, 0.155)]
     assert _fill_missing(regular, None, policy) == regular
     assert _fill_missing(seen, None, dataclasses.replace(policy, missing_node_ratio=None)) == seen
