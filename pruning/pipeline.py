@@ -114,10 +114,10 @@ def _join_split_canes(model: PlantModel, max_gap_px: float | None) -> list[str]:
 BUD_DEPTH_RADIUS_PX = 15
 
 
-def _drop_buds_behind(model: PlantModel, frame: Frame, policy: Policy) -> dict[int, float]:
+def _drop_buds_behind(model: PlantModel, frame: Frame, policy: Policy) -> dict[int, tuple[int, float]]:
     """Unlink the buds that lie farther than ``policy.bud_depth_tol_m`` behind their cane around
-    them; {node id: how far behind [m]}. Depths are medians over valid pixels (> 0)."""
-    behind: dict[int, float] = {}
+    them; {node id: (cane id, how far behind [m])}. Depths are medians over valid pixels (> 0)."""
+    behind: dict[int, tuple[int, float]] = {}
     if policy.bud_depth_tol_m is None:
         return behind
     D = frame.depth_m
@@ -140,7 +140,7 @@ def _drop_buds_behind(model: PlantModel, frame: Frame, policy: Policy) -> dict[i
             dz = float(np.median(z_bud) - np.median(z_cane))
             if dz > policy.bud_depth_tol_m:
                 model.unlink(b.id)
-                behind[b.id] = dz
+                behind[b.id] = (cane.id, dz)
     return behind
 
 
@@ -215,9 +215,8 @@ def build_model(frame: Frame, instances: list[Instance], policy: Policy) -> tupl
                 it.issues.append(f"{it.organ_type} {it.id}: no parent found (orphan)")
             it.endpoint_px = _far_from(it, it.origin_px)
     issues += _join_split_canes(model, policy.join_gap_px)
-    parents = {it.id: it.parent for it in items.values() if it.organ_type == "node"}
     behind = _drop_buds_behind(model, frame, policy)
-    off = {k: parents[k] for k in behind}
+    off = {k: cane for k, (cane, _) in behind.items()}
     off.update(_drop_off_path_buds(model, policy))
     off_by_cane: dict[int, list[GrapevineItem]] = {}
     for k, cane in off.items():
@@ -265,7 +264,7 @@ def build_model(frame: Frame, instances: list[Instance], policy: Policy) -> tupl
     model.sort_children()
     for k, cane in off.items():
         if k in behind:
-            issues.append(f"node {k}: {behind[k] * 1000:.0f} mm behind cane {cane} around it (a bud of a cane passing "
+            issues.append(f"node {k}: {behind[k][1] * 1000:.0f} mm behind cane {cane} around it (a bud of a cane passing "
                           f"behind?): not counted")
         else:
             issues.append(f"node {k}: off the main path of cane {cane} (a second cane merged into its mask?): not counted")
