@@ -212,6 +212,16 @@ def order_cuts(robot: RobotModel, cuts: Sequence[PlannedCut], q_start: np.ndarra
     return [cuts[k - 1] for k in tour[1:]]
 
 
+#: [rad] a joint-space segment is checked every this much travel of the joint that moves most (up to
+#: 17 mm of tool travel at the Panda's 0.85 m reach) while the planner looks for poses and routes ...
+TRANSFER_STEP_RAD = 0.02
+#: [rad] ... and every this much on the routes the arm will take (its transfers between pre-cut poses
+#: and home): about 4 mm of tool travel for one joint at full reach, under the 3 mm wire's diameter plus
+#: the blade's 4 mm thickness. At 0.02 rad the blade could pass through a wire between two samples:
+#: vine 9219's shear met a trellis wire at 74 N on a transfer the check had passed.
+EXECUTED_STEP_RAD = 0.005
+
+
 class Planner:
     """Plans cuts for one robot on its platform.
 
@@ -572,7 +582,7 @@ class Planner:
             if self.order_key is not None:  # stable: the short order stays among equal keys
                 sequence.sort(key=lambda c: self.order_key(c.target))
             for cut in sequence:
-                via = self.connect(q, q_back, cut.q_pre, cut.q_back, x, cut.target)
+                via = self.connect(q, q_back, cut.q_pre, cut.q_back, x, cut.target, EXECUTED_STEP_RAD)
                 if via is None:
                     refusals.append(Refusal(cut.target, COLLISION, "no collision-free transfer to the pre-cut pose"))
                     continue
@@ -581,7 +591,7 @@ class Planner:
             while stop.cuts:
                 last = stop.cuts[-1]
                 # The way out may touch what the way in to this cut may (its organ), as transfers between cuts do.
-                exit_via = self.connect(last.q_pre, last.q_back, robot.q_home, (), x, last.target)
+                exit_via = self.connect(last.q_pre, last.q_back, robot.q_home, (), x, last.target, EXECUTED_STEP_RAD)
                 if exit_via is not None:
                     stop.exit_via = exit_via
                     break
@@ -593,7 +603,7 @@ class Planner:
         return CutPlan(ordered, refusals, base_x0)
 
     def segment_collision(self, qa: np.ndarray, qb: np.ndarray, base_x: float, target: CutTarget | None,
-                          step: float = 0.02) -> str | None:
+                          step: float = TRANSFER_STEP_RAD) -> str | None:
         """First collision along the joint-space segment qa -> qb (checked every ``step`` [rad]), or None."""
         n = max(1, int(np.ceil(np.max(np.abs(qb - qa)) / step)))
         for k in range(1, n + 1):
@@ -603,10 +613,11 @@ class Planner:
         return None
 
     def connect(self, qa: np.ndarray, qa_back: Sequence[np.ndarray], qb: np.ndarray, qb_back: Sequence[np.ndarray],
-                base_x: float, target: CutTarget | None) -> tuple[np.ndarray, ...] | None:
+                base_x: float, target: CutTarget | None, step: float = TRANSFER_STEP_RAD) -> tuple[np.ndarray, ...] | None:
         """Via configurations for a collision-free transfer qa -> qb made of joint-space segments (the
-        path :func:`control.trajectory.point_to_point` follows): direct, else out along qa's drawn-back
-        poses, optionally through home, and in along qb's. None when every route collides."""
+        path :func:`control.trajectory.point_to_point` follows), each checked every ``step`` [rad]: direct,
+        else out along qa's drawn-back poses, optionally through home, and in along qb's. None when every
+        route collides."""
         home = self.robot.q_home
         outs = [list(qa_back[:k]) for k in range(len(qa_back) + 1)]
         ins = [list(qb_back[:k])[::-1] for k in range(len(qb_back) + 1)]
@@ -614,7 +625,7 @@ class Planner:
         routes.sort(key=len)
         for via in routes:
             pts = [qa, *via, qb]
-            if all(self.segment_collision(a, b, base_x, target) is None for a, b in zip(pts, pts[1:])):
+            if all(self.segment_collision(a, b, base_x, target, step) is None for a, b in zip(pts, pts[1:])):
                 return tuple(np.asarray(v).copy() for v in via)
         return None
 

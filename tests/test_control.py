@@ -8,7 +8,8 @@ import pytest
 from control.description import SHEAR, robot_urdf
 from control.ik import solve_cut_pose, solve_from, pose_error
 from control.model import load_robot_model
-from control.planner import COLLISION, TOO_THICK, UNREACHABLE, Planner, order_cuts, target_from_axes
+from control.planner import (COLLISION, EXECUTED_STEP_RAD, TOO_THICK, TRANSFER_STEP_RAD, UNREACHABLE, Planner, order_cuts,
+                             target_from_axes)
 from control.robots import ROBOTS, RobotError, robot_info
 from control.trajectory import Limits, line_path, point_to_point, time_line
 
@@ -205,6 +206,44 @@ def test_colliding_target_is_refused_as_collision():
     plan = Planner(robot, collision_check=lambda q, x, tgt: "shear would touch post 3").plan([t])
     assert [r.reason for r in plan.refusals] == [COLLISION]
     assert "post 3" in plan.refusals[0].detail
+
+
+def _routes(plan, home):
+    """Every joint-space polyline the arm follows between poses: in to each cut, and home from each stop."""
+    for stop in plan.stops:
+        q = home
+        for cut in stop.cuts:
+            yield [q, *cut.via, cut.q_pre]
+            q = cut.q_pre
+        yield [q, *stop.exit_via, home]
+
+
+def test_the_routes_the_arm_takes_are_checked_finely_enough_to_meet_a_thin_obstacle():
+    # A wire-thin slab across the joint that moves most on the way home -> pre-cut, lying midway
+    # between two of the coarse search's samples: that search steps over it, the routes taken may not.
+    robot = load_robot_model("panda")
+    t = target_from_axes("c", [0.0, 0.0, 1.1], [1, 0, 0], [0, 1, 0], 0.01)
+    free = Planner(robot).plan([t]).cuts[0]
+    assert free.via == ()
+    qa, qb = robot.q_home, free.q_pre
+    j = int(np.argmax(np.abs(qb - qa)))
+    n = int(np.ceil(abs(qb[j] - qa[j]) / TRANSFER_STEP_RAD))
+    assert n >= 4
+    c = qa[j] + (qb[j] - qa[j]) * (n // 2 + 0.5) / n
+    half = 0.6 * EXECUTED_STEP_RAD  # wider than a fine step, narrower than half a coarse one
+
+    def wire(q, x, tgt):
+        return "robot/shear_blade would touch arena/wire/cordon" if abs(q[j] - c) < half else None
+
+    planner = Planner(robot, collision_check=wire)
+    assert planner.segment_collision(qa, qb, 0.0, t) is None
+    assert planner.segment_collision(qa, qb, 0.0, t, EXECUTED_STEP_RAD) is not None
+    plan = planner.plan([t])
+    for pts in _routes(plan, robot.q_home):
+        assert all(planner.segment_collision(a, b, 0.0, t, 1e-4) is None for a, b in zip(pts, pts[1:]))
+    # Home lies on one side of the slab and every pose of the cut on the other: the cut is refused (with
+    # the coarse check alone it was planned through the slab).
+    assert [(r.reason, r.detail) for r in plan.refusals] == [(COLLISION, "no collision-free transfer to the pre-cut pose")]
 
 
 def test_refused_square_cut_is_planned_with_the_blade_plane_tilted_within_the_limit():
