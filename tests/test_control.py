@@ -230,7 +230,9 @@ def test_the_routes_the_arm_takes_are_checked_finely_enough_to_meet_a_thin_obsta
     n = int(np.ceil(abs(qb[j] - qa[j]) / TRANSFER_STEP_RAD))
     assert n >= 4
     c = qa[j] + (qb[j] - qa[j]) * (n // 2 + 0.5) / n
-    half = 0.6 * EXECUTED_STEP_RAD  # wider than a fine step, narrower than half a coarse one
+    # Half-width 0.003 rad: more than half a fine step, so a fine sample lands in the slab; less than
+    # half the coarse spacing in joint j (at least 0.01 rad), so the coarse samples straddle it.
+    half = 0.6 * EXECUTED_STEP_RAD
 
     def wire(q, x, tgt):
         return "robot/shear_blade would touch arena/wire/cordon" if abs(q[j] - c) < half else None
