@@ -14,7 +14,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 from dataclasses import dataclass, field
-from typing import Callable, Iterable, Sequence
+from typing import Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 import pinocchio as pin
@@ -128,6 +128,16 @@ class CutPlan:
     @property
     def cuts(self) -> list[PlannedCut]:
         return [c for s in self.stops for c in s.cuts]
+
+    def routes(self, home: np.ndarray) -> Iterator[tuple[BaseStop, PlannedCut | None, list[np.ndarray]]]:
+        """Each transfer the arm makes, as (stop, cut, joint-space polyline [rad]): from home or the last
+        pre-cut pose into ``cut``'s pre-cut pose, then (cut None) from a stop's last pre-cut pose home."""
+        for stop in self.stops:
+            q = home
+            for cut in stop.cuts:
+                yield stop, cut, [q, *cut.via, cut.q_pre]
+                q = cut.q_pre
+            yield stop, None, [q, *stop.exit_via, home]
 
     @property
     def base_travel(self) -> float:

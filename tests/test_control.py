@@ -208,16 +208,6 @@ def test_colliding_target_is_refused_as_collision():
     assert "post 3" in plan.refusals[0].detail
 
 
-def _routes(plan, home):
-    """Every joint-space polyline the arm follows between poses: in to each cut, and home from each stop."""
-    for stop in plan.stops:
-        q = home
-        for cut in stop.cuts:
-            yield [q, *cut.via, cut.q_pre]
-            q = cut.q_pre
-        yield [q, *stop.exit_via, home]
-
-
 def test_the_routes_the_arm_takes_are_checked_finely_enough_to_meet_a_thin_obstacle():
     # A wire-thin slab across the joint that moves most on the way home -> pre-cut, lying midway
     # between two of the coarse search's samples: that search steps over it, the routes taken may not.
@@ -241,7 +231,7 @@ def test_the_routes_the_arm_takes_are_checked_finely_enough_to_meet_a_thin_obsta
     assert planner.segment_collision(qa, qb, 0.0, t) is None
     assert planner.segment_collision(qa, qb, 0.0, t, EXECUTED_STEP_RAD) is not None
     plan = planner.plan([t])
-    for pts in _routes(plan, robot.q_home):
+    for _, _, pts in plan.routes(robot.q_home):
         assert all(planner.segment_collision(a, b, 0.0, t, 1e-4) is None for a, b in zip(pts, pts[1:]))
     # Home lies on one side of the slab and every pose of the cut on the other: the cut is refused (with
     # the coarse check alone it was planned through the slab).

@@ -207,15 +207,11 @@ def test_planned_transfers_in_the_vine_scene_are_collision_free():
     plan = planner.plan(targets, base_x0=0.0)
     assert len(plan.cuts) + len(plan.refusals) == len(targets)
     assert plan.cuts, "no cane of vine 0 was plannable"
-    for stop in plan.stops:
-        q = robot.q_home
-        for cut in stop.cuts:
-            pts = [q, *cut.via, cut.q_pre]
-            assert all(planner.segment_collision(a, b, stop.x, cut.target) is None for a, b in zip(pts, pts[1:]))
+    for stop, cut, pts in plan.routes(robot.q_home):
+        target = cut.target if cut is not None else None
+        assert all(planner.segment_collision(a, b, stop.x, target) is None for a, b in zip(pts, pts[1:]))
+        if cut is not None:
             assert all(planner.check(qa, stop.x, cut.target) is None for qa in cut.approach.q)
-            q = cut.q_pre
-        pts = [q, *stop.exit_via, robot.q_home]
-        assert all(planner.segment_collision(a, b, stop.x, None) is None for a, b in zip(pts, pts[1:]))
 
 
 def test_collision_checker_lets_the_shear_touch_only_wood_beyond_a_planned_cut():
