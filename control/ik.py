@@ -28,6 +28,8 @@ from control.model import RobotModel
 POSITION_TOL = 1e-4  # [m] converged IK (the tests ask for 1 mm)
 ROTATION_TOL = 1e-3  # [rad] (the tests ask for 1 degree)
 STALL_ITER = 40  # iterations without 1 % progress before a solve gives up (solve_pose)
+NEAR_POSITION_M = 0.01  # [m] a failed solve this near the pose goes on without the stall test (solve_from)
+NEAR_ROTATION_RAD = 0.1  # [rad]
 
 
 @dataclass(frozen=True)
@@ -126,14 +128,28 @@ def solve_pose(
     return IKResult(q=q, success=bool(ok), position_error=dp, rotation_error=dr, iterations=it)
 
 
-def solve_from(robot: RobotModel, target: np.ndarray, starts: Sequence[np.ndarray], **kw) -> IKResult:
-    """:func:`solve_pose` (keywords ``kw``) from each start in turn until one succeeds (else the last attempt)."""
+def solve_from(robot: RobotModel, target: np.ndarray, starts: Sequence[np.ndarray], polish: bool = True, **kw) -> IKResult:
+    """:func:`solve_pose` (keywords ``kw``) from each start in turn until one succeeds (else the last attempt).
+
+    With ``polish``, when every start has failed, the attempt that came nearest, if within ``NEAR_POSITION_M`` and
+    ``NEAR_ROTATION_RAD`` of the pose, goes on from where it stopped with no stall test (up to
+    ``max_iter`` more iterations): along a joint limit the error can fall by less than 1 % in
+    ``stall_iter`` iterations and still converge (a Panda pose of the IK test stalled at 2.5 mm after
+    64 iterations and converged at 228)."""
     if not len(starts):
         raise ValueError("solve_from needs at least one start configuration")
+    near = None
     for start in starts:
         ik = solve_pose(robot, target, start, **kw)
         if ik.success:
             return ik
+        if ik.position_error < NEAR_POSITION_M and ik.rotation_error < NEAR_ROTATION_RAD and (
+                near is None or ik.position_error + 0.1 * ik.rotation_error < near.position_error + 0.1 * near.rotation_error):
+            near = ik
+    if polish and near is not None:
+        more = solve_pose(robot, target, near.q, **{**kw, "stall_iter": kw.get("max_iter", 300)})
+        if more.success:
+            return more
     return ik
 
 
@@ -141,12 +157,15 @@ def solve_cached(robot: RobotModel, target: np.ndarray, starts: Sequence[np.ndar
                  memo: dict | None = None) -> IKResult:
     """:func:`solve_from` with its stall test, reusing a solve of exactly the same pose, starts and stall
     test kept in ``memo`` (a dict the caller keeps for one robot; None: no reuse). The result's ``q`` is read-only."""
+    # No polish: this is the planner's cut-pose search, which gives up early by design (a stalled pose is
+    # one of dozens of candidates); polishing made none of 15 and 10 such failures succeed on vines 9211
+    # and 2012, for 0.7 and 0.6 s more of IK a trial.
     if memo is None:
-        return solve_from(robot, target, starts, stall_iter=stall_iter)
+        return solve_from(robot, target, starts, polish=False, stall_iter=stall_iter)
     key = (np.asarray(target, float).tobytes(), b"".join(np.asarray(q, float).tobytes() for q in starts), stall_iter)
     ik = memo.get(key)
     if ik is None:
-        ik = memo[key] = solve_from(robot, target, starts, stall_iter=stall_iter)
+        ik = memo[key] = solve_from(robot, target, starts, polish=False, stall_iter=stall_iter)
         ik.q.setflags(write=False)  # shared by every later call that asks for this pose
     return ik
 
