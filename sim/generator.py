@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from sim.geometry import exit_arc_length
 from sim.spec import Organ, VineSpec, validate_spec
@@ -164,6 +165,13 @@ class CordonSpurStyle:
     """Probability, per pair of neighbouring upright regions, that one basal cane crosses the other in the image."""
     crossing_gap_m: float = 0.012
     """Clearance in y between the surfaces of two crossing canes where they cross [m]."""
+    wood_clearance_m: float = 0.004
+    """Least gap between the surfaces of two organs of different regions [m]: nearer ones are turned
+    apart (``separation_roll_deg``), as wood grows around wood it meets."""
+    separation_roll_deg: float = 10.0
+    """Largest turn a region (rolled about the cordon) or a cane (tilted about its base, in y) takes to
+    clear organs of other regions by ``wood_clearance_m`` [deg]; 0 leaves every organ where it grew
+    (the generator before 2026-12-21)."""
     cane_step_m: float = 0.05
     """Target spacing of the polyline points along a cane [m] (actual spacing 4-6 cm)."""
     max_abs_y_m: float = 0.15
@@ -661,6 +669,7 @@ def generate(seed: int, style: str | CordonSpurStyle = "cordon-spur", overrides:
             basal[ri] = first
 
     _make_crossings(rng, st, b, regions, basal)
+    _separate_regions(st, b.organs, roots)
     _geometric_tags(st, b.organs, roots)
 
     trellis, scene = _trellis(rng, st, b.organs, cz), _scene(rng, st)
@@ -725,6 +734,180 @@ def _make_crossings(rng: np.random.Generator, st: CordonSpurStyle, b: _Builder, 
         A.nodes = _shift_nodes(A.nodes, exit_after - exit_before, A.length)
         A.extra["tags"].append("crossing")
         B.extra["tags"].append("crossing")
+
+
+def _samples(o: Organ, step: float = 0.005) -> tuple[np.ndarray, np.ndarray]:
+    """Centreline points (K x 3, m) every ``step`` m along ``o`` (both ends included) and the radius there (m)."""
+    cum = o.cumulative_length
+    s = np.linspace(0.0, cum[-1], max(2, math.ceil(cum[-1] / step) + 1))
+    pts = np.stack([np.interp(s, cum, o.points[:, k]) for k in range(3)], axis=1)
+    L = cum[-1]
+    rad = o.radius + (s / L if L > 0 else 0.0) * (o.end_radius - o.radius)
+    return pts, rad
+
+
+def _roll(points: np.ndarray, centre: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
+    """``points`` (N x 3) rotated by ``angle`` rad about the line through ``centre`` along unit ``axis`` (Rodrigues)."""
+    r = points - centre
+    c, s = math.cos(angle), math.sin(angle)
+    return centre + r * c + np.cross(axis, r) * s + np.outer(r @ axis, axis) * (1.0 - c)
+
+
+_CANE_LEVER_M = 0.05  # a cane met this far or more above (or below) its base tilts on its own [m]
+
+
+def _mover(o: Organ, point: np.ndarray, root: int, region_axis: tuple[np.ndarray, np.ndarray],
+           by_id: dict[int, Organ]) -> tuple[tuple[str, int], np.ndarray, np.ndarray, np.ndarray] | None:
+    """What turns to move ``point`` of organ ``o`` (``root``'s region) in y: (mover, centre, axis, the
+    point whose y it moves), or None. A cane met well above its base tilts about its base (about x, like its
+    ``cane_y_tilt_deg``); otherwise the region rolls about the cordon (``region_axis``: centre, unit
+    axis), its canes carried along upright, so a roll near the cordon does not swing a long cane's tip."""
+    # An intermediate region keeps its origin on the cordon's side (its location class): only its canes tilt.
+    side = "intermediate" in by_id[root].extra["tags"]
+    if o.type == "cane" and (abs(point[2] - o.origin[2]) >= _CANE_LEVER_M or (side and o.id != root)):
+        return ("cane", o.id), o.origin.copy(), np.array([1.0, 0.0, 0.0]), point
+    if side:
+        return None
+    centre, axis = region_axis
+    return ("region", root), centre, axis, (point if o.type != "cane" or o.id == root else o.origin)
+
+
+def _turned(mover: tuple[str, int], members: list[Organ], centre: np.ndarray, axis: np.ndarray, angle: float,
+            by_id: dict[int, Organ]) -> dict[int, np.ndarray]:
+    """New points of the organs ``mover`` moves, turned by ``angle`` rad about (``centre``, ``axis``):
+    a cane alone, or a region's wood (a root cane turns whole) with its other canes translated with
+    their origins (they keep their direction)."""
+    kind, ident = mover
+    if kind == "cane":
+        return {ident: _roll(by_id[ident].points, centre, axis, angle)}
+    out = {}
+    for o in members:
+        if o.type != "cane" or o.id == ident:
+            out[o.id] = _roll(o.points, centre, axis, angle)
+        else:
+            out[o.id] = o.points + (_roll(o.origin[None], centre, axis, angle)[0] - o.origin)
+    return out
+
+
+def _separate_regions(st: CordonSpurStyle, organs: list[Organ], roots: list[Organ]) -> None:
+    """Turn organs of different regions apart until no two come within ``wood_clearance_m`` of each other.
+
+    Each region is grown on its own, so an arm leaning over its neighbour, or the canes of two regions
+    3-6 cm apart, can share space: organs passing through one another (seeds 9200-9219 had 76 such
+    pairs, 35 of them with an arm or a spur; 1 is left). A real vine's wood grows around the wood it meets, in
+    front of it or behind it. The worst pair is taken first and its two sides move apart in y (the
+    row's depth), each half the missing gap, by a turn (``_mover``): a cane met 5 cm or more from its
+    base tilts about its base; otherwise the region rolls about the cordon's axis at its origin (the
+    freedom of ``origin_roll_deg``), carrying its canes upright. Each mover turns at most 3 deg a step
+    and ``separation_roll_deg`` in all, always the way it first turned (no see-saw between two
+    neighbours); one that cannot go on (at its limit, the wrong way, beyond ``max_abs_y_m``, or an
+    intermediate region, which keeps its origin on the cordon's side) leaves the rest to the other,
+    a pair parts the other way round when neither can turn the first way, and a pair that cannot part
+    is left as it is. Every organ moves rigidly and stays on its parent, so lengths, radii and buds are
+    kept. No random draws: a vine without such a pair comes out unchanged.
+    """
+    limit = math.radians(st.separation_roll_deg)
+    if limit <= 0 or len(roots) < 2:
+        return
+    cordon = next(o for o in organs if o.type == "main_cordon")
+    by_id = {o.id: o for o in organs}
+
+    def root_of(o: Organ) -> int:
+        while by_id[o.parent].type != "main_cordon":
+            o = by_id[o.parent]
+        return o.id
+
+    members: dict[int, list[Organ]] = {r.id: [] for r in roots}
+    for o in organs:
+        if o.type != "main_cordon":
+            members[root_of(o)].append(o)
+    axes = {}
+    for r in roots:
+        s_c, _ = cordon.project(r.origin)
+        axes[r.id] = (cordon.point_at(s_c), cordon.tangent_at(s_c))
+    rolled: dict[tuple[str, int], float] = {}  # mover -> its turn so far [rad]
+    stuck: set[tuple[int, int]] = set()  # organ pairs (lower region's first) neither side can clear
+    sides: dict[tuple[int, int], float] = {}  # organ pair -> +1: the first goes back (+y), -1: forward
+    flipped: set[tuple[int, int]] = set()
+    step_max = math.radians(3.0)  # rad per step: small turns, re-measured, since the closest pair moves as a region turns
+    clouds: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, cKDTree]] = {}
+
+    def cloud(root: int) -> None:
+        parts = [_samples(o) for o in members[root]]
+        pts = np.concatenate([p for p, _ in parts])
+        rad = np.concatenate([r for _, r in parts])
+        oid = np.concatenate([np.full(len(p), o.id) for o, (p, _) in zip(members[root], parts)])
+        clouds[root] = (pts, rad, oid, cKDTree(pts))
+
+    def worst_between(ra: int, rb: int) -> tuple[float, int, int, np.ndarray, np.ndarray, float] | None:
+        """Regions ``ra`` and ``rb``'s pair of samples with the smallest surface gap under the clearance:
+        (gap m, organ a, organ b, point a, point b, sum of the radii there m)."""
+        pa, rad_a, oid_a, ta = clouds[ra]
+        pb, rad_b, oid_b, tb = clouds[rb]
+        near = ta.sparse_distance_matrix(tb, rad_a.max() + rad_b.max() + st.wood_clearance_m, output_type="ndarray")
+        if len(near) == 0:
+            return None
+        i, j = near["i"], near["j"]
+        gap = near["v"] - rad_a[i] - rad_b[j]
+        keep = gap < st.wood_clearance_m
+        if stuck:
+            keep &= np.array([(int(x), int(y)) not in stuck for x, y in zip(oid_a[i], oid_b[j])])
+        if not keep.any():
+            return None
+        k = np.flatnonzero(keep)[int(np.argmin(gap[keep]))]
+        return float(gap[k]), int(oid_a[i[k]]), int(oid_b[j[k]]), pa[i[k]], pb[j[k]], float(rad_a[i[k]] + rad_b[j[k]])
+
+    ids = list(members)
+    for r in ids:
+        cloud(r)
+    pairs = {(ra, rb): worst_between(ra, rb) for n, ra in enumerate(ids) for rb in ids[n + 1:]}
+    for _ in range(400):
+        found = [(w, ra, rb) for (ra, rb), w in pairs.items() if w is not None]
+        if not found:
+            return
+        (gap, a, b, pa, pb, r_sum), ra, rb = min(found, key=lambda f: (f[0][0], f[1], f[2]))
+        # Which way the pair parts is chosen once: at first the organ behind (larger y) goes back and the
+        # other forward (a tie by organ id); when the regions cannot turn that way, the other way round,
+        # one passing to the other side of the other.
+        if (a, b) not in sides:
+            sides[(a, b)] = 1.0 if (pa[1], a) > (pb[1], b) else -1.0
+        moved, turned = 0.0, []
+        for attempt in (0, 1):
+            sign_a = sides[(a, b)]
+            # m of y separation missing: to r_sum + clearance apart in y, or to the clearance where the
+            # two already part in y (side by side); half a mm to spare.
+            need = max(st.wood_clearance_m - gap, r_sum + st.wood_clearance_m - sign_a * (pa[1] - pb[1])) + 0.0005
+            for root, oid, point, sign, first in ((ra, a, pa, sign_a, True), (rb, b, pb, -sign_a, False)):
+                how = _mover(by_id[oid], point, root, axes[root], by_id)
+                if how is None:
+                    continue
+                mover, centre, axis, lever_point = how
+                dy_dangle = float(np.cross(axis, lever_point - centre)[1])  # m of y per rad of turn at that point
+                want = 0.5 * need if first else need - moved
+                if abs(dy_dangle) < 1e-3 or want <= 0:
+                    continue
+                done = rolled.get(mover, 0.0)
+                angle = float(np.clip(sign * want / dy_dangle, -step_max, step_max))
+                angle = float(np.clip(done + angle, -limit, limit) - done)
+                if abs(angle) < 1e-6 or angle * done < 0:  # one way only: no see-saw between neighbours
+                    continue
+                new = _turned(mover, members[root], centre, axis, angle, by_id)
+                if any(np.abs(q[:, 1]).max() >= st.max_abs_y_m for q in new.values()):
+                    continue
+                for k, q in new.items():
+                    by_id[k].points = q
+                rolled[mover] = done + angle
+                moved += abs(angle * dy_dangle)
+                turned.append(root)
+            if moved > 1e-6 or attempt == 1 or (a, b) in flipped:
+                break
+            sides[(a, b)] = -sign_a
+            flipped.add((a, b))
+        if moved <= 1e-6:
+            stuck.add((a, b))
+        for root in turned:
+            cloud(root)
+        pairs = {(x, y): (worst_between(x, y) if {x, y} & {ra, rb} else w) for (x, y), w in pairs.items()}
 
 
 def _rigid_crossing(origin: np.ndarray, plan: _CanePlan, s_cross: float, st: CordonSpurStyle) -> np.ndarray:

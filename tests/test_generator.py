@@ -184,8 +184,8 @@ def test_region_location_follows_the_origin_around_the_cordon(vines):
                 assert roll > 150
             elif "intermediate" in _tags(r):
                 assert 50 < roll < 95
-            else:
-                assert roll < 25
+            else:  # origin_roll_deg, plus what separating it from a neighbour turned it
+                assert roll < STYLE.origin_roll_deg + STYLE.separation_roll_deg + 1
             for o in v.descendants(r.id):
                 assert [t for t in _tags(o) if t in ("ventral", "intermediate")] == [t for t in _tags(r) if t in ("ventral", "intermediate")]
 
@@ -283,3 +283,70 @@ def test_cli_writes_what_generate_returns(tmp_path, capsys):
     line = capsys.readouterr().out
     assert line.count("\n") == 1 and str(out) in line and "cane" in line
     assert load_spec(out).to_json() == generate(4, overrides={"p_ventral": "0.5"}).to_json()
+
+
+def _root(v: VineSpec, o):
+    while v.organ(o.parent).type != "main_cordon":
+        o = v.organ(o.parent)
+    return o.id
+
+
+def _cross_region_overlaps(v: VineSpec, clearance: float = 0.0) -> list[tuple[int, int, float]]:
+    """Pairs of organs of different regions whose surfaces come closer than ``clearance`` (m): (a, b, gap m)."""
+    from sim.generator import _samples
+
+    wood = [o for o in v.organs if o.type != "main_cordon"]
+    samples = {o.id: _samples(o) for o in wood}
+    out = []
+    for i, a in enumerate(wood):
+        for b in wood[i + 1:]:
+            if _root(v, a) == _root(v, b):
+                continue
+            (pa, ra), (pb, rb) = samples[a.id], samples[b.id]
+            gap = float((np.linalg.norm(pa[:, None] - pb[None], axis=2) - ra[:, None] - rb[None]).min())
+            if gap < clearance:
+                out.append((a.id, b.id, gap))
+    return out
+
+
+def test_organs_of_different_regions_do_not_pass_through_one_another(vines):
+    """Organs of different regions are turned apart: of 84 pairs that shared space on seeds 0-29
+    with the step off (an arm leaning through its neighbour's spur, canes of regions 3-6 cm apart),
+    3 are left, where neither side could turn further."""
+    still = sum(len(_cross_region_overlaps(v)) for v in vines)
+    before = sum(len(_cross_region_overlaps(generate(s, overrides={"separation_roll_deg": "0"}))) for s in SEEDS)
+    assert before >= 60 and still <= before // 10, (before, still)
+
+
+def test_a_spur_grown_through_its_neighbour_is_moved_clear_of_it():
+    """Seed 9211: spur 7 (on the cordon) and spur 12 (on the arm of the next region) crossed 12 mm
+    inside each other; rolled apart they clear each other by the style's clearance."""
+    st = CordonSpurStyle()
+    off = generate(9211, overrides={"separation_roll_deg": "0"})
+    on = generate(9211)
+    gap = {tuple(p[:2]): p[2] for p in _cross_region_overlaps(off)}
+    assert gap[(7, 12)] < -0.01
+    assert (7, 12) not in {tuple(p[:2]) for p in _cross_region_overlaps(on, st.wood_clearance_m - 1e-4)}
+
+
+def test_separation_moves_organs_rigidly_and_keeps_them_attached():
+    """Every organ keeps its shape, length, radii and buds; every origin stays where it was on its
+    parent's surface (the same distance from the parent's axis); the cordon does not move; a vine
+    that needs no separation comes out unchanged."""
+    off = generate(9211, overrides={"separation_roll_deg": "0"})
+    on = generate(9211)
+    assert np.array_equal(off.main_cordon.points, on.main_cordon.points)
+    moved = 0
+    for o in off.organs:
+        n = on.organ(o.id)
+        a, b = o.points, n.points
+        # distances inside the organ are those of a rigid motion (points are saved to the um)
+        assert np.allclose(np.linalg.norm(a[:, None] - a[None], axis=2), np.linalg.norm(b[:, None] - b[None], axis=2), atol=1e-5)
+        assert (n.radius, n.tip_radius) == (o.radius, o.tip_radius)
+        assert n.length == pytest.approx(o.length, abs=1e-5) and n.nodes == pytest.approx(o.nodes, abs=1e-9)
+        if o.parent is not None:
+            assert on.organ(o.parent).project(n.origin)[1] == pytest.approx(off.organ(o.parent).project(o.origin)[1], abs=2e-4)
+        moved += not np.allclose(a, b)
+    assert moved >= 2
+    same_off, same_on = generate(3, overrides={"separation_roll_deg": "0"}), generate(3)
+    assert all(np.array_equal(a.points, b.points) for a, b in zip(same_off.organs, same_on.organs))
