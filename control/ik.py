@@ -132,10 +132,10 @@ def solve_from(robot: RobotModel, target: np.ndarray, starts: Sequence[np.ndarra
     """:func:`solve_pose` (keywords ``kw``) from each start in turn until one succeeds (else the last attempt).
 
     With ``polish``, when every start has failed, the attempt that came nearest, if within ``NEAR_POSITION_M`` and
-    ``NEAR_ROTATION_RAD`` of the pose, goes on from where it stopped with no stall test (up to
-    ``max_iter`` more iterations): along a joint limit the error can fall by less than 1 % in
-    ``stall_iter`` iterations and still converge (a Panda pose of the IK test stalled at 2.5 mm after
-    64 iterations and converged at 228)."""
+    ``NEAR_ROTATION_RAD`` of the pose, is resumed from where it stopped with no stall test (up to
+    ``max_iter`` iterations; its posture target is then that configuration). On an AMD EPYC machine one
+    Panda pose of the IK test failed from all 11 starts, the nearest stalled at 2.5 mm after 64
+    iterations; resumed, it converged in 7 more."""
     if not len(starts):
         raise ValueError("solve_from needs at least one start configuration")
     near = None
@@ -147,7 +147,7 @@ def solve_from(robot: RobotModel, target: np.ndarray, starts: Sequence[np.ndarra
                 near is None or ik.position_error + 0.1 * ik.rotation_error < near.position_error + 0.1 * near.rotation_error):
             near = ik
     if polish and near is not None:
-        more = solve_pose(robot, target, near.q, **{**kw, "stall_iter": kw.get("max_iter", 300)})
+        more = solve_pose(robot, target, near.q, **{**kw, "stall_iter": 1 << 30})  # no stall test
         if more.success:
             return more
     return ik
