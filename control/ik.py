@@ -79,6 +79,11 @@ def qp_velocity(conf: pink.Configuration, tasks: Sequence, limit: ConfigurationL
     return x / dt
 
 
+def _pose_error_m(dp: float, dr: float) -> float:
+    """One number for a pose error [m]: position [m] + 0.1 m per rad of rotation."""
+    return dp + 0.1 * dr
+
+
 def solve_pose(
     robot: RobotModel,
     target: np.ndarray,
@@ -118,7 +123,7 @@ def solve_pose(
         dp, dr = _error_from(tool.translation, tool.rotation, target)  # pose_error, from conf.update's kinematics
         if dp < position_tol and dr < rotation_tol:
             break
-        err = dp + 0.1 * dr  # [m] (0.1 m per rad)
+        err = _pose_error_m(dp, dr)
         if err < 0.99 * best:
             best, best_it = err, it
         elif it - best_it > stall_iter:  # stuck at a limit or in a local minimum
@@ -143,10 +148,11 @@ def solve_from(robot: RobotModel, target: np.ndarray, starts: Sequence[np.ndarra
         ik = solve_pose(robot, target, start, **kw)
         if ik.success:
             return ik
-        if ik.position_error < NEAR_POSITION_M and ik.rotation_error < NEAR_ROTATION_RAD and (
-                near is None or ik.position_error + 0.1 * ik.rotation_error < near.position_error + 0.1 * near.rotation_error):
+        if polish and ik.position_error < NEAR_POSITION_M and ik.rotation_error < NEAR_ROTATION_RAD and (
+                near is None or _pose_error_m(ik.position_error, ik.rotation_error)
+                < _pose_error_m(near.position_error, near.rotation_error)):
             near = ik
-    if polish and near is not None:
+    if near is not None:
         more = solve_pose(robot, target, near.q, **{**kw, "stall_iter": 1 << 30})  # no stall test
         if more.success:
             return more

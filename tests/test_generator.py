@@ -285,10 +285,9 @@ def test_cli_writes_what_generate_returns(tmp_path, capsys):
     assert load_spec(out).to_json() == generate(4, overrides={"p_ventral": "0.5"}).to_json()
 
 
-def _root(v: VineSpec, o):
-    while v.organ(o.parent).type != "main_cordon":
-        o = v.organ(o.parent)
-    return o.id
+def _root(v: VineSpec, o) -> int:
+    """The pruning region ``o`` belongs to: its last organ before the main cordon."""
+    return [o, *v.ancestors(o.id)][-2].id
 
 
 def _cross_region_overlaps(v: VineSpec, clearance: float = 0.0) -> list[tuple[int, int, float]]:
