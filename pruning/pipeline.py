@@ -19,7 +19,7 @@ from perception.base import Frame, Instance
 from pruning.assessments import region_location, vigor
 from pruning.cane_path import path_offsets
 from pruning.connections import connect_model
-from pruning.depth import point_3d
+from pruning.depth import SIGMA_M_PER_M2, point_3d
 from pruning.model import GrapevineItem, PlantModel, mask_bbox
 from pruning.points import move_onto_mask, orientation_angle, pruning_point
 from pruning.policy import Policy
@@ -114,12 +114,53 @@ def _join_split_canes(model: PlantModel, max_gap_px: float | None) -> list[str]:
 BUD_DEPTH_RADIUS_PX = 15
 
 
-def _drop_buds_behind(model: PlantModel, frame: Frame, policy: Policy) -> dict[int, tuple[int, float]]:
-    """Unlink the buds that lie farther than ``policy.bud_depth_tol_m`` behind their cane around
-    them; {node id: (cane id, how far behind [m])}. Depths are medians over valid pixels (> 0)."""
-    behind: dict[int, tuple[int, float]] = {}
-    if policy.bud_depth_tol_m is None:
-        return behind
+def bud_depth_offsets(model: PlantModel, frame: Frame) -> dict[int, tuple[int, float, float]]:
+    """{node id: (cane id, dz [m], z [m])} for every bud attached to a cane: dz is the bud's median depth
+    less z, its cane's around it (the cane's own pixels within :data:`BUD_DEPTH_RADIUS_PX` of the bud's
+    centre), medians over valid pixels (> 0); positive = behind the cane. Buds with under 3 valid pixels
+    of either are left out (too little depth to say)."""
+    out: dict[int, tuple[int, float, float]] = {}
+    D = frame.depth_m
+    for cane in list(model.items.values()):
+        if cane.organ_type != "cane":
+            continue
+        for b in model.children(cane.id, "node"):
+            rows, cols = b.pixels()
+            z_bud = D[rows, cols]
+            z_bud = z_bud[z_bud > 0]
+            cy, cx = float(rows.mean()), float(cols.mean())
+            r0, c0 = max(int(cy) - BUD_DEPTH_RADIUS_PX, 0), max(int(cx) - BUD_DEPTH_RADIUS_PX, 0)
+            r1, c1 = int(cy) + BUD_DEPTH_RADIUS_PX + 1, int(cx) + BUD_DEPTH_RADIUS_PX + 1
+            yy, xx = np.mgrid[r0 : min(r1, D.shape[0]), c0 : min(c1, D.shape[1])]
+            near = cane.mask[yy, xx] & ~b.mask[yy, xx] & ((yy - cy) ** 2 + (xx - cx) ** 2 <= BUD_DEPTH_RADIUS_PX**2)
+            z_cane = D[yy[near], xx[near]]
+            z_cane = z_cane[z_cane > 0]
+            if z_bud.size < 3 or z_cane.size < 3:
+                continue
+            z = float(np.median(z_cane))
+            out[b.id] = (cane.id, float(np.median(z_bud)) - z, z)
+    return out
+
+
+def _drop_buds_off_depth(model: PlantModel, frame: Frame, policy: Policy) -> dict[int, tuple[int, float]]:
+    """Unlink the buds that lie farther than ``policy.bud_depth_tol_m`` behind their cane around them
+    or farther than :meth:`Policy.bud_front_tol` in front of it (:func:`bud_depth_offsets`); {node id:
+    (cane id, dz [m], positive = behind)}.
+
+    In front, the tolerance is at least 3 sigma of the depth noise at the cane's depth
+    (:data:`pruning.depth.SIGMA_M_PER_M2` z²: 6 mm up to 1 m, the row views): at a whole-vine view's 3 m
+    the noise is ~2 cm, and a thin cane's pixels mixed with the background read deeper, so its own buds
+    read 1-3 cm in front (seed 11)."""
+    behind_tol, front_tol = policy.bud_depth_tol_m, policy.bud_front_tol()
+    if behind_tol is None and front_tol is None:
+        return {}
+    off: dict[int, tuple[int, float]] = {}
+    for k, (cane, dz, z) in bud_depth_offsets(model, frame).items():
+        if (behind_tol is not None and dz > behind_tol) or (
+                front_tol is not None and -dz > max(front_tol, 3.0 * SIGMA_M_PER_M2 * z * z)):
+            model.unlink(k)
+            off[k] = (cane, dz)
+    return off
     D = frame.depth_m
     for cane in list(model.items.values()):
         if cane.organ_type != "cane":
@@ -215,7 +256,7 @@ def build_model(frame: Frame, instances: list[Instance], policy: Policy) -> tupl
                 it.issues.append(f"{it.organ_type} {it.id}: no parent found (orphan)")
             it.endpoint_px = _far_from(it, it.origin_px)
     issues += _join_split_canes(model, policy.join_gap_px)
-    behind = _drop_buds_behind(model, frame, policy)
+    behind = _drop_buds_off_depth(model, frame, policy)
     off = {k: cane for k, (cane, _) in behind.items()}
     off.update(_drop_off_path_buds(model, policy))
     off_by_cane: dict[int, list[GrapevineItem]] = {}
@@ -263,9 +304,12 @@ def build_model(frame: Frame, instances: list[Instance], policy: Policy) -> tupl
             r.location = region_location(r.origin_px, items[root].mask, policy.alpha_dorsal_deg, policy.alpha_ventral_deg)
     model.sort_children()
     for k, cane in off.items():
-        if k in behind:
+        if k in behind and behind[k][1] > 0:
             issues.append(f"node {k}: {behind[k][1] * 1000:.0f} mm behind cane {cane} around it (a bud of a cane passing "
                           f"behind?): not counted")
+        elif k in behind:
+            issues.append(f"node {k}: {-behind[k][1] * 1000:.0f} mm in front of cane {cane} around it (a bud of a cane "
+                          f"crossing in front?): not counted")
         else:
             issues.append(f"node {k}: off the main path of cane {cane} (a second cane merged into its mask?): not counted")
     for it in model.orphans():

@@ -24,6 +24,8 @@ class PolicyError(ValueError):
 #: [m] :attr:`Policy.vigor_doubt_m` for a segmenter that names none (the renderer's exact masks among
 #: them): chosen on trial seeds 2010-2019 and oracle dev vines (docs/pruning.md).
 VIGOR_DOUBT_M = 0.0002
+#: [m] :attr:`Policy.bud_front_tol_m` for exact masks (the renderer's), where no segmenter sets its own.
+BUD_FRONT_TOL_M = 0.006
 
 
 @dataclass(frozen=True)
@@ -137,6 +139,16 @@ class Policy:
     #: of 69 with no bud of the vine within 12 mm (docs/pruning.md). In front is not tested: a learned
     #: cane mask's pixels off the cane read far behind, so true buds read up to cm in front.
     bud_depth_tol_m: float | None = 0.006
+    #: A detected bud whose depth lies more than this [m] in front of its cane around it (as for
+    #: ``bud_depth_tol_m``; at least 3 sigma of the depth noise there, pruning.pipeline) is not counted on
+    #: it: a bud of a cane crossing in front, attached by the image alone (vine 9201: such a bud was
+    #: counted as a spur's first, and its cut took bud 2).
+    #: Unset: the segmenter's own (:meth:`for_segmenter`, :meth:`bud_front_tol`): :data:`BUD_FRONT_TOL_M`
+    #: for exact masks; off for the learned segmenter (``bud_front_tol_m`` = 0), whose cane masks run onto
+    #: pixels reading far behind, so its true buds read up to cm in front. 0 turns it off. Oracle trial
+    #: views, buds attached to canes after the test behind: seeds 3000-3019 (chosen there), no own bud of
+    #: 4075 over 4.5 mm in front and 9 of the 14 other canes' buds over 6 mm; 9200-9219, 0 of 4441 and 6 of 19.
+    bud_front_tol_m: float | None = None
     #: If set: a cane seen for less than this [m] is not taken as its region's basal cane while a
     #: longer one is in the region. A learned segmenter leaves pieces of a few pixels where canes
     #: leave their spur; nearest the cordon of all, such a piece was the basal cane, its vigor and
@@ -181,15 +193,23 @@ class Policy:
         return dataclasses.asdict(self)
 
     def for_segmenter(self, segmenter) -> "Policy":
-        """This policy with :attr:`mask_edge_px` and :attr:`vigor_doubt_m` set from ``segmenter``'s
-        attributes of those names (0 and :data:`VIGOR_DOUBT_M` without them), each unless set already."""
+        """This policy with :attr:`mask_edge_px`, :attr:`vigor_doubt_m` and :attr:`bud_front_tol_m` set from
+        ``segmenter``'s attributes of those names (0, :data:`VIGOR_DOUBT_M` and :data:`BUD_FRONT_TOL_M`
+        without them), each unless set already."""
         edge = self.mask_edge_px if self.mask_edge_px is not None else float(getattr(segmenter, "mask_edge_px", 0.0))
         doubt = self.vigor_doubt_m if self.vigor_doubt_m is not None else float(getattr(segmenter, "vigor_doubt_m", VIGOR_DOUBT_M))
-        return dataclasses.replace(self, mask_edge_px=edge, vigor_doubt_m=doubt)
+        front = (self.bud_front_tol_m if self.bud_front_tol_m is not None
+                 else float(getattr(segmenter, "bud_front_tol_m", BUD_FRONT_TOL_M)))
+        return dataclasses.replace(self, mask_edge_px=edge, vigor_doubt_m=doubt, bud_front_tol_m=front)
 
     def vigor_doubt(self) -> float:
         """[m] :attr:`vigor_doubt_m`, or :data:`VIGOR_DOUBT_M` where no segmenter set it."""
         return VIGOR_DOUBT_M if self.vigor_doubt_m is None else self.vigor_doubt_m
+
+    def bud_front_tol(self) -> float | None:
+        """[m] :attr:`bud_front_tol_m`, :data:`BUD_FRONT_TOL_M` where no segmenter set it, None when 0 (off)."""
+        tol = BUD_FRONT_TOL_M if self.bud_front_tol_m is None else self.bud_front_tol_m
+        return tol if tol > 0 else None
 
 
 def _optional_fields() -> set[str]:

@@ -7,7 +7,7 @@ import pytest
 
 from perception.base import Instance
 from pruning.pipeline import pruning_document, run_pruning
-from pruning.policy import Policy
+from pruning.policy import Policy, policy_from_dict
 from pruning.synthetic import default_frame_geometry, rasterize
 from sim.spec import load_spec
 
@@ -222,3 +222,40 @@ def test_a_bud_far_behind_its_cane_is_not_counted(view):
     assert cuts(run_pruning(pushed(0.003), inst)) == cuts(orig)
     off = run_pruning(pushed(0.03), inst, dataclasses.replace(Policy(), bud_depth_tol_m=None))
     assert cuts(off) == cuts(orig) and off.model.item(k).parent is not None
+
+
+def test_a_bud_far_in_front_of_its_cane_is_not_counted_with_exact_masks(view):
+    """A bud reading 3 cm in front of the cane around it belongs to a cane crossing in front: with
+    exact masks (no segmenter, or the oracle) it is not counted and the issue says so. Within the
+    tolerance, or with the learned segmenter's setting (0, off), it counts as before."""
+    import dataclasses
+
+    from perception.oracle import OracleSegmenter
+
+    frame, inst = view
+    k = next(i for i, x in enumerate(inst) if x.category == "node" and x.organ_id == 2 and x.node_index == 1)
+
+    def pushed(dz_m: float):
+        d = frame.depth_m.copy()
+        d[inst[k].mask & (d > 0)] += dz_m
+        return type(frame)(frame.rgb, d, frame.K, frame.world_from_camera)
+
+    def cuts(res):
+        return [(c["rule"], c["image_xy"], np.round(c["position"], 4).tolist()) for c in res.cuts]
+
+    class Spilling:  # a segmenter whose masks run onto the background (as the learned one's)
+        bud_front_tol_m = 0.0
+
+    orig = run_pruning(frame, inst)
+    assert not any("in front of cane" in i for i in orig.issues)
+    for policy in (Policy(), Policy().for_segmenter(None), Policy().for_segmenter(OracleSegmenter)):
+        front = run_pruning(pushed(-0.03), inst, policy)
+        assert any(i.startswith(f"node {k}: ") and "in front of cane" in i and "not counted" in i for i in front.issues)
+        assert front.model.item(k).parent is None
+        assert cuts(front) == cuts(run_pruning(frame, [x for i, x in enumerate(inst) if i != k]))
+    assert cuts(run_pruning(pushed(-0.003), inst)) == cuts(orig)
+    learned = Policy().for_segmenter(Spilling())
+    assert learned.bud_front_tol() is None
+    off = run_pruning(pushed(-0.03), inst, learned)
+    assert cuts(off) == cuts(orig) and off.model.item(k).parent is not None
+    assert policy_from_dict({"bud_front_tol_m": 0.02}).for_segmenter(Spilling()).bud_front_tol() == 0.02

@@ -57,6 +57,9 @@ class LearnedSegmenter:
         # the shipped weights' (pruning.Policy.mask_edge_px)
         self.mask_edge_px = float(self.meta.get("mask_edge_px", MASK_EDGE_PX))
         self.vigor_doubt_m = float(self.meta.get("vigor_doubt_m", VIGOR_DOUBT_M))  # [m], likewise
+        # [m] pruning's test for buds in front of their cane is off (0): these masks run onto pixels
+        # reading far behind the cane, so its own buds read up to cm in front (pruning.Policy.bud_front_tol_m)
+        self.bud_front_tol_m = 0.0
 
     @torch.inference_mode()
     def predict(self, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
