@@ -161,28 +161,6 @@ def _drop_buds_off_depth(model: PlantModel, frame: Frame, policy: Policy) -> dic
             model.unlink(k)
             off[k] = (cane, dz)
     return off
-    D = frame.depth_m
-    for cane in list(model.items.values()):
-        if cane.organ_type != "cane":
-            continue
-        for b in model.children(cane.id, "node"):
-            rows, cols = b.pixels()
-            z_bud = D[rows, cols]
-            z_bud = z_bud[z_bud > 0]
-            cy, cx = float(rows.mean()), float(cols.mean())
-            r0, c0 = max(int(cy) - BUD_DEPTH_RADIUS_PX, 0), max(int(cx) - BUD_DEPTH_RADIUS_PX, 0)
-            r1, c1 = int(cy) + BUD_DEPTH_RADIUS_PX + 1, int(cx) + BUD_DEPTH_RADIUS_PX + 1
-            yy, xx = np.mgrid[r0 : min(r1, D.shape[0]), c0 : min(c1, D.shape[1])]
-            near = cane.mask[yy, xx] & ~b.mask[yy, xx] & ((yy - cy) ** 2 + (xx - cx) ** 2 <= BUD_DEPTH_RADIUS_PX**2)
-            z_cane = D[yy[near], xx[near]]
-            z_cane = z_cane[z_cane > 0]
-            if z_bud.size < 3 or z_cane.size < 3:
-                continue  # too little depth to say
-            dz = float(np.median(z_bud) - np.median(z_cane))
-            if dz > policy.bud_depth_tol_m:
-                model.unlink(b.id)
-                behind[b.id] = (cane.id, dz)
-    return behind
 
 
 def _drop_off_path_buds(model: PlantModel, policy: Policy) -> dict[int, int]:

@@ -1,5 +1,6 @@
 """Bad input to the pruning stage gives reasons per region, never a crash."""
 
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -196,6 +197,18 @@ def test_an_orphan_cane_continuing_a_connected_one_is_joined_to_it():
     assert _join_split_canes(model, None) == []
 
 
+def _bud_pushed(frame, bud: Instance, dz_m: float):
+    """``frame`` with ``bud``'s depth moved ``dz_m`` [m] (positive = away from the camera)."""
+    d = frame.depth_m.copy()
+    d[bud.mask & (d > 0)] += dz_m
+    return type(frame)(frame.rgb, d, frame.K, frame.world_from_camera)
+
+
+def _cut_list(res):
+    """Rule, image point and position of each cut (to compare two runs)."""
+    return [(c["rule"], c["image_xy"], np.round(c["position"], 4).tolist()) for c in res.cuts]
+
+
 def test_a_bud_far_behind_its_cane_is_not_counted(view):
     """A bud reading 3 cm behind the cane around it belongs to a cane passing behind: it is not
     counted (the same cuts as without its instance) and the issue says so. Within the tolerance,
@@ -204,24 +217,17 @@ def test_a_bud_far_behind_its_cane_is_not_counted(view):
 
     frame, inst = view
     k = next(i for i, x in enumerate(inst) if x.category == "node" and x.organ_id == 2 and x.node_index == 1)
-
-    def pushed(dz_m: float):
-        d = frame.depth_m.copy()
-        d[inst[k].mask & (d > 0)] += dz_m
-        return type(frame)(frame.rgb, d, frame.K, frame.world_from_camera)
-
-    def cuts(res):
-        return [(c["rule"], c["image_xy"], np.round(c["position"], 4).tolist()) for c in res.cuts]
+    pushed = partial(_bud_pushed, frame, inst[k])
 
     orig = run_pruning(frame, inst)
     assert not any("behind cane" in i for i in orig.issues)  # exact depth: every bud on its cane
     back = run_pruning(pushed(0.03), inst)
     assert any(i.startswith(f"node {k}: ") and "behind cane" in i and "not counted" in i for i in back.issues)
     assert back.model.item(k).parent is None
-    assert cuts(back) == cuts(run_pruning(frame, [x for i, x in enumerate(inst) if i != k]))
-    assert cuts(run_pruning(pushed(0.003), inst)) == cuts(orig)
+    assert _cut_list(back) == _cut_list(run_pruning(frame, [x for i, x in enumerate(inst) if i != k]))
+    assert _cut_list(run_pruning(pushed(0.003), inst)) == _cut_list(orig)
     off = run_pruning(pushed(0.03), inst, dataclasses.replace(Policy(), bud_depth_tol_m=None))
-    assert cuts(off) == cuts(orig) and off.model.item(k).parent is not None
+    assert _cut_list(off) == _cut_list(orig) and off.model.item(k).parent is not None
 
 
 def test_a_bud_far_in_front_of_its_cane_is_not_counted_with_exact_masks(view):
@@ -234,14 +240,7 @@ def test_a_bud_far_in_front_of_its_cane_is_not_counted_with_exact_masks(view):
 
     frame, inst = view
     k = next(i for i, x in enumerate(inst) if x.category == "node" and x.organ_id == 2 and x.node_index == 1)
-
-    def pushed(dz_m: float):
-        d = frame.depth_m.copy()
-        d[inst[k].mask & (d > 0)] += dz_m
-        return type(frame)(frame.rgb, d, frame.K, frame.world_from_camera)
-
-    def cuts(res):
-        return [(c["rule"], c["image_xy"], np.round(c["position"], 4).tolist()) for c in res.cuts]
+    pushed = partial(_bud_pushed, frame, inst[k])
 
     class Spilling:  # a segmenter whose masks run onto the background (as the learned one's)
         bud_front_tol_m = 0.0
@@ -252,10 +251,10 @@ def test_a_bud_far_in_front_of_its_cane_is_not_counted_with_exact_masks(view):
         front = run_pruning(pushed(-0.03), inst, policy)
         assert any(i.startswith(f"node {k}: ") and "in front of cane" in i and "not counted" in i for i in front.issues)
         assert front.model.item(k).parent is None
-        assert cuts(front) == cuts(run_pruning(frame, [x for i, x in enumerate(inst) if i != k]))
-    assert cuts(run_pruning(pushed(-0.003), inst)) == cuts(orig)
+        assert _cut_list(front) == _cut_list(run_pruning(frame, [x for i, x in enumerate(inst) if i != k]))
+    assert _cut_list(run_pruning(pushed(-0.003), inst)) == _cut_list(orig)
     learned = Policy().for_segmenter(Spilling())
     assert learned.bud_front_tol() is None
     off = run_pruning(pushed(-0.03), inst, learned)
-    assert cuts(off) == cuts(orig) and off.model.item(k).parent is not None
+    assert _cut_list(off) == _cut_list(orig) and off.model.item(k).parent is not None
     assert policy_from_dict({"bud_front_tol_m": 0.02}).for_segmenter(Spilling()).bud_front_tol() == 0.02
