@@ -31,7 +31,7 @@ from pruning.model import PARENT_TYPES, GrapevineItem, PlantModel
 from pruning.policy import ConnectionParams
 
 
-def _label_image(parents: list[GrapevineItem], shape: tuple[int, int]) -> np.ndarray:
+def label_image(parents: list[GrapevineItem], shape: tuple[int, int]) -> np.ndarray:
     """Paper: masks_A[i] <- mask_A * (ID_A[i] + 1), merged into one int32 label image."""
     labels = np.zeros(shape, dtype=np.int32)
     for it in parents:
@@ -142,7 +142,7 @@ def connect_model(model: PlantModel, organ_params: ConnectionParams, node_params
         if not ptypes:
             continue
         if ptypes not in labels_by_type:
-            labels_by_type[ptypes] = _label_image([it for it in items if it.organ_type in ptypes], shape)
+            labels_by_type[ptypes] = label_image([it for it in items if it.organ_type in ptypes], shape)
         is_node = child.organ_type == "node"
         res = connect_one(
             child, labels_by_type[ptypes], node_params if is_node else organ_params,

@@ -18,9 +18,9 @@ import numpy as np
 from perception.base import Frame, Instance
 from pruning.assessments import region_location, vigor
 from pruning.cane_path import path_offsets
-from pruning.connections import connect_model
+from pruning.connections import connect_model, connect_one, label_image
 from pruning.depth import SIGMA_M_PER_M2, point_3d
-from pruning.model import GrapevineItem, PlantModel, mask_bbox
+from pruning.model import PARENT_TYPES, GrapevineItem, PlantModel, mask_bbox
 from pruning.points import move_onto_mask, orientation_angle, pruning_point
 from pruning.policy import Policy
 from pruning.pose import cut_pose
@@ -163,6 +163,82 @@ def _drop_buds_off_depth(model: PlantModel, frame: Frame, policy: Policy) -> dic
     return off
 
 
+#: [px] radius around a cane's junction pixel within which its own and its parent's depths are read
+#: (:func:`_reconnect_hidden_junctions`).
+JUNCTION_DEPTH_RADIUS_PX = 6
+
+
+def _junction_depths(child: GrapevineItem, parent: GrapevineItem, overlap: np.ndarray,
+                     depth: np.ndarray) -> tuple[float, float] | None:
+    """Median depths [m] of ``child``'s and ``parent``'s pixels within :data:`JUNCTION_DEPTH_RADIUS_PX`
+    of the child's pixel nearest the overlap's centre (its image origin); None with under 3 valid
+    pixels of either."""
+    u, v = _near(child, np.array([overlap[:, 1].mean(), overlap[:, 0].mean()]))
+    R = JUNCTION_DEPTH_RADIUS_PX
+    r0, c0 = max(int(v) - R, 0), max(int(u) - R, 0)
+    win = depth[r0 : int(v) + R + 1, c0 : int(u) + R + 1]
+    z_child = win[child.mask[r0 : int(v) + R + 1, c0 : int(u) + R + 1] & (win > 0)]
+    z_parent = win[parent.mask[r0 : int(v) + R + 1, c0 : int(u) + R + 1] & (win > 0)]
+    if z_child.size < 3 or z_parent.size < 3:
+        return None
+    return float(np.median(z_child)), float(np.median(z_parent))
+
+
+def _reconnect_hidden_junctions(model: PlantModel, frame: Frame, policy: Policy,
+                                overlaps: dict[int, np.ndarray]) -> list[str]:
+    """Canes whose base, where Algorithm 1 met their parent, reads more than
+    :meth:`Policy.junction_depth` parent thicknesses behind that parent pass behind it: their junction is
+    hidden, and the parent is an organ in front (an arm crossing the next region's canes in the image).
+    Each such cane is connected again by Algorithm 1 without the parents it passes behind; a parent
+    found that way is taken if the cane's base does not pass behind it too, else the cane stays an
+    orphan (not pruned). Updates ``overlaps``; returns the issues."""
+    ratio = policy.junction_depth()
+    if ratio is None or model.root is None:
+        return []
+    issues: list[str] = []
+    thick: dict[int, float | None] = {}
+
+    def behind(child: GrapevineItem, parent: GrapevineItem, overlap: np.ndarray) -> float | None:
+        """[m] how far the child's base reads behind ``parent`` when over the limit, else None."""
+        if parent.id not in thick:
+            thick[parent.id] = vigor(parent.mask, frame, edge_px=policy.mask_edge_px or 0.0)
+        z = _junction_depths(child, parent, overlap, frame.depth_m)
+        if z is None or not thick[parent.id]:
+            return None
+        dz = z[0] - z[1]
+        return dz if dz > ratio * thick[parent.id] else None
+
+    ptypes = PARENT_TYPES["cane"]
+    parents = [it for it in model.items.values() if it.organ_type in ptypes]
+    for child in [it for it in model.items.values() if it.organ_type == "cane" and it.parent is not None]:
+        parent = model.item(child.parent)
+        dz = behind(child, parent, overlaps[child.id])
+        if dz is None:
+            continue
+        passed = {parent.id}
+        model.unlink(child.id)
+        del overlaps[child.id]
+        found = None
+        while found is None:
+            res = connect_one(child, label_image([p for p in parents if p.id not in passed], child.mask.shape),
+                              policy.organ_connections, pick=policy.organ_connections.pick)
+            if res is None:
+                break
+            q = model.item(res[0])
+            if behind(child, q, res[1]) is None:
+                found = res
+            else:
+                passed.add(q.id)
+        what = f"cane {child.id}: its base reads {dz * 1000:.0f} mm behind {parent.organ_type} {parent.id} (it passes behind it)"
+        if found is None:
+            issues.append(f"{what}: left unconnected")
+            continue
+        model.link(found[0], child.id)
+        overlaps[child.id] = found[1]
+        issues.append(f"{what}: connected to {model.item(found[0]).organ_type} {found[0]} instead")
+    return issues
+
+
 def _drop_off_path_buds(model: PlantModel, policy: Policy) -> dict[int, int]:
     """Unlink the buds that lie off their cane's main path (pruning.cane_path); {node id: cane id}."""
     off: dict[int, int] = {}
@@ -216,6 +292,7 @@ def build_model(frame: Frame, instances: list[Instance], policy: Policy) -> tupl
     root = max(cordons, key=lambda it: int(it.mask.sum())).id if cordons else None
     model = PlantModel(items, root)
     overlaps = connect_model(model, policy.organ_connections, policy.node_connections)
+    issues += _reconnect_hidden_junctions(model, frame, policy, overlaps)
     # Origins and endpoints in the image: a connected organ starts where it meets its parent.
     for it in items.values():
         if it.organ_type == "node":

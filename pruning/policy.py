@@ -26,6 +26,8 @@ class PolicyError(ValueError):
 VIGOR_DOUBT_M = 0.0002
 #: [m] :attr:`Policy.bud_front_tol_m` for exact masks (the renderer's), where no segmenter sets its own.
 BUD_FRONT_TOL_M = 0.006
+#: :attr:`Policy.junction_depth_ratio` for exact masks (the renderer's), where no segmenter sets its own.
+JUNCTION_DEPTH_RATIO = 1.0
 
 
 @dataclass(frozen=True)
@@ -149,6 +151,16 @@ class Policy:
     #: views, buds attached to canes after the test behind: seeds 3000-3019 (chosen there), no own bud of
     #: 4075 over 4.5 mm in front and 9 of the 14 other canes' buds over 6 mm; 9200-9219, 0 of 4441 and 6 of 19.
     bud_front_tol_m: float | None = None
+    #: A cane whose base, where Algorithm 1 met its parent, reads more than this many parent thicknesses
+    #: (the parent's mean diameter) behind that parent passes behind it: the junction is hidden and the
+    #: parent is an organ in front, such as an arm crossing the next region's canes in the image. The cane
+    #: is connected again without it, else left an orphan (pruning.pipeline). Unset: the segmenter's own
+    #: (:meth:`for_segmenter`, :meth:`junction_depth`): :data:`JUNCTION_DEPTH_RATIO` for exact masks; off
+    #: for the learned segmenter (0), whose right parents read up to 17 mm in front (docs/pruning.md).
+    #: 0 turns it off. Oracle trial views, canes connected by Algorithm 1: seeds 3000-3019 (chosen
+    #: there), 0 of 599 right parents over 0.75 parent thicknesses (the cordon: 0.4) and 2 of 2 wrong ones
+    #: over 1; 9200-9219, 0 of 634 and 7 of 13.
+    junction_depth_ratio: float | None = None
     #: If set: a cane seen for less than this [m] is not taken as its region's basal cane while a
     #: longer one is in the region. A learned segmenter leaves pieces of a few pixels where canes
     #: leave their spur; nearest the cordon of all, such a piece was the basal cane, its vigor and
@@ -193,14 +205,18 @@ class Policy:
         return dataclasses.asdict(self)
 
     def for_segmenter(self, segmenter) -> "Policy":
-        """This policy with :attr:`mask_edge_px`, :attr:`vigor_doubt_m` and :attr:`bud_front_tol_m` set from
-        ``segmenter``'s attributes of those names (0, :data:`VIGOR_DOUBT_M` and :data:`BUD_FRONT_TOL_M`
-        without them), each unless set already."""
+        """This policy with :attr:`mask_edge_px`, :attr:`vigor_doubt_m`, :attr:`bud_front_tol_m` and
+        :attr:`junction_depth_ratio` set from ``segmenter``'s attributes of those names (0,
+        :data:`VIGOR_DOUBT_M`, :data:`BUD_FRONT_TOL_M` and :data:`JUNCTION_DEPTH_RATIO` without them),
+        each unless set already."""
         edge = self.mask_edge_px if self.mask_edge_px is not None else float(getattr(segmenter, "mask_edge_px", 0.0))
         doubt = self.vigor_doubt_m if self.vigor_doubt_m is not None else float(getattr(segmenter, "vigor_doubt_m", VIGOR_DOUBT_M))
         front = (self.bud_front_tol_m if self.bud_front_tol_m is not None
                  else float(getattr(segmenter, "bud_front_tol_m", BUD_FRONT_TOL_M)))
-        return dataclasses.replace(self, mask_edge_px=edge, vigor_doubt_m=doubt, bud_front_tol_m=front)
+        junction = (self.junction_depth_ratio if self.junction_depth_ratio is not None
+                    else float(getattr(segmenter, "junction_depth_ratio", JUNCTION_DEPTH_RATIO)))
+        return dataclasses.replace(self, mask_edge_px=edge, vigor_doubt_m=doubt, bud_front_tol_m=front,
+                                   junction_depth_ratio=junction)
 
     def vigor_doubt(self) -> float:
         """[m] :attr:`vigor_doubt_m`, or :data:`VIGOR_DOUBT_M` where no segmenter set it."""
@@ -210,6 +226,11 @@ class Policy:
         """[m] :attr:`bud_front_tol_m`, :data:`BUD_FRONT_TOL_M` where no segmenter set it, None when 0 (off)."""
         tol = BUD_FRONT_TOL_M if self.bud_front_tol_m is None else self.bud_front_tol_m
         return tol if tol > 0 else None
+
+    def junction_depth(self) -> float | None:
+        """:attr:`junction_depth_ratio`, :data:`JUNCTION_DEPTH_RATIO` where no segmenter set it, None when 0 (off)."""
+        ratio = JUNCTION_DEPTH_RATIO if self.junction_depth_ratio is None else self.junction_depth_ratio
+        return ratio if ratio > 0 else None
 
 
 def _optional_fields() -> set[str]:

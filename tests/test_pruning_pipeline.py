@@ -197,10 +197,10 @@ def test_an_orphan_cane_continuing_a_connected_one_is_joined_to_it():
     assert _join_split_canes(model, None) == []
 
 
-def _bud_pushed(frame, bud: Instance, dz_m: float):
-    """``frame`` with ``bud``'s depth moved ``dz_m`` [m] (positive = away from the camera)."""
+def _pushed(frame, organ: Instance, dz_m: float):
+    """``frame`` with ``organ``'s depth moved ``dz_m`` [m] (positive = away from the camera)."""
     d = frame.depth_m.copy()
-    d[bud.mask & (d > 0)] += dz_m
+    d[organ.mask & (d > 0)] += dz_m
     return type(frame)(frame.rgb, d, frame.K, frame.world_from_camera)
 
 
@@ -217,7 +217,7 @@ def test_a_bud_far_behind_its_cane_is_not_counted(view):
 
     frame, inst = view
     k = next(i for i, x in enumerate(inst) if x.category == "node" and x.organ_id == 2 and x.node_index == 1)
-    pushed = partial(_bud_pushed, frame, inst[k])
+    pushed = partial(_pushed, frame, inst[k])
 
     orig = run_pruning(frame, inst)
     assert not any("behind cane" in i for i in orig.issues)  # exact depth: every bud on its cane
@@ -240,7 +240,7 @@ def test_a_bud_far_in_front_of_its_cane_is_not_counted_with_exact_masks(view):
 
     frame, inst = view
     k = next(i for i, x in enumerate(inst) if x.category == "node" and x.organ_id == 2 and x.node_index == 1)
-    pushed = partial(_bud_pushed, frame, inst[k])
+    pushed = partial(_pushed, frame, inst[k])
 
     class Spilling:  # a segmenter whose masks run onto the background (as the learned one's)
         bud_front_tol_m = 0.0
@@ -258,3 +258,30 @@ def test_a_bud_far_in_front_of_its_cane_is_not_counted_with_exact_masks(view):
     off = run_pruning(pushed(-0.03), inst, learned)
     assert _cut_list(off) == _cut_list(orig) and off.model.item(k).parent is not None
     assert policy_from_dict({"bud_front_tol_m": 0.02}).for_segmenter(Spilling()).bud_front_tol() == 0.02
+
+
+def test_a_cane_based_far_behind_its_parent_is_not_connected_to_it_with_exact_masks(view):
+    """A cane whose base reads 5 cm behind the parent Algorithm 1 met passes behind that parent (its
+    junction is hidden): with exact masks it is not connected to it and the issue says so. Pushed a few
+    mm only, or with the learned segmenter's setting (0, off), it is connected as before."""
+    from perception.oracle import OracleSegmenter
+
+    frame, inst = view
+    orig = run_pruning(frame, inst)
+    cane = next(it for it in orig.model.items.values() if it.organ_type == "cane" and it.parent is not None)
+    parent = cane.parent
+    pushed = partial(_pushed, frame, inst[cane.id])
+
+    class Spilling:  # a segmenter whose masks run onto the background (as the learned one's)
+        junction_depth_ratio = 0.0
+
+    assert not any("passes behind" in i for i in orig.issues)
+    for policy in (Policy(), Policy().for_segmenter(OracleSegmenter)):
+        back = run_pruning(pushed(0.05), inst, policy)
+        assert back.model.item(cane.id).parent != parent
+        assert any(i.startswith(f"cane {cane.id}: its base reads ") and "passes behind" in i for i in back.issues)
+    assert run_pruning(pushed(0.003), inst).model.item(cane.id).parent == parent
+    off = run_pruning(pushed(0.05), inst, Policy().for_segmenter(Spilling()))
+    assert off.model.item(cane.id).parent == parent
+    assert Policy().for_segmenter(Spilling()).junction_depth() is None
+    assert policy_from_dict({"junction_depth_ratio": 2.0}).for_segmenter(Spilling()).junction_depth() == 2.0

@@ -60,6 +60,9 @@ class LearnedSegmenter:
         # [m] pruning's test for buds in front of their cane is off (0): these masks run onto pixels
         # reading far behind the cane, so its own buds read up to cm in front (pruning.Policy.bud_front_tol_m)
         self.bud_front_tol_m = 0.0
+        # pruning's test for canes passing behind their parent at the junction is off (0) too: a right
+        # parent's cane reads up to 17 mm behind it on these masks (pruning.Policy.junction_depth_ratio)
+        self.junction_depth_ratio = 0.0
 
     @torch.inference_mode()
     def predict(self, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
