@@ -145,7 +145,7 @@ def bud_depth_offsets(model: PlantModel, frame: Frame) -> dict[int, tuple[int, f
 def _drop_buds_off_depth(model: PlantModel, frame: Frame, policy: Policy) -> dict[int, tuple[int, float]]:
     """Unlink the buds that lie farther than ``policy.bud_depth_tol_m`` behind their cane around them
     or farther than :meth:`Policy.bud_front_tol` in front of it (:func:`bud_depth_offsets`); {node id:
-    (cane id, dz [m], positive = behind)}.
+    (cane id, dz [m])}, dz positive behind.
 
     In front, the tolerance is at least 3 sigma of the depth noise at the cane's depth
     (:data:`pruning.depth.SIGMA_M_PER_M2` z²: 6 mm up to 1 m, the row views): at a whole-vine view's 3 m
@@ -185,17 +185,18 @@ def _junction_depths(child: GrapevineItem, parent: GrapevineItem, overlap: np.nd
 
 
 def _reconnect_hidden_junctions(model: PlantModel, frame: Frame, policy: Policy,
-                                overlaps: dict[int, np.ndarray]) -> list[str]:
+                                overlaps: dict[int, np.ndarray]) -> tuple[list[str], set[int]]:
     """Canes whose base, where Algorithm 1 met their parent, reads more than
     :meth:`Policy.junction_depth` parent thicknesses behind that parent pass behind it: their junction is
     hidden, and the parent is an organ in front (an arm crossing the next region's canes in the image).
     Each such cane is connected again by Algorithm 1 without the parents it passes behind; a parent
     found that way is taken if the cane's base does not pass behind it too, else the cane stays an
-    orphan (not pruned). Updates ``overlaps``; returns the issues."""
+    orphan (not pruned). Updates ``overlaps``; returns the issues and the canes left unconnected."""
     ratio = policy.junction_depth()
-    if ratio is None or model.root is None:
-        return []
     issues: list[str] = []
+    alone: set[int] = set()
+    if ratio is None or model.root is None:
+        return issues, alone
     thick: dict[int, float | None] = {}
 
     def behind(child: GrapevineItem, parent: GrapevineItem, overlap: np.ndarray) -> float | None:
@@ -231,12 +232,13 @@ def _reconnect_hidden_junctions(model: PlantModel, frame: Frame, policy: Policy,
                 passed.add(q.id)
         what = f"cane {child.id}: its base reads {dz * 1000:.0f} mm behind {parent.organ_type} {parent.id} (it passes behind it)"
         if found is None:
-            issues.append(f"{what}: left unconnected")
+            issues.append(f"{what}: left unconnected, not pruned")
+            alone.add(child.id)
             continue
         model.link(found[0], child.id)
         overlaps[child.id] = found[1]
         issues.append(f"{what}: connected to {model.item(found[0]).organ_type} {found[0]} instead")
-    return issues
+    return issues, alone
 
 
 def _drop_off_path_buds(model: PlantModel, policy: Policy) -> dict[int, int]:
@@ -292,7 +294,8 @@ def build_model(frame: Frame, instances: list[Instance], policy: Policy) -> tupl
     root = max(cordons, key=lambda it: int(it.mask.sum())).id if cordons else None
     model = PlantModel(items, root)
     overlaps = connect_model(model, policy.organ_connections, policy.node_connections)
-    issues += _reconnect_hidden_junctions(model, frame, policy, overlaps)
+    hidden_issues, hidden = _reconnect_hidden_junctions(model, frame, policy, overlaps)
+    issues += hidden_issues
     # Origins and endpoints in the image: a connected organ starts where it meets its parent.
     for it in items.values():
         if it.organ_type == "node":
@@ -368,7 +371,7 @@ def build_model(frame: Frame, instances: list[Instance], policy: Policy) -> tupl
         else:
             issues.append(f"node {k}: off the main path of cane {cane} (a second cane merged into its mask?): not counted")
     for it in model.orphans():
-        if it.id in off:
+        if it.id in off or it.id in hidden:  # their own issue says why
             continue
         issues.append(f"{it.organ_type} {it.id}: orphan (no parent within {policy.organ_connections.max_iter} dilations): not pruned")
     return model, issues

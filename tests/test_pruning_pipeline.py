@@ -280,6 +280,7 @@ def test_a_cane_based_far_behind_its_parent_is_not_connected_to_it_with_exact_ma
         back = run_pruning(pushed(0.05), inst, policy)
         assert back.model.item(cane.id).parent != parent
         assert any(i.startswith(f"cane {cane.id}: its base reads ") and "passes behind" in i for i in back.issues)
+        assert not any(i.startswith(f"cane {cane.id}: orphan") for i in back.issues)
     assert run_pruning(pushed(0.003), inst).model.item(cane.id).parent == parent
     off = run_pruning(pushed(0.05), inst, Policy().for_segmenter(Spilling()))
     assert off.model.item(cane.id).parent == parent
