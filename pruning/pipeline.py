@@ -9,7 +9,7 @@ paper's pruning-point equation, moved onto its organ's mask and given a 3D pose
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import cv2
@@ -189,7 +189,7 @@ def _reconnect_hidden_junctions(model: PlantModel, frame: Frame, policy: Policy,
     """Canes whose base, where Algorithm 1 met their parent, reads more than
     :meth:`Policy.junction_depth` parent thicknesses behind that parent pass behind it: their junction is
     hidden, and the parent is an organ in front (an arm crossing the next region's canes in the image).
-    Each such cane is connected again by Algorithm 1 without the parents it passes behind; a parent
+    Each such cane is connected again by Algorithm 1, with twice the dilations, without the parents it passes behind; a parent
     found that way is taken if the cane's base does not pass behind it too, else the cane stays an
     orphan (not pruned). Updates ``overlaps``; returns the issues and the canes left unconnected."""
     ratio = policy.junction_depth()
@@ -207,10 +207,13 @@ def _reconnect_hidden_junctions(model: PlantModel, frame: Frame, policy: Policy,
         if z is None or not thick[parent.id]:
             return None
         dz = z[0] - z[1]
-        return dz if dz > ratio * thick[parent.id] else None
+        # at least 3 sigma of the depth noise (0.002 z^2, ~2 cm at a whole-vine view's 3 m), as for buds
+        return dz if dz > max(ratio * thick[parent.id], 3.0 * SIGMA_M_PER_M2 * z[1] * z[1]) else None
 
     ptypes = PARENT_TYPES["cane"]
     parents = [it for it in model.items.values() if it.organ_type in ptypes]
+    # The parent behind is met past the first one, up to twice as far (vine 9208: cane 31's arm lies 16 px off)
+    far = replace(policy.organ_connections, max_iter=2 * policy.organ_connections.max_iter)
     for child in [it for it in model.items.values() if it.organ_type == "cane" and it.parent is not None]:
         parent = model.item(child.parent)
         dz = behind(child, parent, overlaps[child.id])
@@ -222,7 +225,7 @@ def _reconnect_hidden_junctions(model: PlantModel, frame: Frame, policy: Policy,
         found = None
         while found is None:
             res = connect_one(child, label_image([p for p in parents if p.id not in passed], child.mask.shape),
-                              policy.organ_connections, pick=policy.organ_connections.pick)
+                              far, pick=policy.organ_connections.pick)
             if res is None:
                 break
             q = model.item(res[0])
