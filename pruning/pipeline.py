@@ -189,9 +189,10 @@ def _reconnect_hidden_junctions(model: PlantModel, frame: Frame, policy: Policy,
     """Canes whose base, where Algorithm 1 met their parent, reads more than
     :meth:`Policy.junction_depth` parent thicknesses behind that parent pass behind it: their junction is
     hidden, and the parent is an organ in front (an arm crossing the next region's canes in the image).
-    Each such cane is connected again by Algorithm 1, with twice the dilations, without the parents it passes behind; a parent
-    found that way is taken if the cane's base does not pass behind it too, else the cane stays an
-    orphan (not pruned). Updates ``overlaps``; returns the issues and the canes left unconnected."""
+    Each such cane is connected again by Algorithm 1, with twice the dilations, without the parents it
+    passes behind; a parent found that way is taken if the cane's base does not pass behind it too, else
+    the cane stays an orphan (not pruned). The margin is at least 3 sigma of the depth noise at the
+    parent. Updates ``overlaps``; returns the issues and the canes left unconnected."""
     ratio = policy.junction_depth()
     issues: list[str] = []
     alone: set[int] = set()
