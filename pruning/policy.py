@@ -154,9 +154,10 @@ class Policy:
     #: A cane whose base, where Algorithm 1 met its parent, reads more than this many parent thicknesses
     #: (the parent's mean diameter) behind that parent passes behind it: the junction is hidden and the
     #: parent is an organ in front, such as an arm crossing the next region's canes in the image. The cane
-    #: is connected again without it, else left an orphan (pruning.pipeline). Unset: the segmenter's own
-    #: (:meth:`for_segmenter`, :meth:`junction_depth`): :data:`JUNCTION_DEPTH_RATIO` for exact masks; off
-    #: for the learned segmenter (0), whose right parents read up to 17 mm in front (docs/pruning.md).
+    #: is connected again without it (twice the dilations), else left an orphan (pruning.pipeline). Unset:
+    #: the segmenter's own (:meth:`for_segmenter`, :meth:`junction_depth`): :data:`JUNCTION_DEPTH_RATIO` for
+    #: exact masks; off for the learned segmenter (0), on whose masks a right parent reads up to 17 mm in
+    #: front of its cane (docs/pruning.md).
     #: 0 turns it off. Oracle trial views, canes connected by Algorithm 1: seeds 3000-3019 (chosen
     #: there), 0 of 599 right parents over 0.75 parent thicknesses (the cordon: 0.4) and 2 of 2 wrong ones
     #: over 1; 9200-9219, 0 of 634 and 7 of 13.
