@@ -907,7 +907,11 @@ def _separate_regions(st: CordonSpurStyle, organs: list[Organ], roots: list[Orga
             stuck.add((a, b))
         for root in turned:
             cloud(root)
-        pairs = {(x, y): (worst_between(x, y) if {x, y} & {ra, rb} else w) for (x, y), w in pairs.items()}
+        # Only the pairs whose samples moved, and this pair when it was found stuck (the filter of its
+        # organ pairs changed), can have another worst pair now.
+        changed = set(turned)
+        pairs = {(x, y): (worst_between(x, y) if {x, y} & changed or (x, y) == (ra, rb) else w)
+                 for (x, y), w in pairs.items()}
 
 
 def _rigid_crossing(origin: np.ndarray, plan: _CanePlan, s_cross: float, st: CordonSpurStyle) -> np.ndarray:
