@@ -175,10 +175,10 @@ def _junction_depths(child: GrapevineItem, parent: GrapevineItem, overlap: np.nd
     pixels of either."""
     u, v = _near(child, np.array([overlap[:, 1].mean(), overlap[:, 0].mean()]))
     R = JUNCTION_DEPTH_RADIUS_PX
-    r0, c0 = max(int(v) - R, 0), max(int(u) - R, 0)
-    win = depth[r0 : int(v) + R + 1, c0 : int(u) + R + 1]
-    z_child = win[child.mask[r0 : int(v) + R + 1, c0 : int(u) + R + 1] & (win > 0)]
-    z_parent = win[parent.mask[r0 : int(v) + R + 1, c0 : int(u) + R + 1] & (win > 0)]
+    box = np.s_[max(int(v) - R, 0) : int(v) + R + 1, max(int(u) - R, 0) : int(u) + R + 1]
+    win = depth[box]
+    z_child = win[child.mask[box] & (win > 0)]
+    z_parent = win[parent.mask[box] & (win > 0)]
     if z_child.size < 3 or z_parent.size < 3:
         return None
     return float(np.median(z_child)), float(np.median(z_parent))

@@ -206,32 +206,35 @@ class Policy:
         return dataclasses.asdict(self)
 
     def for_segmenter(self, segmenter) -> "Policy":
-        """This policy with :attr:`mask_edge_px`, :attr:`vigor_doubt_m`, :attr:`bud_front_tol_m` and
-        :attr:`junction_depth_ratio` set from ``segmenter``'s attributes of those names (0,
-        :data:`VIGOR_DOUBT_M`, :data:`BUD_FRONT_TOL_M` and :data:`JUNCTION_DEPTH_RATIO` without them),
-        each unless set already."""
-        edge = self.mask_edge_px if self.mask_edge_px is not None else float(getattr(segmenter, "mask_edge_px", 0.0))
-        doubt = self.vigor_doubt_m if self.vigor_doubt_m is not None else float(getattr(segmenter, "vigor_doubt_m", VIGOR_DOUBT_M))
-        front = (self.bud_front_tol_m if self.bud_front_tol_m is not None
-                 else float(getattr(segmenter, "bud_front_tol_m", BUD_FRONT_TOL_M)))
-        junction = (self.junction_depth_ratio if self.junction_depth_ratio is not None
-                    else float(getattr(segmenter, "junction_depth_ratio", JUNCTION_DEPTH_RATIO)))
-        return dataclasses.replace(self, mask_edge_px=edge, vigor_doubt_m=doubt, bud_front_tol_m=front,
-                                   junction_depth_ratio=junction)
+        """This policy with each key of :data:`SEGMENTER_KEYS` (:attr:`mask_edge_px`, :attr:`vigor_doubt_m`,
+        :attr:`bud_front_tol_m`, :attr:`junction_depth_ratio`) set from ``segmenter``'s attribute of that
+        name (the table's exact-mask default without one), each unless set already."""
+        return dataclasses.replace(self, **{
+            name: getattr(self, name) if getattr(self, name) is not None else float(getattr(segmenter, name, default))
+            for name, default in SEGMENTER_KEYS.items()})
+
+    def _own(self, name: str) -> float:
+        """Key ``name`` of :data:`SEGMENTER_KEYS`, or its exact-mask default where no segmenter set it."""
+        value = getattr(self, name)
+        return SEGMENTER_KEYS[name] if value is None else value
 
     def vigor_doubt(self) -> float:
         """[m] :attr:`vigor_doubt_m`, or :data:`VIGOR_DOUBT_M` where no segmenter set it."""
-        return VIGOR_DOUBT_M if self.vigor_doubt_m is None else self.vigor_doubt_m
+        return self._own("vigor_doubt_m")
 
     def bud_front_tol(self) -> float | None:
         """[m] :attr:`bud_front_tol_m`, :data:`BUD_FRONT_TOL_M` where no segmenter set it, None when 0 (off)."""
-        tol = BUD_FRONT_TOL_M if self.bud_front_tol_m is None else self.bud_front_tol_m
-        return tol if tol > 0 else None
+        return self._own("bud_front_tol_m") or None
 
     def junction_depth(self) -> float | None:
         """:attr:`junction_depth_ratio`, :data:`JUNCTION_DEPTH_RATIO` where no segmenter set it, None when 0 (off)."""
-        ratio = JUNCTION_DEPTH_RATIO if self.junction_depth_ratio is None else self.junction_depth_ratio
-        return ratio if ratio > 0 else None
+        return self._own("junction_depth_ratio") or None
+
+
+#: Policy keys a segmenter sets for its own masks (:meth:`Policy.for_segmenter`), with the value for exact
+#: masks (the renderer's) where it does not.
+SEGMENTER_KEYS = {"mask_edge_px": 0.0, "vigor_doubt_m": VIGOR_DOUBT_M, "bud_front_tol_m": BUD_FRONT_TOL_M,
+                  "junction_depth_ratio": JUNCTION_DEPTH_RATIO}
 
 
 def _optional_fields() -> set[str]:
