@@ -202,14 +202,17 @@ def _reconnect_hidden_junctions(model: PlantModel, frame: Frame, policy: Policy,
 
     def behind(child: GrapevineItem, parent: GrapevineItem, overlap: np.ndarray) -> float | None:
         """[m] how far the child's base reads behind ``parent`` when over the limit, else None."""
-        if parent.id not in thick:
-            thick[parent.id] = vigor(parent.mask, frame, edge_px=policy.mask_edge_px or 0.0)
         z = _junction_depths(child, parent, overlap, frame.depth_m)
-        if z is None or not thick[parent.id]:
+        if z is None:
             return None
         dz = z[0] - z[1]
-        # at least 3 sigma of the depth noise (0.002 z^2, ~2 cm at a whole-vine view's 3 m), as for buds
-        return dz if dz > max(ratio * thick[parent.id], 3.0 * SIGMA_M_PER_M2 * z[1] * z[1]) else None
+        # at least 3 sigma of the depth noise (0.002 z^2, ~2 cm at a whole-vine view's 3 m), as for buds;
+        # within it (nearly every cane) the parent's thickness is not needed
+        if dz <= 3.0 * SIGMA_M_PER_M2 * z[1] * z[1]:
+            return None
+        if parent.id not in thick:
+            thick[parent.id] = vigor(parent.mask, frame, edge_px=policy.mask_edge_px or 0.0)
+        return dz if thick[parent.id] and dz > ratio * thick[parent.id] else None
 
     ptypes = PARENT_TYPES["cane"]
     parents = [it for it in model.items.values() if it.organ_type in ptypes]
