@@ -403,6 +403,21 @@ def local_axis(frame: Frame, it: GrapevineItem, uv: np.ndarray, radius_px: float
     return a if float(a @ chord) >= 0 else -a
 
 
+def lift_axis(frame: Frame, image_axis: np.ndarray, chord: np.ndarray) -> np.ndarray:
+    """Unit world direction with ``image_axis``'s direction across the optical axis and ``chord``'s
+    slope along it: a local image axis (in the image plane, :func:`local_axis`) given back the depth
+    component that the mask cannot show. The in-plane part keeps the chord's length, so the slope
+    (depth change per metre of travel) is the chord's."""
+    z = frame.world_from_camera[:3, 2]
+    c = np.asarray(chord, float) / max(float(np.linalg.norm(chord)), 1e-12)
+    a = np.asarray(image_axis, float)
+    a = a - (a @ z) * z
+    if np.linalg.norm(a) < 1e-9:
+        return c
+    v = a / np.linalg.norm(a) * np.linalg.norm(c - (c @ z) * z) + (c @ z) * z
+    return v / max(float(np.linalg.norm(v)), 1e-12)
+
+
 def place_cut(frame: Frame, model: PlantModel, plan: CutPlan, policy: Policy) -> tuple[dict[str, Any] | None, str | None]:
     """Place one planned cut: pruning point, move onto the mask, 3D pose. (cut, None) or (None, reason)."""
     it = model.item(plan.item)
@@ -419,13 +434,15 @@ def place_cut(frame: Frame, model: PlantModel, plan: CutPlan, policy: Policy) ->
     if moved is None:
         return None, f"cut on {it.organ_type} {it.id}: no mask pixel with valid depth"
     uv_m, n_moved = moved
-    axis = plan.axis
+    chord = plan.axis
+    axis = along = chord
     if policy.local_axis_m is not None and plan.anchor.get("kind") == "origin" and it.m_per_px:
         # the blade is square to the organ where it cuts (the scoring allows 30 deg): a cane leaving its
         # parent curves, and the chord to its first node or endpoint can miss its base by 15-20 deg
         radius = max(policy.local_axis_m, 2.0 * (it.thickness_m or 0.0)) / it.m_per_px
-        axis = local_axis(frame, it, uv_m, radius, plan.axis)
-        axis = plan.axis if axis is None else axis
+        local = local_axis(frame, it, uv_m, radius, chord)
+        if local is not None:
+            axis, along = local, lift_axis(frame, local, chord)
     pose = cut_pose(frame, it.mask, uv_m, (it.thickness_m or 0.0) / 2, axis, policy.depth_window_px)
     if pose is None:
         return None, f"cut on {it.organ_type} {it.id}: no valid depth near the pruning point"
@@ -438,6 +455,9 @@ def place_cut(frame: Frame, model: PlantModel, plan: CutPlan, policy: Policy) ->
         "region": model.item(plan.region).organ_id, "rule": plan.rule,
         "item": it.id, "item_type": it.organ_type, "region_item": plan.region,
         "alpha_rad": round(orientation_angle(uv1, uv2), 5), "moved_px": int(n_moved),
+        # unit world direction of the organ at the cut, towards p2 (the way room_m is measured): the
+        # chord p1 -> p2, or for an origin cut its local image axis given the chord's depth slope
+        "along": [round(float(x), 5) for x in along],
     }
     if plan.room is not None:
         # [m] how far the cut may move back (negative) or on along p1 -> p2 and stay in its estimated window

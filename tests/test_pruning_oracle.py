@@ -61,6 +61,31 @@ def test_room_of_each_cut_lies_in_its_ground_truth_window():
     assert np.median(errors) <= 0.008 and np.percentile(errors, 90) <= 0.02
 
 
+def test_along_of_each_cut_follows_its_organ_where_it_is_cut():
+    """``along`` (the organ's direction at the cut, which a trial moves a cut along) is a unit
+    vector close to the exact organ's tangent at the cut, origin cuts on curving canes included
+    (whole-vine view of seed 3: measured median 3.1 deg, worst 13 deg, 14 cuts)."""
+    from sim.generator import generate
+    from sim.render import render_vine
+
+    vine = generate(3)
+    r = render_vine(vine, np.random.default_rng(3))
+    frame = Frame(r.rgb, r.depth_m, r.camera.K, r.camera.world_from_camera)
+    res = run_pruning(frame, OracleSegmenter(r.coco).segment(frame))
+    label_cuts(res.cuts, vine)
+    angles = []
+    for c in res.cuts:
+        a = np.asarray(c["along"], float)
+        assert abs(np.linalg.norm(a) - 1.0) < 1e-3, c
+        if c.get("organ") is None:
+            continue
+        organ = vine.organ(c["organ"])
+        t = organ.tangent_at(float(organ.project(np.asarray(c["position"], float))[0]))
+        angles.append(np.degrees(np.arccos(min(1.0, abs(float(a @ t))))))
+    assert len(angles) >= 10
+    assert np.median(angles) <= 6 and max(angles) <= 20, sorted(angles)
+
+
 def _run(*argv) -> int:
     return main(list(argv))
 

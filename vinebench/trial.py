@@ -299,8 +299,10 @@ def _targets(cuts: list[dict], models: list, frames: list, instances: list[list]
                             "status": "refused", "reason": "damaging", "detail": "the target lies on the main cordon",
                             "cuts": [], "contacts": [], "sim_time_s": 0.0})
             continue
+        # the organ's direction at the cut (pruning's "along"); a cut without one: its item's chord, which
+        # on a curving cane can miss the direction at its base by 40 deg (oracle seeds 3000-3039)
         along = np.asarray(c.get("along", (0.0, 0.0, 0.0)), float)
-        if item is not None and item.origin_3d is not None and item.endpoint_3d is not None:
+        if "along" not in c and item is not None and item.origin_3d is not None and item.endpoint_3d is not None:
             along = np.asarray(item.endpoint_3d, float) - np.asarray(item.origin_3d, float)
         if np.linalg.norm(along) > 1e-6:
             unit = along / np.linalg.norm(along)
