@@ -186,11 +186,16 @@ class Policy:
     #: node 2 (a kept bud removed) on 100 % of them; 0.085 m lies between node 2 and 3 on 64 %,
     #: short of node 2 on 26 %.
     fallback_distance_m: float = 0.085
-    #: Clean cut distance [m] beyond the organ's visible origin. The window starts at the parent's
-    #: surface, and an origin seen where a cane leaves a spur at a tangle lies up to 8 mm too far
-    #: back (oracle dev seeds 3000-3039, trial views: 2 of 32 other-cane cuts landed before the window
-    #: at 8 mm, none at 12 mm, which still leaves >= 14 mm to the window's end on 95 % of clean cuts).
-    clean_cut_distance_m: float = 0.012
+    #: Clean cut distance [m] beyond the visible origin of a cane on the cordon (ventral, too close).
+    clean_cut_distance_m: float = 0.008
+    #: Clean cut distance [m] beyond the visible origin of a region's other canes (rule other_cane:
+    #: they leave a spur or arm). The window starts at the parent's surface, and such an origin, seen
+    #: at a tangle, lies up to 8 mm too far back (oracle dev seeds 3000-3039, trial views: 2 of 32
+    #: other-cane cuts before the window at 8 mm, none at 12 mm, all 32 with >= 13 mm to the window's
+    #: end). Canes on the cordon are seen to start within 4.1 mm of it (56 cuts), so theirs stay at
+    #: :attr:`clean_cut_distance_m`: 12 mm for them too moved oracle trial cuts both ways (seeds
+    #: 2000-2019, 9200-9319, 3000-3019: 2 gained, 1 lost; with the exact points 3 lost).
+    other_cane_distance_m: float = 0.012
     #: Base-bud cut distance [m] beyond the basal cane's origin.
     base_bud_distance_m: float = 0.012
     #: Parent cut distance [m] beyond the basal cane's surface.

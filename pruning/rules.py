@@ -251,7 +251,7 @@ def plan_cuts(model: PlantModel, policy: Policy, nodes_complete: bool = False) -
                     # basal one, split where it leaves its spur) than a cane of its own to remove
                     rep.reasons.append(f"cane {c.id} seen for {seen_length_m(c):.3f} m only (min_basal_seen_m): not cut")
                     continue
-                _add(plans, rep, _origin_cut(model, c, "clean", r.id, "other_cane", policy.clean_cut_distance_m))
+                _add(plans, rep, _origin_cut(model, c, "clean", r.id, "other_cane", policy.other_cane_distance_m))
     return plans, reports
 
 

@@ -64,6 +64,24 @@ def test_policy_changes_the_cuts():
     assert 0.105 <= c2["s"] <= 0.135  # between nodes 3 (0.10) and 4 (0.14)
 
 
+def test_a_regions_other_canes_are_cut_further_from_their_parent_than_canes_on_the_cordon():
+    """other_cane_distance_m (12 mm: seen at a tangle, such a cane's origin lies up to 8 mm too far
+    back) places the clean cut of a cane leaving a spur; clean_cut_distance_m (8 mm) that of a cane on
+    the cordon, whose origin is seen within ~4 mm. Each key moves only its own cuts."""
+    from pruning.ground_truth import _exit_s
+
+    def offsets(path, policy=None):
+        vine = load_spec(ASSETS[0].parent / path)
+        return {c["rule"]: round(c["s"] - _exit_s(vine, c["organ"]), 5) for c in gt_cuts(vine, policy)
+                if c["cut_type"] == "clean"}
+
+    assert offsets("rules_old.json")["other_cane"] == pytest.approx(0.012)
+    assert offsets("rules_regions.json")["ventral"] == pytest.approx(0.008)
+    moved = policy_from_dict({"other_cane_distance_m": 0.02})
+    assert offsets("rules_old.json", moved)["other_cane"] == pytest.approx(0.02)
+    assert offsets("rules_regions.json", moved)["ventral"] == pytest.approx(0.008)
+
+
 def test_a_vigor_measured_just_under_the_minimum_keeps_the_spur_the_exact_one_does_not():
     """vigor_doubt_m: from images (nodes_complete False) a cane within the margin under
     min_vigor_m is pruned as a spur; on the exact model the threshold stays where it is."""
