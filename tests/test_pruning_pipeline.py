@@ -286,3 +286,20 @@ def test_a_cane_based_far_behind_its_parent_is_not_connected_to_it_with_exact_ma
     assert off.model.item(cane.id).parent == parent
     assert Policy().for_segmenter(Spilling()).junction_depth() is None
     assert policy_from_dict({"junction_depth_ratio": 2.0}).for_segmenter(Spilling()).junction_depth() == 2.0
+
+
+def test_lift_axis_keeps_the_image_direction_and_gives_it_the_chords_depth_slope():
+    """An origin cut's local image axis has no depth component; lift_axis gives it the chord's
+    (camera looking along world +y here: the image plane is x-z)."""
+    from types import SimpleNamespace
+
+    from pruning.pipeline import lift_axis
+
+    frame = SimpleNamespace(world_from_camera=np.array([[1.0, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]]))
+    chord = np.array([0.0, 0.5, 1.0])  # up and away from the camera, 0.5 m of depth per metre up
+    image_axis = np.array([0.6, 0.0, 0.8])  # the mask leans right where the cut is
+    v = lift_axis(frame, image_axis, chord)
+    assert np.linalg.norm(v) == pytest.approx(1.0)
+    assert v[[0, 2]] / np.linalg.norm(v[[0, 2]]) == pytest.approx([0.6, 0.8])  # the image's direction
+    assert v[1] / np.linalg.norm(v[[0, 2]]) == pytest.approx(0.5)  # the chord's slope
+    assert lift_axis(frame, np.zeros(3), chord) == pytest.approx(chord / np.linalg.norm(chord))
