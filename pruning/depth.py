@@ -15,10 +15,15 @@ import numpy as np
 from perception.base import Frame
 
 #: Axial noise model sigma(z) = SIGMA_M_PER_M2 * z² [m] (D435-class stereo at 640 x 480),
-#: floored at SIGMA_MIN_M; only used to tell outliers from noise.
+#: floored at SIGMA_MIN_M where outliers are told from noise (:func:`robust_depth`).
 SIGMA_M_PER_M2 = 0.002
 SIGMA_MIN_M = 0.004
 MIN_PIXELS = 30
+
+
+def axial_sigma_m(z_m: float) -> float:
+    """[m] the depth noise's standard deviation at depth ``z_m`` [m]: SIGMA_M_PER_M2 z²."""
+    return SIGMA_M_PER_M2 * z_m * z_m
 
 
 def robust_depth(frame: Frame, mask: np.ndarray | None, u: float, v: float, window: int = 3, max_window: int = 24) -> float | None:
@@ -53,7 +58,7 @@ def robust_depth(frame: Frame, mask: np.ndarray | None, u: float, v: float, wind
     keep = np.ones(z.size, bool)
     for _ in range(3):
         med = float(np.median(z[keep]))
-        sigma = max(SIGMA_M_PER_M2 * med * med, SIGMA_MIN_M)
+        sigma = max(axial_sigma_m(med), SIGMA_MIN_M)
         new = np.abs(z - med) <= 3 * sigma
         if not new.any() or (new == keep).all():
             keep = new if new.any() else keep

@@ -19,7 +19,7 @@ from perception.base import Frame, Instance
 from pruning.assessments import region_location, vigor
 from pruning.cane_path import path_offsets
 from pruning.connections import connect_model, connect_one, label_image
-from pruning.depth import SIGMA_M_PER_M2, point_3d
+from pruning.depth import axial_sigma_m, point_3d
 from pruning.model import PARENT_TYPES, GrapevineItem, PlantModel, mask_bbox
 from pruning.points import move_onto_mask, orientation_angle, pruning_point
 from pruning.policy import Policy
@@ -148,7 +148,7 @@ def _drop_buds_off_depth(model: PlantModel, frame: Frame, policy: Policy) -> dic
     (cane id, dz [m])}, dz positive behind.
 
     In front, the tolerance is at least 3 sigma of the depth noise at the cane's depth
-    (:data:`pruning.depth.SIGMA_M_PER_M2` z²: 6 mm up to 1 m, the row views): at a whole-vine view's 3 m
+    (:func:`pruning.depth.axial_sigma_m`: 6 mm up to 1 m, the row views): at a whole-vine view's 3 m
     the noise is ~2 cm, and a thin cane's pixels mixed with the background read deeper, so its own buds
     read 1-3 cm in front (seed 11)."""
     behind_tol, front_tol = policy.bud_depth_tol_m, policy.bud_front_tol()
@@ -157,7 +157,7 @@ def _drop_buds_off_depth(model: PlantModel, frame: Frame, policy: Policy) -> dic
     off: dict[int, tuple[int, float]] = {}
     for k, (cane, dz, z) in bud_depth_offsets(model, frame).items():
         if (behind_tol is not None and dz > behind_tol) or (
-                front_tol is not None and -dz > max(front_tol, 3.0 * SIGMA_M_PER_M2 * z * z)):
+                front_tol is not None and -dz > max(front_tol, 3.0 * axial_sigma_m(z))):
             model.unlink(k)
             off[k] = (cane, dz)
     return off
@@ -208,7 +208,7 @@ def _reconnect_hidden_junctions(model: PlantModel, frame: Frame, policy: Policy,
         dz = z[0] - z[1]
         # at least 3 sigma of the depth noise (0.002 z^2, ~2 cm at a whole-vine view's 3 m), as for buds;
         # within it (nearly every cane) the parent's thickness is not needed
-        if dz <= 3.0 * SIGMA_M_PER_M2 * z[1] * z[1]:
+        if dz <= 3.0 * axial_sigma_m(z[1]):
             return None
         if parent.id not in thick:
             thick[parent.id] = vigor(parent.mask, frame, edge_px=policy.mask_edge_px or 0.0)
