@@ -403,6 +403,73 @@ def local_axis(frame: Frame, it: GrapevineItem, uv: np.ndarray, radius_px: float
     return a if float(a @ chord) >= 0 else -a
 
 
+#: [px] a cross-section whose run comes this close to a bud's or another organ's pixels (or the image
+#: edge) is left out of :func:`centreline_axis`: there the organ's own mask is cut short on one side.
+CENTRELINE_PAD_PX = 2
+#: Fewest cross-sections :func:`centreline_axis` fits a line to.
+CENTRELINE_MIN_LINES = 5
+
+
+def centreline_axis(frame: Frame, mask: np.ndarray, uv: np.ndarray, half_px: float, direction: np.ndarray,
+                    occluders: np.ndarray) -> np.ndarray | None:
+    """World direction of the organ's centreline at ``uv`` [px], in the image plane, signed like
+    ``direction`` (world): a straight line fitted to the midpoints of the mask's cross-sections within
+    ``half_px`` [px] of ``uv`` along ``direction``. A straight band's cross-sections (image rows, or
+    columns for an organ nearer horizontal) have their midpoints on its axis whatever its angle;
+    a bud or another organ in front takes pixels off one side of the mask and shifts the midpoint,
+    so sections within :data:`CENTRELINE_PAD_PX` of ``occluders`` (a mask) are left out. The
+    principal axis of the pixels (:func:`local_axis`) keeps those notches, and the chord between two
+    buds runs from one side of the cane to the other (buds alternate sides): both miss a node cut's
+    axis by a median 2-5 deg (oracle dev vines), the midpoints by 1. None with fewer than
+    :data:`CENTRELINE_MIN_LINES` clear sections, or when ``direction`` lies along the optical axis."""
+    R = frame.world_from_camera[:3, :3]
+    d_img = (R.T @ np.asarray(direction, float))[:2]  # OpenCV camera: x right (u), y down (v)
+    if np.linalg.norm(d_img) < 1e-9:
+        return None
+    du, dv = d_img / np.linalg.norm(d_img)
+    horizontal = abs(du) > abs(dv)
+    m, occ = (mask.T, occluders.T) if horizontal else (mask, occluders)
+    # in m's terms: scan lines are its rows; (c0, r0) the point, slope = d col / d row of the axis
+    c0, r0 = (float(uv[1]), float(uv[0])) if horizontal else (float(uv[0]), float(uv[1]))
+    slope = dv / du if horizontal else du / dv
+    span = half_px * (abs(du) if horizontal else abs(dv))
+    rows, mids = [], []
+    for r in range(max(int(np.floor(r0 - span)), 0), min(int(np.ceil(r0 + span)), m.shape[0] - 1) + 1):
+        line = np.flatnonzero(m[r])
+        if line.size == 0:
+            continue
+        pred = c0 + slope * (r - r0)
+        runs = np.split(line, np.flatnonzero(np.diff(line) > 3) + 1)  # a wire in front leaves gaps up to 3 px
+        run = min(runs, key=lambda x: abs(0.5 * (x[0] + x[-1]) - pred))
+        a, b = int(run[0]), int(run[-1])
+        if abs(0.5 * (a + b) - pred) > 0.5 * (b - a + 1) + 3:  # another part of the mask, not this section
+            continue
+        lo, hi = a - CENTRELINE_PAD_PX, b + CENTRELINE_PAD_PX
+        if lo < 0 or hi > m.shape[1] - 1 or occ[max(r - 1, 0): r + 2, lo: hi + 1].any():
+            continue
+        rows.append(r)
+        mids.append(0.5 * (a + b))
+    if len(rows) < CENTRELINE_MIN_LINES:
+        return None
+    r_, c_ = np.asarray(rows, float), np.asarray(mids, float)
+    keep = np.ones(r_.size, bool)
+    for _ in range(2):  # trimmed least squares: a section the mask's edge frays still slips through
+        A = np.stack([np.ones(int(keep.sum())), r_[keep]], axis=1)
+        (_, b), *_ = np.linalg.lstsq(A, c_[keep], rcond=None)
+        res = c_ - (c_[keep].mean() + b * (r_ - r_[keep].mean()))
+        mad = max(float(np.median(np.abs(res[keep]))), 0.5)  # half a pixel: midpoints are on a 0.5 px grid
+        new = np.abs(res) <= 3 * 1.4826 * mad
+        if new.sum() < CENTRELINE_MIN_LINES:
+            break
+        keep = new
+    A = np.stack([np.ones(int(keep.sum())), r_[keep]], axis=1)
+    (_, b), *_ = np.linalg.lstsq(A, c_[keep], rcond=None)
+    img = np.array([1.0, b]) if horizontal else np.array([b, 1.0])  # (du, dv)
+    a3 = R @ np.array([img[0], img[1], 0.0])
+    a3 /= np.linalg.norm(a3)
+    return a3 if float(a3 @ direction) >= 0 else -a3
+
+
 def lift_axis(frame: Frame, image_axis: np.ndarray, chord: np.ndarray) -> np.ndarray:
     """Unit world direction with ``image_axis``'s direction across the optical axis and ``chord``'s
     slope along it: a local image axis (in the image plane, :func:`local_axis`) given back the depth
@@ -416,6 +483,15 @@ def lift_axis(frame: Frame, image_axis: np.ndarray, chord: np.ndarray) -> np.nda
         return c
     v = a / np.linalg.norm(a) * np.linalg.norm(c - (c @ z) * z) + (c @ z) * z
     return v / max(float(np.linalg.norm(v)), 1e-12)
+
+
+def _occluders(model: PlantModel, it: GrapevineItem) -> np.ndarray:
+    """Every other item's pixels (its buds among them): where they border ``it``'s mask, they may hide part of it."""
+    occ = np.zeros_like(it.mask)
+    for other in model.items.values():
+        if other.id != it.id and other.mask is not None:
+            occ |= other.mask
+    return occ
 
 
 def place_cut(frame: Frame, model: PlantModel, plan: CutPlan, policy: Policy) -> tuple[dict[str, Any] | None, str | None]:
@@ -436,11 +512,17 @@ def place_cut(frame: Frame, model: PlantModel, plan: CutPlan, policy: Policy) ->
     uv_m, n_moved = moved
     chord = plan.axis
     axis = along = chord
-    if policy.local_axis_m is not None and plan.anchor.get("kind") == "origin" and it.m_per_px:
+    if policy.local_axis_m is not None and plan.anchor.get("kind") in ("origin", "node") and it.m_per_px:
         # the blade is square to the organ where it cuts (the scoring allows 30 deg): a cane leaving its
-        # parent curves, and the chord to its first node or endpoint can miss its base by 15-20 deg
+        # parent curves, and the chord to its first node or endpoint can miss its base by 15-20 deg; the
+        # chord between a node cut's two buds runs across the cane (buds alternate sides), up to 13 deg off,
+        # and 70 deg where a learned mask misplaces a bud. The pixels' principal axis sets the direction the
+        # centreline is followed in, and stands in for it where too few cross-sections are clear.
         radius = max(policy.local_axis_m, 2.0 * (it.thickness_m or 0.0)) / it.m_per_px
         local = local_axis(frame, it, uv_m, radius, chord)
+        line = centreline_axis(frame, it.mask, uv_m, radius, local if local is not None else chord,
+                               _occluders(model, it))
+        local = line if line is not None else local
         if local is not None:
             axis, along = local, lift_axis(frame, local, chord)
     pose = cut_pose(frame, it.mask, uv_m, (it.thickness_m or 0.0) / 2, axis, policy.depth_window_px)

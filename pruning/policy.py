@@ -205,9 +205,11 @@ class Policy:
     #: Pixels searched around a pruning point for depth and mask (pose and move-onto-mask).
     depth_window_px: int = 3
     max_move_px: int = 25
-    #: [m] Origin cuts (base-bud, clean) take the blade's normal from the organ's mask within this
-    #: distance of the cut, not from the chord to its first node or endpoint, which misses the
-    #: axis of a cane curving out of its parent (docs/pruning.md); None = the chord.
+    #: [m] Origin cuts (base-bud, clean) and node cuts take the blade's normal from the organ's mask
+    #: within this distance of the cut (its centreline, else for an origin cut its pixels' principal
+    #: axis), not from the chord to the first node or endpoint, which misses the axis of a cane curving
+    #: out of its parent, or the chord between two buds, which runs across the cane (docs/pruning.md);
+    #: None = the chord.
     local_axis_m: float | None = 0.02
 
     def to_dict(self) -> dict[str, Any]:

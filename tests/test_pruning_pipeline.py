@@ -125,9 +125,10 @@ def test_local_axis_follows_a_cane_curving_out_of_its_parent():
     assert local_axis(frame, blob, np.array([100.0, 100.0]), 12.0, chord) is None  # no clear direction
 
 
-def test_origin_cuts_take_the_blade_normal_from_the_mask_axis_and_node_cuts_do_not(view, monkeypatch):
-    """place_cut's wiring of local_axis: a base-bud or clean cut's tool x is the mask's axis near the cut
-    (a stand-in here, the chord turned 20 deg), while node, fallback and parent cuts keep their chord."""
+def test_origin_and_node_cuts_take_the_blade_normal_from_the_organs_centreline(view, monkeypatch):
+    """place_cut's wiring of the mask axes: a base-bud, clean or node cut's tool x is the organ's centreline
+    near the cut (a stand-in here: the direction it is given, turned 20 deg), followed along the mask's
+    principal axis there (local_axis; the chord where that shows no clear direction)."""
     import dataclasses
 
     import pinocchio as pin
@@ -136,25 +137,81 @@ def test_origin_cuts_take_the_blade_normal_from_the_mask_axis_and_node_cuts_do_n
 
     frame, inst = view
     c, s = np.cos(np.deg2rad(20.0)), np.sin(np.deg2rad(20.0))
-    asked = []
+    given, pca = [], []
 
-    def turned_chord(frame, it, uv, radius_px, chord):
-        asked.append(it.id)
-        return np.array([c * chord[0] - s * chord[2], chord[1], s * chord[0] + c * chord[2]])  # about world y
+    def turned(frame, mask, uv, half_px, direction, occluders):
+        given.append(np.asarray(direction, float))
+        d = given[-1]
+        return np.array([c * d[0] - s * d[2], d[1], s * d[0] + c * d[2]])  # about world y
+
+    def recorded_local_axis(*args):
+        pca.append(real_local_axis(*args))
+        return pca[-1]
 
     def blade_normal(cut):
         w, x, y, z = cut["orientation"]
         return pin.Quaternion(w, x, y, z).normalized().toRotationMatrix()[:, 0]
 
     chord = run_pruning(frame, inst, dataclasses.replace(Policy(), local_axis_m=None)).cuts
-    monkeypatch.setattr(pipeline, "local_axis", turned_chord)
+    real_local_axis = pipeline.local_axis
+    monkeypatch.setattr(pipeline, "local_axis", recorded_local_axis)
+    monkeypatch.setattr(pipeline, "centreline_axis", turned)
     cuts = run_pruning(frame, inst).cuts
     assert [k["rule"] for k in cuts] == [k["rule"] for k in chord]
+    node = [k["rule"].endswith(":node") for k in cuts]
     origin = [not k["rule"].endswith((":node", ":fallback", ":parent")) for k in cuts]
-    assert any(origin) and not all(origin) and len(asked) == sum(origin)
-    for a, b, at_origin in zip(chord, cuts, origin):
+    assert any(origin) and any(node)
+    assert len(given) == len(pca) == sum(origin) + sum(node)
+    masked = iter(zip(given, pca))
+    for a, b, at_mask in zip(chord, cuts, [o or n for o, n in zip(origin, node)]):
         angle = np.degrees(np.arccos(min(1.0, abs(float(blade_normal(a) @ blade_normal(b))))))
-        assert (15.0 < angle < 25.0) if at_origin else angle < 1e-3, (b["rule"], angle)
+        if at_mask:  # the principal axis (or the chord) given to follow, turned: the normal moved
+            g, p = next(masked)
+            assert p is None or np.allclose(g, p)
+            assert angle > 10.0, (b["rule"], angle)
+        else:
+            assert angle < 1e-3, (b["rule"], angle)
+
+
+def test_centreline_axis_skips_the_sections_a_bud_cuts_short():
+    """Buds alternating along a cane notch its mask on one side and the other: the midpoints of the clean
+    cross-sections still give its axis (within 1 deg), where the pixels' principal axis or the chord from
+    bud to bud is degrees off; too few clear sections give None."""
+    from perception.base import Frame
+    from pruning.model import GrapevineItem
+    from pruning.pipeline import centreline_axis, local_axis
+
+    h, w = 240, 240
+    K = np.array([[600.0, 0, 120], [0, 600.0, 120], [0, 0, 1]])
+    frame = Frame(np.zeros((h, w, 3), np.uint8), np.full((h, w), 1.0, np.float32), K, np.eye(4))
+    theta = np.deg2rad(70.0)  # the cane's image direction, from the u axis
+    t = np.array([np.cos(theta), -np.sin(theta)])  # (du, dv): up and to the right
+    n = np.array([t[1], -t[0]])
+    vv, uu = np.mgrid[0:h, 0:w]
+    rel = np.stack([uu - 120.0, vv - 120.0], axis=-1)
+    along, across = rel @ t, rel @ n
+    mask = (np.abs(along) <= 90) & (np.abs(across) <= 6)
+    buds = np.zeros_like(mask)
+    for k, side in ((-30, 1), (30, -1)):  # two buds in front of the cane's edge, on opposite sides
+        bud = np.hypot(along - k, across - side * 6) <= 6
+        buds |= bud
+        mask &= ~bud
+    rows, cols = np.nonzero(mask)
+    it = GrapevineItem(0, "cane", mask=mask, bbox=(int(cols.min()), int(rows.min()), int(cols.max()), int(rows.max())))
+    true = np.array([t[0], t[1], 0.0])  # identity camera: world x = u, world y = v
+    chord = np.array([*(60 * t + 12 * n), 0.0])  # bud to bud, across the cane
+    chord /= np.linalg.norm(chord)
+
+    def deg(a):
+        return np.degrees(np.arccos(min(1.0, abs(float(a @ true)))))
+
+    line = centreline_axis(frame, mask, np.array([120.0, 120.0]), 40.0, chord, buds)
+    pca = local_axis(frame, it, np.array([120.0, 120.0]), 40.0, chord)
+    assert line is not None and float(line @ chord) > 0  # signed like the direction it was given
+    assert deg(line) < 1.0
+    assert deg(chord) > 10.0 and deg(pca) > deg(line) + 0.5
+    # every section within reach touches a bud: nothing left to fit
+    assert centreline_axis(frame, mask, np.array([120.0, 120.0]), 40.0, chord, np.ones_like(mask)) is None
 
 
 def _bar(shape, c: int, r0: int, r1: int, half: int = 2) -> np.ndarray:
