@@ -441,14 +441,14 @@ def centreline_axis(frame: Frame, mask: np.ndarray, uv: np.ndarray, half_px: flo
         pred = c0 + slope * (r - r0)
         runs = np.split(line, np.flatnonzero(np.diff(line) > 3) + 1)  # a wire in front leaves gaps up to 3 px
         run = min(runs, key=lambda x: abs(0.5 * (x[0] + x[-1]) - pred))
-        a, b = int(run[0]), int(run[-1])
-        if abs(0.5 * (a + b) - pred) > 0.5 * (b - a + 1) + 3:  # another part of the mask, not this section
+        first, last = int(run[0]), int(run[-1])
+        if abs(0.5 * (first + last) - pred) > 0.5 * (last - first + 1) + 3:  # another part of the mask
             continue
-        lo, hi = a - CENTRELINE_PAD_PX, b + CENTRELINE_PAD_PX
+        lo, hi = first - CENTRELINE_PAD_PX, last + CENTRELINE_PAD_PX
         if lo < 0 or hi > m.shape[1] - 1 or occ[max(r - 1, 0): r + 2, lo: hi + 1].any():
             continue
         rows.append(r)
-        mids.append(0.5 * (a + b))
+        mids.append(0.5 * (first + last))
     if len(rows) < CENTRELINE_MIN_LINES:
         return None
     r_, c_ = np.asarray(rows, float), np.asarray(mids, float)
@@ -537,8 +537,9 @@ def place_cut(frame: Frame, model: PlantModel, plan: CutPlan, policy: Policy) ->
         "region": model.item(plan.region).organ_id, "rule": plan.rule,
         "item": it.id, "item_type": it.organ_type, "region_item": plan.region,
         "alpha_rad": round(orientation_angle(uv1, uv2), 5), "moved_px": int(n_moved),
-        # unit world direction of the organ at the cut, towards p2 (the way room_m is measured): the
-        # chord p1 -> p2, or for an origin cut its local image axis given the chord's depth slope
+        # unit world direction of the organ at the cut, towards p2 (the way room_m is measured): for an
+        # origin or node cut the image axis its blade is squared to, given the chord's depth slope, else
+        # the chord p1 -> p2
         "along": [round(float(x), 5) for x in along],
     }
     if plan.room is not None:
