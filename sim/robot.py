@@ -344,12 +344,18 @@ def touching_body(msg: str) -> str | None:
     return body if sep else None
 
 
-def clearance_meter(robot_sim: MujocoRobot, scene=None, reach_m: float = 0.02) -> Callable[[np.ndarray, float, object], float]:
+def clearance_meter(robot_sim: MujocoRobot, scene=None, reach_m: float = 0.02, sweep: tuple[float, ...] = (),
+                    at_target_m: float = 0.005) -> Callable[[np.ndarray, float, object], float]:
     """A planner ``clearance(q, base_x, target)``: the smallest distance [m] between the robot and
     anything :func:`collision_checker` would report (the target's organ, its ``touch_ok`` organs and
     the wood beyond its ``touch_beyond`` cuts do not count), capped at ``reach_m``; negative when
     they overlap. Canes sway and tracking errs by a few mm, so of two clear poses the planner
-    prefers the roomier one."""
+    prefers the roomier one.
+
+    ``sweep`` [rad]: moving-blade angles at which the gap is measured too when the tool point lies within
+    ``at_target_m`` [m] of ``target.position`` (a cut pose, IK's error and a shallower pose's 3 mm,
+    ``control.planner.Planner(shallow_m=...)``, included): the closing blade passes nearer the wood
+    beside the jaw than the open one, and the organ it cuts drags it there."""
     from sim.scene import geom_maps
 
     model = robot_sim.model
@@ -360,9 +366,8 @@ def clearance_meter(robot_sim: MujocoRobot, scene=None, reach_m: float = 0.02) -
     others = np.flatnonzero(~on_platform & (model.geom_type != mujoco.mjtGeom.mjGEOM_PLANE))
     geom_s = geom_arc_lengths(scene, model.ngeom) if scene is not None else None
 
-    def clearance(q: np.ndarray, base_x: float, target) -> float:
-        _place(robot_sim, scratch, q, base_x)
-        excused = _excused(target, geom_organ, geom_s)
+    def gap_at(q: np.ndarray, base_x: float, excused, blade: float) -> float:
+        _place(robot_sim, scratch, q, base_x, blade)
         # Broad phase by bounding spheres, then exact distances for the few pairs within reach.
         pa, ra = scratch.geom_xpos[robot_geoms], model.geom_rbound[robot_geoms]
         pb, rb = scratch.geom_xpos[others], model.geom_rbound[others]
@@ -373,6 +378,14 @@ def clearance_meter(robot_sim: MujocoRobot, scene=None, reach_m: float = 0.02) -
             if not excused(g):
                 best = min(best, mujoco.mj_geomDistance(model, scratch, int(robot_geoms[i]), g, reach_m, None))
         return float(best)
+
+    def clearance(q: np.ndarray, base_x: float, target) -> float:
+        excused = _excused(target, geom_organ, geom_s)
+        best = gap_at(q, base_x, excused, 0.0)
+        position = getattr(target, "position", None)
+        if sweep and position is not None and np.linalg.norm(scratch.xpos[robot_sim.tool_body] - np.asarray(position)) <= at_target_m:
+            best = min([best] + [gap_at(q, base_x, excused, b) for b in sweep])
+        return best
 
     return clearance
 

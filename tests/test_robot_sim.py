@@ -265,21 +265,28 @@ def test_touch_rule_frees_an_organ_beyond_its_nearest_cut_as_beyond_ok_does():
     assert may_touch(4, 0.02) and not may_touch(4, 0.019) and may_touch(7, 0.0) and not may_touch(9, 0.05)
 
 
-def test_collision_checker_sees_the_closing_blade_sweep():
-    """A 2 mm probe 1 cm behind the cutting point, between the open blades: clear with the shear open,
-    struck by the moving blade when it closes (``blade=`` the closing angle)."""
+def _probe_world(name: str, along_m: float):
+    """(robot, sim, T): Panda at home and a 2 mm sphere geom ``name`` ``along_m`` [m] from the cutting point
+    along the approach axis (negative: behind it, between the open blades); T the tool's world pose."""
     from sim.scene import TIMESTEP_S
 
     robot = load_robot_model("panda")
     T = robot.info.mount.world_from_base(0.0) @ robot.tool_pose(robot.q_home)
     world = mujoco.MjSpec()
     world.option.timestep = TIMESTEP_S
-    world.worldbody.add_geom(name="arena/post/probe", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.002, 0, 0],
-                             pos=(T[:3, 3] - 0.01 * T[:3, 2]).tolist())
+    world.worldbody.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.002, 0, 0],
+                             pos=(T[:3, 3] + along_m * T[:3, 2]).tolist())
     attach_robot(world, "panda", 0.0)
     model = world.compile()
     sim = MujocoRobot(model, mujoco.MjData(model), robot)
     sim.reset(robot.q_home, 0.0)
+    return robot, sim, T
+
+
+def test_collision_checker_sees_the_closing_blade_sweep():
+    """A 2 mm probe 1 cm behind the cutting point, between the open blades: clear with the shear open,
+    struck by the moving blade when it closes (``blade=`` the closing angle)."""
+    robot, sim, T = _probe_world("arena/post/probe", -0.01)
     check = collision_checker(sim)
     assert check(robot.q_home, 0.0, None) is None
     assert "shear_blade would touch arena/post/probe" in check(robot.q_home, 0.0, None, blade=robot.shear.close_angle)
@@ -292,23 +299,30 @@ def test_clearance_meter_measures_the_gap_to_what_the_shear_must_not_touch():
     target's own organ."""
     from control.planner import target_from_axes
     from sim.robot import clearance_meter
-    from sim.scene import TIMESTEP_S
 
-    robot = load_robot_model("panda")
-    T = robot.info.mount.world_from_base(0.0) @ robot.tool_pose(robot.q_home)
-    world = mujoco.MjSpec()
-    world.option.timestep = TIMESTEP_S
-    world.worldbody.add_geom(name="vine/o7/s0", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.002, 0, 0],
-                             pos=(T[:3, 3] + 0.03 * T[:3, 2]).tolist())
-    attach_robot(world, "panda", 0.0)
-    model = world.compile()
-    sim = MujocoRobot(model, mujoco.MjData(model), robot)
-    sim.reset(robot.q_home, 0.0)
+    robot, sim, T = _probe_world("vine/o7/s0", 0.03)
     other = target_from_axes("t", T[:3, 3], T[:3, 0], T[:3, 2], 0.01, organ_id=3)
     own = target_from_axes("t", T[:3, 3], T[:3, 0], T[:3, 2], 0.01, organ_id=7)
     assert clearance_meter(sim, reach_m=0.05)(robot.q_home, 0.0, other) == pytest.approx(0.0175, abs=1e-3)
     assert clearance_meter(sim, reach_m=0.01)(robot.q_home, 0.0, other) == 0.01
     assert clearance_meter(sim, reach_m=0.05)(robot.q_home, 0.0, own) == 0.05
+
+
+def test_clearance_meter_counts_the_closing_blade_at_a_cut_pose():
+    """A 2 mm probe of kept wood 1 cm behind the cutting point, inside the jaw, where the closing blade
+    passes but the open one does not: with ``sweep`` the gap at the cut pose is the blade's (it strikes
+    the probe: <= 0); with the target elsewhere (a pose on the way in) only the open shear counts."""
+    from control.planner import target_from_axes
+    from sim.robot import clearance_meter
+
+    robot, sim, T = _probe_world("vine/o7/s0", -0.01)
+    here = target_from_axes("t", T[:3, 3], T[:3, 0], T[:3, 2], 0.01, organ_id=3)
+    away = target_from_axes("t", T[:3, 3] + 0.05 * T[:3, 2], T[:3, 0], T[:3, 2], 0.01, organ_id=3)
+    sweep = tuple(f * robot.shear.close_angle for f in (0.25, 0.5, 0.75, 1.0))
+    open_gap = clearance_meter(sim, reach_m=0.05)(robot.q_home, 0.0, here)
+    assert open_gap > 0.002
+    assert clearance_meter(sim, reach_m=0.05, sweep=sweep)(robot.q_home, 0.0, here) <= 0.0
+    assert clearance_meter(sim, reach_m=0.05, sweep=sweep)(robot.q_home, 0.0, away) == pytest.approx(open_gap)
 
 
 def test_tool_checker_agrees_with_the_collision_checker_on_the_shear():

@@ -74,6 +74,11 @@ SHALLOW_M = 0.003
 #: by mm at the cut. Oracle vines 9200-9219: attempts with more than 1 mm of tracking error at the cut
 #: 22 -> 13 of 274, cuts 252 -> 253 of 303.
 PREFER_CLEAN_APPROACH = True
+#: Whether a cut pose's room (``Planner(clearance=...)``, roomy poses tried first) counts the gap from the
+#: moving blade, at each of :data:`vinebench.execute.CLOSE_SWEEP`, to kept wood: the blade closes nearer it
+#: than the open one stands. Oracle vines 2000-2019, 9200-9319 and dev 3000-3019: 1065 -> 1068 of 1166
+#: cuts (9200-9219 269 -> 271), no damaging cut; learned 1000-1009 and 9100-9319: 779 -> 778 of 1033.
+SWEEP_ROOM = True
 
 
 def check_options(options: dict[str, Any]) -> None:
@@ -508,7 +513,7 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     from sim.render import SceneRenderer
     from sim.robot import clearance_meter, collision_checker, tool_checker
     from vinebench.approach import ApproachParams
-    from vinebench.execute import (MotionParams, execute_plan, hidden_robot, jaw_clear_check, tool_pose_blocked,
+    from vinebench.execute import (CLOSE_SWEEP, MotionParams, execute_plan, hidden_robot, jaw_clear_check, tool_pose_blocked,
                                    tool_pose_check)
     from vinebench.io import write_json
     from vinebench.report import draw_outcomes, render_report
@@ -576,10 +581,12 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
         # the same contacts with only the target's own organ excused: the wood the plan removes counts
         plough = ((lambda q, x, t: contacts(q, x, dataclasses.replace(t, touch_ok=(), touch_beyond=())))
                   if PREFER_CLEAN_APPROACH else None)
+        # the closing blade's gap to kept wood counts in a cut pose's room, as its contacts count in the check
+        sweep = tuple(f * world.robot.shear.close_angle for f in CLOSE_SWEEP) if close_sweep and SWEEP_ROOM else ()
         planner = Planner(world.robot, collision_check=checker, rng=rng_plan, tilt_deg=TILT_DEG, steep_tilt_deg=STEEP_TILT_DEG,
                           plough_check=plough,
                           tool_blocked=tool_pose_blocked, order_key=removal_order(vine, cuts) if removed_first else None,
-                          clearance=clearance_meter(world.sim, scene=world.scene),
+                          clearance=clearance_meter(world.sim, scene=world.scene, sweep=sweep),
                           side_deg=SIDE_DEG, refine_steps=REFINE_STEPS, shallow_m=SHALLOW_M,
                           tool_check=tool_pose_check(world, tool_checker(world.sim, scene=world.scene), soft_depth_m,
                                                      close_sweep=close_sweep),
