@@ -175,6 +175,12 @@ class ShearCutter:
             self._geom_index = {seg.geom_id: seg for seg in self.segments}
         return self._geom_index
 
+    def _geom_ids(self) -> np.ndarray:
+        """The geom of each of :attr:`segments`, in their order."""
+        if not hasattr(self, "_geoms"):
+            self._geoms = np.array([seg.geom_id for seg in self.segments], int)
+        return self._geoms
+
     def is_detached(self, organ_id: int, s: float | None = None) -> bool:
         """True when the organ (or its part at arc length ``s`` m) has been cut off."""
         if organ_id in self.detached_organs:
@@ -191,7 +197,12 @@ class ShearCutter:
         best: dict[int, tuple[float, Segment, float, np.ndarray]] = {}
         n = np.asarray(blade_normal, dtype=float)
         p = np.asarray(tool_pos, dtype=float)
-        for seg in self.segments:
+        # Broad phase: a crossing lies on its capsule's axis, so it is at least the centre's distance
+        # less the half-length from p (the slack keeps every capsule the exact test below could keep).
+        geoms = self._geom_ids()
+        reach = np.linalg.norm(data.geom_xpos[geoms] - p, axis=1) - model.geom_size[geoms, 1]
+        for k in np.flatnonzero(reach <= self.jaw_radius_m + 1e-6):
+            seg = self.segments[k]
             if self.is_detached(seg.organ_id) or (seg.organ_id in self.cut_at and seg.s0 >= self.cut_at[seg.organ_id]):
                 continue
             centre = data.geom_xpos[seg.geom_id]

@@ -25,8 +25,7 @@ def project_points(organ: Organ, pts: np.ndarray) -> tuple[np.ndarray, np.ndarra
 def exit_arc_length(organ: Organ, parent: Organ, step_m: float = 0.001, search_m: float = 0.1) -> float:
     """Arc length [m] at which ``organ`` leaves its parent's surface (0 if its origin is already outside)."""
     s = np.arange(0.0, min(search_m, organ.length) + step_m / 2, step_m)
-    pts = np.array([organ.point_at(x) for x in s])
-    sp, dist = project_points(parent, pts)
-    radii = np.array([parent.radius_at(x) for x in sp])
+    sp, dist = project_points(parent, organ.points_at(s))
+    radii = parent.radii_at(sp)
     outside = np.flatnonzero(dist > radii)
     return float(s[outside[0]]) if outside.size else float(s[-1])

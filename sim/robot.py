@@ -251,19 +251,18 @@ def collision_checker(robot_sim: MujocoRobot, scene=None) -> Callable[[np.ndarra
     model = robot_sim.model
     scratch = mujoco.MjData(model)
     geom_organ, _ = geom_maps(model)
-    robot_geoms = set(robot_sim.robot_geoms().tolist())
+    is_robot = np.zeros(model.ngeom, bool)
+    is_robot[robot_sim.robot_geoms()] = True
     geom_s = geom_arc_lengths(scene, model.ngeom) if scene is not None else None
 
     def check(q: np.ndarray, base_x: float, target, blade: float = 0.0) -> str | None:
         _place(robot_sim, scratch, q, base_x, blade)
         mujoco.mj_collision(model, scratch)
         excused = _excused(target, geom_organ, geom_s)
-        for c in scratch.contact[: scratch.ncon]:
-            g1, g2 = int(c.geom1), int(c.geom2)
-            if (g1 in robot_geoms) == (g2 in robot_geoms):
-                continue
-            other = g2 if g1 in robot_geoms else g1
-            mine = g1 if g1 in robot_geoms else g2
+        # the contacts between the robot and the rest, in MuJoCo's order (the first unexcused one is reported)
+        g1, g2 = scratch.contact.geom1[: scratch.ncon], scratch.contact.geom2[: scratch.ncon]
+        for k in np.flatnonzero(is_robot[g1] != is_robot[g2]):
+            mine, other = (int(g1[k]), int(g2[k])) if is_robot[g1[k]] else (int(g2[k]), int(g1[k]))
             if excused(other):
                 continue
             return _touch_report(model, mine, other)
@@ -299,6 +298,7 @@ def tool_checker(robot_sim: MujocoRobot, scene=None) -> Callable[..., str | None
     plane = model.geom_type[others] == mujoco.mjtGeom.mjGEOM_PLANE
     geom_s = geom_arc_lengths(scene, model.ngeom) if scene is not None else None
     in_tool: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # blade angle -> tool-frame positions, rotations
+    reach: dict[float, float] = {}  # blade angle -> tool_reach
     state = {"qpos": None}
 
     def tool_frame_geoms(blade: float) -> tuple[np.ndarray, np.ndarray]:
@@ -312,6 +312,13 @@ def tool_checker(robot_sim: MujocoRobot, scene=None) -> Callable[..., str | None
             state["qpos"] = None  # the scratch now holds the arm at home
         return in_tool[blade]
 
+    def tool_reach(blade: float) -> float:
+        """Radius [m] about the tool frame's origin of a sphere holding every tool geom's bounding sphere."""
+        if blade not in reach:
+            pos, _ = tool_frame_geoms(blade)
+            reach[blade] = float(np.max(np.linalg.norm(pos, axis=1) + model.geom_rbound[tool_geoms]))
+        return reach[blade]
+
     def check(T: np.ndarray, target, blade: float = 0.0) -> str | None:
         pos, rot = tool_frame_geoms(float(blade))
         if state["qpos"] is None or not np.array_equal(state["qpos"], robot_sim.data.qpos):
@@ -322,13 +329,19 @@ def tool_checker(robot_sim: MujocoRobot, scene=None) -> Callable[..., str | None
         scratch.geom_xpos[tool_geoms] = pos @ R.T + p
         scratch.geom_xmat[tool_geoms] = np.einsum("ij,njk->nik", R, rot).reshape(-1, 9)
         excused = _excused(target, geom_organ, geom_s)
-        gap = (np.linalg.norm(scratch.geom_xpos[tool_geoms][:, None] - scratch.geom_xpos[others][None], axis=2)
-               - model.geom_rbound[tool_geoms][:, None] - model.geom_rbound[others][None])
-        gap[:, plane] = -np.inf  # a plane's bounding radius is 0: it reaches everywhere
-        for i, j in zip(*np.nonzero(gap < 0.0)):
-            g, h = int(tool_geoms[i]), int(others[j])
-            if not (model.geom_contype[g] & model.geom_conaffinity[h] or model.geom_contype[h] & model.geom_conaffinity[g]):
-                continue
+        # Broad phase in two steps: the geoms whose bounding sphere meets the sphere holding the whole
+        # tool (a superset of those meeting one tool geom's; in the same order), then per tool geom.
+        keep = plane | (np.linalg.norm(scratch.geom_xpos[others] - p, axis=1) - model.geom_rbound[others]
+                        < tool_reach(float(blade)) + 1e-6)
+        near = others[keep]
+        gap = (np.linalg.norm(scratch.geom_xpos[tool_geoms][:, None] - scratch.geom_xpos[near][None], axis=2)
+               - model.geom_rbound[tool_geoms][:, None] - model.geom_rbound[near][None])
+        gap[:, plane[keep]] = -np.inf  # a plane's bounding radius is 0: it reaches everywhere
+        # MuJoCo's contact bits, read now: cutting clears them on the wood it removes and the kerf
+        contype, conaffinity = model.geom_contype, model.geom_conaffinity
+        pairs = (contype[tool_geoms][:, None] & conaffinity[near][None]) | (contype[near][None] & conaffinity[tool_geoms][:, None])
+        for i, j in zip(*np.nonzero((gap < 0.0) & (pairs != 0))):
+            g, h = int(tool_geoms[i]), int(near[j])
             if excused(h) or mujoco.mj_geomDistance(model, scratch, g, h, 0.0, None) >= 0.0:
                 continue
             return _touch_report(model, g, h)

@@ -110,6 +110,22 @@ class Organ:
         t = 0.0 if seg <= 0 else (s - cum[i]) / seg
         return self.points[i] + t * (self.points[i + 1] - self.points[i])
 
+    def points_at(self, s: np.ndarray) -> np.ndarray:
+        """Centreline points (N x 3, m, world) at arc lengths ``s`` (N, m): :meth:`point_at` for each,
+        with the same arithmetic (the same points to the bit), in one pass."""
+        cum = self.cumulative_length
+        s = np.clip(np.asarray(s, float).reshape(-1), 0.0, float(cum[-1]))
+        i = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(cum) - 2)
+        seg = cum[i + 1] - cum[i]
+        t = np.where(seg <= 0, 0.0, (s - cum[i]) / np.where(seg <= 0, 1.0, seg))
+        return self.points[i] + t[:, None] * (self.points[i + 1] - self.points[i])
+
+    def radii_at(self, s: np.ndarray) -> np.ndarray:
+        """Radii (N, m) at arc lengths ``s`` (N, m): :meth:`radius_at` for each, in one pass."""
+        L = self.length
+        t = np.zeros(np.shape(s)) if L <= 0 else np.clip(np.asarray(s, float) / L, 0.0, 1.0)
+        return self.radius + t * (self.end_radius - self.radius)
+
     def tangent_at(self, s: float) -> np.ndarray:
         """Unit centreline direction at arc length ``s``."""
         cum = self.cumulative_length

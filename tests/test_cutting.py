@@ -117,3 +117,23 @@ def test_a_closing_on_wood_over_the_shear_capacity_stalls_and_cuts_nothing(scene
     cutter = ShearCutter.from_scene(fresh, capacity_m=1.1 * d)
     assert [e.organ for e in cutter.close(model, data, cane.point_at(s), cane.tangent_at(s))] == [3]
     assert cutter.stalled == []
+
+
+def test_crossings_keep_a_long_capsule_whose_centre_lies_beyond_the_jaw(scene):
+    # the broad phase measures from each capsule's centre less its half-length: a crossing near a
+    # capsule's end, its centre further than the jaw's radius from the cutting point, is kept
+    data = mujoco.MjData(scene.model)
+    mujoco.mj_forward(scene.model, data)
+    cutter = ShearCutter.from_scene(scene)
+    seg = max(cutter.segments, key=lambda g: scene.model.geom_size[g.geom_id, 1])
+    half = scene.model.geom_size[seg.geom_id, 1]
+    assert half > cutter.jaw_radius_m / 2, "the vine needs a capsule longer than the jaw's radius"
+    axis = data.geom_xmat[seg.geom_id].reshape(3, 3)[:, 2]
+    end = data.geom_xpos[seg.geom_id] + 0.95 * half * axis  # near one end of its axis
+    normal = axis  # the blade plane square to the capsule there
+    side = np.cross(axis, [0.0, 0.0, 1.0] if abs(axis[2]) < 0.9 else [1.0, 0.0, 0.0])
+    tool = end + 0.8 * cutter.jaw_radius_m * side / np.linalg.norm(side)  # the crossing inside the jaw, the centre not
+    assert np.linalg.norm(data.geom_xpos[seg.geom_id] - tool) > cutter.jaw_radius_m
+    found = [(g.organ_id, s) for g, s, _ in cutter.crossings(scene.model, data, tool, normal)]
+    assert any(o == seg.organ_id and s == pytest.approx(seg.s0 + 0.975 * (seg.s1 - seg.s0), abs=1e-6)
+               for o, s in found), found

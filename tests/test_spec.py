@@ -153,3 +153,14 @@ def test_geometry_helpers_on_the_example(example):
     s, d = cane.project(np.array([0.12, 0.0, 1.2]))
     assert s == pytest.approx(0.17) and d == pytest.approx(0.02)
     assert cane.node_positions().shape == (4, 3)
+
+
+def test_points_at_and_radii_at_are_point_at_and_radius_at_to_the_bit():
+    # exit_arc_length (and so the generator's vines) reads them; the same seed must give the same files
+    from sim.generator import generate
+
+    rng = np.random.default_rng(0)
+    for o in generate(2000).organs:
+        s = np.concatenate([rng.uniform(-0.05, o.length + 0.05, 50), [0.0, o.length]])
+        assert np.array_equal(o.points_at(s), np.array([o.point_at(x) for x in s]))
+        assert np.array_equal(o.radii_at(s), np.array([o.radius_at(x) for x in s]))
