@@ -97,22 +97,15 @@ class Organ:
 
     def radius_at(self, s: float) -> float:
         """Radius (m) at arc length ``s`` (m), linear taper from base to tip."""
-        L = self.length
-        t = 0.0 if L <= 0 else min(max(s / L, 0.0), 1.0)
-        return float(self.radius + t * (self.end_radius - self.radius))
+        return float(self.radii_at(float(s)))
 
     def point_at(self, s: float) -> np.ndarray:
         """Centreline point (m, world) at arc length ``s`` (clamped to the organ)."""
-        cum = self.cumulative_length
-        s = min(max(float(s), 0.0), float(cum[-1]))
-        i = int(np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(cum) - 2))
-        seg = cum[i + 1] - cum[i]
-        t = 0.0 if seg <= 0 else (s - cum[i]) / seg
-        return self.points[i] + t * (self.points[i + 1] - self.points[i])
+        return self.points_at(np.array([float(s)]))[0]
 
     def points_at(self, s: np.ndarray) -> np.ndarray:
-        """Centreline points (N x 3, m, world) at arc lengths ``s`` (N, m): :meth:`point_at` for each,
-        with the same arithmetic (the same points to the bit), in one pass."""
+        """Centreline points (N x 3, m, world) at arc lengths ``s`` (N, m), each clamped to the organ:
+        linear between the polyline's vertices."""
         cum = self.cumulative_length
         s = np.clip(np.asarray(s, float).reshape(-1), 0.0, float(cum[-1]))
         i = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(cum) - 2)
@@ -121,7 +114,7 @@ class Organ:
         return self.points[i] + t[:, None] * (self.points[i + 1] - self.points[i])
 
     def radii_at(self, s: np.ndarray) -> np.ndarray:
-        """Radii (N, m) at arc lengths ``s`` (N, m): :meth:`radius_at` for each, in one pass."""
+        """Radii (m) at arc lengths ``s`` (m; any shape), linear taper from base to tip."""
         L = self.length
         t = np.zeros(np.shape(s)) if L <= 0 else np.clip(np.asarray(s, float) / L, 0.0, 1.0)
         return self.radius + t * (self.end_radius - self.radius)

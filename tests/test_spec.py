@@ -155,12 +155,19 @@ def test_geometry_helpers_on_the_example(example):
     assert cane.node_positions().shape == (4, 3)
 
 
-def test_points_at_and_radii_at_are_point_at_and_radius_at_to_the_bit():
-    # exit_arc_length (and so the generator's vines) reads them; the same seed must give the same files
+
+def test_points_at_interpolates_the_polyline_and_clamps_and_radii_taper():
+    # exit_arc_length (and so the generator's vines) reads them; point_at / radius_at are their one-value forms
     from sim.generator import generate
 
-    rng = np.random.default_rng(0)
-    for o in generate(2000).organs:
-        s = np.concatenate([rng.uniform(-0.05, o.length + 0.05, 50), [0.0, o.length]])
-        assert np.array_equal(o.points_at(s), np.array([o.point_at(x) for x in s]))
-        assert np.array_equal(o.radii_at(s), np.array([o.radius_at(x) for x in s]))
+    for o in generate(2000).organs[:40]:
+        cum = o.cumulative_length
+        np.testing.assert_allclose(o.points_at(cum), o.points, atol=1e-12)  # each vertex at its own arc length
+        mid = (cum[:-1] + cum[1:]) / 2
+        np.testing.assert_allclose(o.points_at(mid), (o.points[:-1] + o.points[1:]) / 2, atol=1e-12)
+        assert np.array_equal(o.points_at([-1.0, cum[-1] + 1.0]), o.points_at([0.0, cum[-1]]))  # clamped to the organ
+        assert np.array_equal(o.point_at(mid[0]), o.points_at(mid[:1])[0])
+        np.testing.assert_allclose(o.radii_at(np.array([-1.0, 0.0, o.length / 2, o.length, 9.0])),
+                                   [o.radius, o.radius, (o.radius + o.end_radius) / 2, o.end_radius, o.end_radius],
+                                   atol=1e-15)
+        assert o.radius_at(o.length / 2) == float(o.radii_at(o.length / 2))
