@@ -297,30 +297,24 @@ def tool_checker(robot_sim: MujocoRobot, scene=None) -> Callable[..., str | None
     others = np.flatnonzero(~on_platform)
     plane = model.geom_type[others] == mujoco.mjtGeom.mjGEOM_PLANE
     geom_s = geom_arc_lengths(scene, model.ngeom) if scene is not None else None
-    in_tool: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # blade angle -> tool-frame positions, rotations
-    reach: dict[float, float] = {}  # blade angle -> tool_reach
+    # blade angle -> tool-frame positions and rotations of the tool geoms, and the radius [m] about the
+    # tool frame's origin of a sphere holding all their bounding spheres
+    in_tool: dict[float, tuple[np.ndarray, np.ndarray, float]] = {}
     state = {"qpos": None}
 
-    def tool_frame_geoms(blade: float) -> tuple[np.ndarray, np.ndarray]:
+    def tool_frame_geoms(blade: float) -> tuple[np.ndarray, np.ndarray, float]:
         if blade not in in_tool:
             _place(robot_sim, scratch, robot_sim.robot.q_home, robot_sim.base_x(), blade)
             R0 = scratch.xmat[robot_sim.tool_body].reshape(3, 3)
             p0 = scratch.xpos[robot_sim.tool_body]
             pos = (scratch.geom_xpos[tool_geoms] - p0) @ R0
             rot = np.einsum("ji,njk->nik", R0, scratch.geom_xmat[tool_geoms].reshape(-1, 3, 3))
-            in_tool[blade] = (pos, rot)
+            in_tool[blade] = (pos, rot, float(np.max(np.linalg.norm(pos, axis=1) + model.geom_rbound[tool_geoms])))
             state["qpos"] = None  # the scratch now holds the arm at home
         return in_tool[blade]
 
-    def tool_reach(blade: float) -> float:
-        """Radius [m] about the tool frame's origin of a sphere holding every tool geom's bounding sphere."""
-        if blade not in reach:
-            pos, _ = tool_frame_geoms(blade)
-            reach[blade] = float(np.max(np.linalg.norm(pos, axis=1) + model.geom_rbound[tool_geoms]))
-        return reach[blade]
-
     def check(T: np.ndarray, target, blade: float = 0.0) -> str | None:
-        pos, rot = tool_frame_geoms(float(blade))
+        pos, rot, reach = tool_frame_geoms(float(blade))
         if state["qpos"] is None or not np.array_equal(state["qpos"], robot_sim.data.qpos):
             scratch.qpos[:] = robot_sim.data.qpos  # the vine as it is now
             mujoco.mj_kinematics(model, scratch)
@@ -332,7 +326,7 @@ def tool_checker(robot_sim: MujocoRobot, scene=None) -> Callable[..., str | None
         # Broad phase in two steps: the geoms whose bounding sphere meets the sphere holding the whole
         # tool (a superset of those meeting one tool geom's; in the same order), then per tool geom.
         keep = plane | (np.linalg.norm(scratch.geom_xpos[others] - p, axis=1) - model.geom_rbound[others]
-                        < tool_reach(float(blade)) + 1e-6)
+                        < reach + 1e-6)
         near = others[keep]
         gap = (np.linalg.norm(scratch.geom_xpos[tool_geoms][:, None] - scratch.geom_xpos[near][None], axis=2)
                - model.geom_rbound[tool_geoms][:, None] - model.geom_rbound[near][None])
