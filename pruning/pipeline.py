@@ -64,27 +64,36 @@ def _near(it: GrapevineItem, p: np.ndarray) -> np.ndarray:
     return np.array([cols[k], rows[k]], float)
 
 
-COS_45 = float(np.cos(np.radians(45.0)))  # a joined piece goes on within 45 deg of its cane's direction
+COS_45 = float(np.cos(np.radians(45.0)))  # a joined piece goes on within 45 deg of its organ's direction
 
 
-def _join_split_canes(model: PlantModel, max_gap_px: float | None) -> list[str]:
-    """Join each orphan cane to the connected cane it continues (:attr:`Policy.join_gap_px`): its origin
-    within ``max_gap_px`` of that cane's endpoint, its origin-to-endpoint direction within 45 deg of the
-    other's. The joined cane takes its mask and its buds and ends at its far end. Returns the notes."""
+#: Organ types a segmenter splits into pieces that :func:`_join_split_organs` joins again (each to its own type).
+JOINED_TYPES: tuple[str, ...] = ("cane", "spur", "arm")
+
+
+def _join_split_organs(model: PlantModel, max_gap_px: float | None) -> list[str]:
+    """Join each orphan cane, spur or arm to the connected organ of its type that it continues
+    (:attr:`Policy.join_gap_px`): its origin within ``max_gap_px`` of that organ's endpoint, its
+    origin-to-endpoint direction within 45 deg of the other's. The joined organ takes its mask and its
+    children (buds, canes) and ends at its far end. Returns the notes.
+
+    A learned segmenter splits a cane where a wire, a bud or another cane crosses it, and a spur or an
+    arm where the network's class flips along it: the far piece cannot connect (an organ is never its
+    own type's parent), so it was an orphan with its canes, and the near piece too short to cut."""
     notes: list[str] = []
     if max_gap_px is None:
         return notes
     joined = True
     while joined:
         joined = False
-        canes = [it for it in model.items.values() if it.organ_type == "cane" and it.origin_px is not None
-                 and it.endpoint_px is not None]
-        for far in (c for c in canes if c.parent is None):
+        pieces = [it for it in model.items.values() if it.organ_type in JOINED_TYPES and it.origin_px is not None
+                  and it.endpoint_px is not None]
+        for far in (c for c in pieces if c.parent is None):
             d_far = far.endpoint_px - far.origin_px
             n_far = float(np.linalg.norm(d_far))
             best: tuple[float, GrapevineItem] | None = None
-            for near in canes if n_far >= 1 else ():
-                if near is far or near.parent is None:
+            for near in pieces if n_far >= 1 else ():
+                if near is far or near.parent is None or near.organ_type != far.organ_type:
                     continue
                 gap = float(np.linalg.norm(near.endpoint_px - far.origin_px))
                 d_near = near.endpoint_px - near.origin_px
@@ -103,7 +112,8 @@ def _join_split_canes(model: PlantModel, max_gap_px: float | None) -> list[str]:
             near.issues += [m for m in far.issues if "orphan" not in m]
             del model.items[far.id]
             near.endpoint_px = _far_from(near, near.origin_px)
-            notes.append(f"cane {far.id} (no parent) continues cane {near.id} across {best[0]:.0f} px: joined to it")
+            notes.append(f"{far.organ_type} {far.id} (no parent) continues {near.organ_type} {near.id} across "
+                         f"{best[0]:.0f} px: joined to it")
             joined = True
             break
     return notes
@@ -320,7 +330,7 @@ def build_model(frame: Frame, instances: list[Instance], policy: Policy) -> tupl
                 it.origin_px = np.array([cols[k], rows[k]], float)
                 it.issues.append(f"{it.organ_type} {it.id}: no parent found (orphan)")
             it.endpoint_px = _far_from(it, it.origin_px)
-    issues += _join_split_canes(model, policy.join_gap_px)
+    issues += _join_split_organs(model, policy.join_gap_px)
     behind = _drop_buds_off_depth(model, frame, policy)
     off = {k: cane for k, (cane, _) in behind.items()}
     off.update(_drop_off_path_buds(model, policy))

@@ -171,10 +171,11 @@ class Policy:
     #: Nor is such a piece cut as one of the region's other canes (pruning.rules, docs/pruning.md):
     #: with both, val 285 / 354 and cuts below a kept bud 12 -> 9; held-out 124 -> 127 / 150, 6 -> 4.
     min_basal_seen_m: float | None = 0.02
-    #: If set: a cane with no parent whose origin lies within this [px] of the far end of a connected
-    #: cane, going on in its direction (within 45 deg), is that cane's far part and is joined to it:
-    #: a learned segmenter splits a cane where a wire, a bud or another cane crosses it, and the far
-    #: piece (a cane cannot be a cane's parent) was an orphan, the near one too short to cut.
+    #: If set: a cane, spur or arm with no parent whose origin lies within this [px] of the far end of a
+    #: connected organ of its type, going on in its direction (within 45 deg), is that organ's far part
+    #: and is joined to it: a learned segmenter splits a cane where a wire, a bud or another cane crosses
+    #: it, and a spur or arm where its class flips along it; the far piece (an organ cannot be its own
+    #: type's parent) was an orphan, with its canes, and the near one too short to cut or without canes.
     join_gap_px: float | None = 8.0
     #: [px] how much wider than the organ a segmenter's masks run, both edges together: vigor takes it off
     #: each row's width before back-projecting it. None (the default): the segmenter's own calibration

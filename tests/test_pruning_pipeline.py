@@ -226,7 +226,7 @@ def test_an_orphan_cane_continuing_a_connected_one_is_joined_to_it():
     off, or going across, is not its continuation."""
     from pruning.model import GrapevineItem, PlantModel
     from pruning.model import mask_bbox
-    from pruning.pipeline import _join_split_canes
+    from pruning.pipeline import _join_split_organs
 
     shape = (200, 200)
     spur = GrapevineItem(id=0, organ_type="spur", mask=_bar(shape, 100, 180, 195))
@@ -245,13 +245,46 @@ def test_an_orphan_cane_continuing_a_connected_one_is_joined_to_it():
         it.bbox = mask_bbox(it.mask)
         it.pixels()  # cached, as the pipeline has them by now
     model = PlantModel({i.id: i for i in (spur, near, far, bud, off, across)}, None)
-    notes = _join_split_canes(model, 8.0)
+    notes = _join_split_organs(model, 8.0)
     assert len(notes) == 1 and "cane 2" in notes[0]
     assert 2 not in model.items and {4, 5} <= set(model.items)
     assert model.items[1].mask[40:147, 101].all() and model.items[1].mask[150:180, 100].all()
     assert model.items[3].parent == 1 and 3 in model.items[1].children
     assert model.items[1].endpoint_px[1] == 40.0 and model.items[1].pixels()[0].min() == 40
-    assert _join_split_canes(model, None) == []
+    assert _join_split_organs(model, None) == []
+
+
+def test_an_orphan_spur_continuing_a_connected_spur_is_joined_with_its_canes():
+    """The network split a spur where its class flipped: the lower piece (rows 160-189) is on the
+    cordon, the upper one (rows 130-156) has the spur's cane and no parent (a spur is never a spur's
+    parent), so the region had no canes. Joined, the cane is the region's again; a piece of another
+    type in line (an arm) is not joined to a spur."""
+    from pruning.model import GrapevineItem, PlantModel, mask_bbox
+    from pruning.pipeline import _join_split_organs
+
+    shape = (200, 200)
+    cordon = GrapevineItem(id=0, organ_type="main_cordon", mask=_bar(shape, 100, 190, 199, 40))
+    low = GrapevineItem(id=1, organ_type="spur", mask=_bar(shape, 100, 160, 190, 4), parent=0)
+    high = GrapevineItem(id=2, organ_type="spur", mask=_bar(shape, 100, 130, 157, 4))
+    cane = GrapevineItem(id=3, organ_type="cane", mask=_bar(shape, 100, 20, 131), parent=2)
+    arm = GrapevineItem(id=4, organ_type="arm", mask=_bar(shape, 160, 130, 157, 4))
+    spur2 = GrapevineItem(id=5, organ_type="spur", mask=_bar(shape, 160, 160, 190, 4), parent=0)
+    cordon.children, low.children, high.children, spur2.children = [1, 5], [], [3], []
+    low.origin_px, low.endpoint_px = np.array([100.0, 189.0]), np.array([100.0, 160.0])
+    high.origin_px, high.endpoint_px = np.array([100.0, 156.0]), np.array([100.0, 130.0])
+    cane.origin_px, cane.endpoint_px = np.array([100.0, 130.0]), np.array([100.0, 20.0])
+    spur2.origin_px, spur2.endpoint_px = np.array([160.0, 189.0]), np.array([160.0, 160.0])
+    arm.origin_px, arm.endpoint_px = np.array([160.0, 156.0]), np.array([160.0, 130.0])
+    for it in (cordon, low, high, cane, arm, spur2):
+        it.bbox = mask_bbox(it.mask)
+        it.pixels()
+    model = PlantModel({i.id: i for i in (cordon, low, high, cane, arm, spur2)}, 0)
+    notes = _join_split_organs(model, 8.0)
+    assert notes == ["spur 2 (no parent) continues spur 1 across 4 px: joined to it"]
+    assert 2 not in model.items and model.items[3].parent == 1 and 3 in model.items[1].children
+    assert model.items[1].mask[130:157, 100].all() and model.items[1].mask[160:190, 100].all()
+    assert model.items[1].endpoint_px[1] == 130.0
+    assert model.items[4].parent is None  # the arm is not a spur's continuation
 
 
 def _pushed(frame, organ: Instance, dz_m: float):
