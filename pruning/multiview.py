@@ -12,7 +12,8 @@ region once:
   are (regions may grow 2 cm apart);
 * each group keeps the decision (report and cuts) of the view where it is seen
   best (:func:`view_quality`): its origin at least :data:`BORDER_MARGIN_PX` inside
-  the image, then fewest of its organs touching the image's side borders, then its origin
+  the image, then canes found on it (a learned segmenter loses a region's canes in one view
+  and not in the next), then fewest of its organs touching the image's side borders, then its origin
   farther from the border (up to :data:`FAR_FROM_BORDER_PX`), then the most organ
   pixels; the other views' cuts of that region are dropped;
 * with several views, a group whose best view still has the origin within
@@ -31,6 +32,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from perception.base import Frame, Instance
+from pruning.assessments import canes_number
 from pruning.ground_truth import gt_cuts_and_regions, plant_model_from_spec
 from pruning.pipeline import PruningResult, pruning_document, run_pruning
 from pruning.policy import Policy
@@ -82,12 +84,16 @@ def _touches_side(frame: Frame, bbox: tuple[int, int, int, int]) -> bool:
     return u0 == 0 or u1 == frame.width - 1
 
 
-def view_quality(frame: Frame, result: PruningResult, region_item: int) -> tuple[bool, int, float, int]:
+def view_quality(frame: Frame, result: PruningResult, region_item: int) -> tuple[bool, bool, int, float, int]:
     """How well a view sees a region (larger is better): (origin at least BORDER_MARGIN_PX
-    from the border, -organs touching the side borders, origin's distance from the border
-    capped at FAR_FROM_BORDER_PX (px), organ pixels).
+    from the border, any cane found on the region, -organs touching the side borders, origin's
+    distance from the border capped at FAR_FROM_BORDER_PX (px), organ pixels).
 
-    Organs are the region item and the arms, spurs and canes below it (nodes excluded).
+    Organs are the region item and the arms, spurs and canes below it (nodes excluded). A region
+    with no canes in a view has nothing to prune there: a learned mask can leave its canes orphans
+    (an arm in front of the junction, a spur split in two) where the next view connects them. With
+    exact masks this key changes no fused cut on the oracle trial vines (2000-2019, 3000-3019,
+    9200-9319).
     """
     model = result.model
     organs = [model.item(region_item)] + [it for it in model.subtree(region_item) if it.organ_type != "node"]
@@ -95,7 +101,7 @@ def view_quality(frame: Frame, result: PruningResult, region_item: int) -> tuple
     origin = model.item(region_item).origin_px
     border = _border_distance_px(frame, origin) if origin is not None else -1.0
     pixels = sum(len(it.pixels()[0]) for it in organs if it.mask is not None)
-    return border >= BORDER_MARGIN_PX, -touching, min(border, float(FAR_FROM_BORDER_PX)), pixels
+    return border >= BORDER_MARGIN_PX, canes_number(model, region_item) > 0, -touching, min(border, float(FAR_FROM_BORDER_PX)), pixels
 
 
 def fuse(frames: Sequence[Frame], results: Sequence[PruningResult], distance_m: float = FUSE_DISTANCE_M,
@@ -113,7 +119,7 @@ def fuse(frames: Sequence[Frame], results: Sequence[PruningResult], distance_m: 
             origin = res.model.item(rep.region).origin_3d
             if origin is None:
                 if len(frames) == 1:
-                    candidates.append(((False, 0, 0.0, 0), k, rep, None))
+                    candidates.append(((False, False, 0, 0.0, 0), k, rep, None))
                 else:
                     issues.append(f"view {k}: region item {rep.region} has no 3D origin (no valid depth): not fused")
                 continue

@@ -9,7 +9,7 @@ import pytest
 
 from perception.base import Frame
 from pruning.ground_truth import plant_model_from_spec
-from pruning.multiview import BORDER_MARGIN_PX, multiview_ground_truth, run_multiview, vigor_errors
+from pruning.multiview import BORDER_MARGIN_PX, multiview_ground_truth, run_multiview, view_quality, vigor_errors
 from pruning.policy import Policy
 from pruning.scoring import label_cuts, score
 from pruning.synthetic import default_frame_geometry, look_at_camera, rasterize
@@ -85,6 +85,30 @@ def test_fusion_keeps_a_region_seen_twice_once_from_its_best_view():
     label_cuts(res.cuts, vine)
     m = score(res.cuts, gt)
     assert m["pp_precision"] == 1.0 and m["pp_recall"] == 1.0
+
+
+def test_a_view_that_lost_a_regions_canes_gives_way_to_one_that_sees_them():
+    """A learned mask can leave a region's canes orphans in one view (an arm in front of the junction,
+    a spur split in two): a view with canes on the region is better than one without, though that view
+    has the region's organs clear of its side borders and the other does not."""
+    vine = load_spec(VINES / "trial_small.json")
+    views = _views(vine, (-0.15, 0.15))
+    res = run_multiview(views)
+    fused = {res.views[j].model.item(r.region).organ_id: j for r, j in zip(res.regions, res.region_views)}
+    assert fused[2] == 0  # spur 2: whole in view 0, a cane of it touches view 1's side border
+    frame, instances = views[0]
+    spur = next(r.region for r in res.views[0].regions if res.views[0].model.item(r.region).organ_id == 2)
+    canes = {it.organ_id for it in res.views[0].model.subtree(spur) if it.organ_type == "cane"}
+    views[0] = (frame, [i for i in instances if not (i.category == "cane" and i.organ_id in canes)])
+    res = run_multiview(views)
+    quality = {j: view_quality(views[j][0], res.views[j], r.region) for j in (0, 1)
+               for r in res.views[j].regions if res.views[j].model.item(r.region).organ_id == 2}
+    assert quality[0][2] > quality[1][2]  # view 0 still has fewer organs at a side border
+    assert not quality[0][1] and quality[1][1]
+    fused = {res.views[j].model.item(r.region).organ_id: (r, j) for r, j in zip(res.regions, res.region_views)}
+    rep, j = fused[2]
+    assert j == 1 and rep.canes_number > 0
+    assert any(c["view"] == 1 and c["region_item"] == rep.region for c in res.cuts)
 
 
 def test_only_the_side_borders_count_against_a_view():
