@@ -92,8 +92,9 @@ def view_quality(frame: Frame, result: PruningResult, region_item: int) -> tuple
     Organs are the region item and the arms, spurs and canes below it (nodes excluded). A region
     with no canes in a view has nothing to prune there: a learned mask can leave its canes orphans
     (an arm in front of the junction, a spur split in two) where the next view connects them. With
-    exact masks this key changes no fused cut on the oracle trial vines (2000-2019, 3000-3019,
-    9200-9319).
+    exact masks a region's canes can be hidden in one view too (behind the cordon, below a ventral
+    spur): this key changes no fused cut on the oracle trial vines (2000-2019, 3000-3019, 9200-9319),
+    and on vine 0 takes a ventral spur's clean cut from the view that sees its cane.
     """
     model = result.model
     organs = [model.item(region_item)] + [it for it in model.subtree(region_item) if it.organ_type != "node"]
