@@ -92,9 +92,9 @@ def view_quality(frame: Frame, result: PruningResult, region_item: int) -> tuple
     Organs are the region item and the arms, spurs and canes below it (nodes excluded). A region
     with no canes in a view has nothing to prune there: a learned mask can leave its canes orphans
     (an arm in front of the junction, a spur split in two) where the next view connects them. With
-    exact masks a region's canes can be hidden in one view too (behind the cordon, below a ventral
-    spur): this key changes no fused cut on the oracle trial vines (2000-2019, 3000-3019, 9200-9319),
-    and on vine 0 takes a ventral spur's clean cut from the view that sees its cane.
+    exact masks a region can show no cane in one view too: this key changes no fused cut on the
+    oracle trial vines (2000-2019, 3000-3019, 9200-9319), and on vine 0 takes a ventral spur's
+    clean cut from the view whose model holds its cane.
     """
     model = result.model
     organs = [model.item(region_item)] + [it for it in model.subtree(region_item) if it.organ_type != "node"]
@@ -102,7 +102,8 @@ def view_quality(frame: Frame, result: PruningResult, region_item: int) -> tuple
     origin = model.item(region_item).origin_px
     border = _border_distance_px(frame, origin) if origin is not None else -1.0
     pixels = sum(len(it.pixels()[0]) for it in organs if it.mask is not None)
-    return border >= BORDER_MARGIN_PX, canes_number(model, region_item) > 0, -touching, min(border, float(FAR_FROM_BORDER_PX)), pixels
+    has_canes = canes_number(model, region_item) > 0
+    return border >= BORDER_MARGIN_PX, has_canes, -touching, min(border, float(FAR_FROM_BORDER_PX)), pixels
 
 
 def fuse(frames: Sequence[Frame], results: Sequence[PruningResult], distance_m: float = FUSE_DISTANCE_M,
