@@ -220,31 +220,46 @@ def _bar(shape, c: int, r0: int, r1: int, half: int = 2) -> np.ndarray:
     return m
 
 
+def _piece(id_: int, organ_type: str, mask: np.ndarray, parent: int | None = None,
+           ends: tuple[tuple[float, float], tuple[float, float]] | None = None):
+    """A model item with its bounding box and pixel cache, and its image origin and endpoint (u, v) [px]
+    when ``ends`` gives them: as the pipeline has its items when it joins split organs."""
+    from pruning.model import GrapevineItem, mask_bbox
+
+    it = GrapevineItem(id=id_, organ_type=organ_type, mask=mask, parent=parent)
+    it.bbox = mask_bbox(mask)
+    it.pixels()
+    if ends is not None:
+        it.origin_px, it.endpoint_px = (np.array(e, float) for e in ends)
+    return it
+
+
+def _linked(items, root: int | None):
+    """A PlantModel of ``items``, each parent's children listed from the items' parents."""
+    from pruning.model import PlantModel
+
+    for it in items:
+        it.children = [c.id for c in items if c.parent == it.id]
+    return PlantModel({it.id: it for it in items}, root)
+
+
 def test_an_orphan_cane_continuing_a_connected_one_is_joined_to_it():
     """A segmenter split a cane where something crossed it: the near piece (rows 150-179, connected
     to its spur) and the far piece (rows 40-146, no parent, with a bud) are one cane. An orphan 20 px
     off, or going across, is not its continuation."""
-    from pruning.model import GrapevineItem, PlantModel
-    from pruning.model import mask_bbox
     from pruning.pipeline import _join_split_organs
 
     shape = (200, 200)
-    spur = GrapevineItem(id=0, organ_type="spur", mask=_bar(shape, 100, 180, 195))
-    near = GrapevineItem(id=1, organ_type="cane", mask=_bar(shape, 100, 150, 180), parent=0)
-    far = GrapevineItem(id=2, organ_type="cane", mask=_bar(shape, 101, 40, 147))
-    bud = GrapevineItem(id=3, organ_type="node", mask=_bar(shape, 104, 90, 94, 1), parent=2)
-    off = GrapevineItem(id=4, organ_type="cane", mask=_bar(shape, 140, 60, 125))
-    across = GrapevineItem(id=5, organ_type="cane", mask=np.zeros(shape, bool))
-    across.mask[145:149, 104:160] = True
-    spur.children, near.children, far.children = [1], [], [3]
-    near.origin_px, near.endpoint_px = np.array([100.0, 179.0]), np.array([100.0, 150.0])
-    far.origin_px, far.endpoint_px = np.array([101.0, 146.0]), np.array([101.0, 40.0])
-    off.origin_px, off.endpoint_px = np.array([140.0, 124.0]), np.array([140.0, 60.0])
-    across.origin_px, across.endpoint_px = np.array([104.0, 147.0]), np.array([159.0, 147.0])
-    for it in (spur, near, far, bud, off, across):
-        it.bbox = mask_bbox(it.mask)
-        it.pixels()  # cached, as the pipeline has them by now
-    model = PlantModel({i.id: i for i in (spur, near, far, bud, off, across)}, None)
+    across = np.zeros(shape, bool)
+    across[145:149, 104:160] = True
+    model = _linked([
+        _piece(0, "spur", _bar(shape, 100, 180, 195)),
+        _piece(1, "cane", _bar(shape, 100, 150, 180), parent=0, ends=((100, 179), (100, 150))),
+        _piece(2, "cane", _bar(shape, 101, 40, 147), ends=((101, 146), (101, 40))),
+        _piece(3, "node", _bar(shape, 104, 90, 94, 1), parent=2),
+        _piece(4, "cane", _bar(shape, 140, 60, 125), ends=((140, 124), (140, 60))),
+        _piece(5, "cane", across, ends=((104, 147), (159, 147))),
+    ], None)
     notes = _join_split_organs(model, 8.0)
     assert len(notes) == 1 and "cane 2" in notes[0]
     assert 2 not in model.items and {4, 5} <= set(model.items)
@@ -259,26 +274,17 @@ def test_an_orphan_spur_continuing_a_connected_spur_is_joined_with_its_canes():
     cordon, the upper one (rows 130-156) has the spur's cane and no parent (a spur is never a spur's
     parent), so the region had no canes. Joined, the cane is the region's again; a piece of another
     type in line (an arm) is not joined to a spur."""
-    from pruning.model import GrapevineItem, PlantModel, mask_bbox
     from pruning.pipeline import _join_split_organs
 
     shape = (200, 200)
-    cordon = GrapevineItem(id=0, organ_type="main_cordon", mask=_bar(shape, 100, 190, 199, 40))
-    low = GrapevineItem(id=1, organ_type="spur", mask=_bar(shape, 100, 160, 190, 4), parent=0)
-    high = GrapevineItem(id=2, organ_type="spur", mask=_bar(shape, 100, 130, 157, 4))
-    cane = GrapevineItem(id=3, organ_type="cane", mask=_bar(shape, 100, 20, 131), parent=2)
-    arm = GrapevineItem(id=4, organ_type="arm", mask=_bar(shape, 160, 130, 157, 4))
-    spur2 = GrapevineItem(id=5, organ_type="spur", mask=_bar(shape, 160, 160, 190, 4), parent=0)
-    cordon.children, low.children, high.children, spur2.children = [1, 5], [], [3], []
-    low.origin_px, low.endpoint_px = np.array([100.0, 189.0]), np.array([100.0, 160.0])
-    high.origin_px, high.endpoint_px = np.array([100.0, 156.0]), np.array([100.0, 130.0])
-    cane.origin_px, cane.endpoint_px = np.array([100.0, 130.0]), np.array([100.0, 20.0])
-    spur2.origin_px, spur2.endpoint_px = np.array([160.0, 189.0]), np.array([160.0, 160.0])
-    arm.origin_px, arm.endpoint_px = np.array([160.0, 156.0]), np.array([160.0, 130.0])
-    for it in (cordon, low, high, cane, arm, spur2):
-        it.bbox = mask_bbox(it.mask)
-        it.pixels()
-    model = PlantModel({i.id: i for i in (cordon, low, high, cane, arm, spur2)}, 0)
+    model = _linked([
+        _piece(0, "main_cordon", _bar(shape, 100, 190, 199, 40)),
+        _piece(1, "spur", _bar(shape, 100, 160, 190, 4), parent=0, ends=((100, 189), (100, 160))),
+        _piece(2, "spur", _bar(shape, 100, 130, 157, 4), ends=((100, 156), (100, 130))),
+        _piece(3, "cane", _bar(shape, 100, 20, 131), parent=2, ends=((100, 130), (100, 20))),
+        _piece(4, "arm", _bar(shape, 160, 130, 157, 4), ends=((160, 156), (160, 130))),
+        _piece(5, "spur", _bar(shape, 160, 160, 190, 4), parent=0, ends=((160, 189), (160, 160))),
+    ], 0)
     notes = _join_split_organs(model, 8.0)
     assert notes == ["spur 2 (no parent) continues spur 1 across 4 px: joined to it"]
     assert 2 not in model.items and model.items[3].parent == 1 and 3 in model.items[1].children
