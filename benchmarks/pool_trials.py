@@ -9,7 +9,8 @@ Each SET is one folder or several, comma separated, holding ``results.json`` fil
 For each set and for all sets together it prints the vines, the mean of the trials' own
 ``metrics.cut_success_rate`` (each vine counts once, as ``bench_trial.py`` reports it), the pooled rate
 (cuts made over ground-truth cuts), the damaging cuts, and a 95 % bootstrap interval of the mean
-(vines resampled with replacement, ``--resamples`` times, from one generator seeded ``--seed``). One cut
+(vines resampled with replacement, ``--resamples`` times, from a generator seeded ``--seed`` for each
+line, so a set's interval does not depend on the sets listed with it). One cut
 on a vine of 10 to 20 ground-truth cuts moves a 20-vine mean by 0.0025 to 0.005, so a set's mean is
 only as sure as its interval says. With ``--target`` each line says whether its mean meets it.
 """
@@ -66,7 +67,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--resamples", type=int, default=10000, help="bootstrap resamples of the vines (default 10000)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the bootstrap's generator (default 0)")
     args = ap.parse_args(argv)
-    rng = np.random.default_rng(args.seed)
     try:
         if args.resamples < 1:
             raise CompareError(f"--resamples {args.resamples}: expected at least 1")
@@ -77,8 +77,8 @@ def main(argv: list[str] | None = None) -> int:
                 if seed in seen:
                     raise CompareError(f"vine {seed} in two sets ({seen[seed]} and {name})")
                 seen[seed] = name
-        summaries = [summarize(list(run.values()), rng, args.resamples) for run in runs]
-        total = summarize([d for run in runs for d in run.values()], rng, args.resamples)
+        summaries = [summarize(list(run.values()), np.random.default_rng(args.seed), args.resamples) for run in runs]
+        total = summarize([d for run in runs for d in run.values()], np.random.default_rng(args.seed), args.resamples)
     except CompareError as exc:
         print(f"pool_trials: {exc}", file=sys.stderr)
         return USAGE_EXIT

@@ -37,7 +37,9 @@ def test_each_set_and_all_sets_get_mean_pooled_damaging_and_a_seeded_interval(tm
     assert out[1].startswith(f"{b}: 1 vines, mean 0.5000 (95 % 0.500-0.500)") and out[1].endswith("not met")
     assert out[2].startswith("all: 3 vines, mean 0.7500") and "pooled 14 / 16 (0.8750), damaging 1, target 0.75 met" in out[2]
     assert pool.main([str(a), str(b), "--target", "0.75", "--resamples", "500"]) == 0
-    assert capsys.readouterr().out.splitlines() == out  # one seeded generator: the same intervals
+    assert capsys.readouterr().out.splitlines() == out  # seeded generators: the same intervals
+    assert pool.main([str(b), str(a), "--target", "0.75", "--resamples", "500"]) == 0
+    assert capsys.readouterr().out.splitlines()[1] == out[0]  # a set's line whatever is listed before it
     s = pool.summarize(list(pool.load_runs(str(a)).values()) + list(pool.load_runs(str(b)).values()),
                        np.random.default_rng(0), 2000)
     lo, hi = s["interval"]
