@@ -40,12 +40,13 @@ def summarize(docs: list[dict[str, Any]], rng: np.random.Generator, resamples: i
     figures = np.array([vine_figures(d) for d in docs], float)
     rates = figures[:, 0]
     means = rates[rng.integers(0, len(rates), size=(resamples, len(rates)))].mean(axis=1)
+    succeeded, gt_cuts = int(figures[:, 1].sum()), int(figures[:, 2].sum())
     return {
         "vines": len(docs),
         "mean": float(rates.mean()),
-        "succeeded": int(figures[:, 1].sum()),
-        "gt_cuts": int(figures[:, 2].sum()),
-        "pooled": float(figures[:, 1].sum() / figures[:, 2].sum()) if figures[:, 2].sum() else 1.0,
+        "succeeded": succeeded,
+        "gt_cuts": gt_cuts,
+        "pooled": succeeded / gt_cuts if gt_cuts else 1.0,
         "damaging": int(figures[:, 3].sum()),
         "interval": [float(v) for v in np.percentile(means, [2.5, 97.5])],
     }
@@ -77,15 +78,15 @@ def main(argv: list[str] | None = None) -> int:
                 if seed in seen:
                     raise CompareError(f"vine {seed} in two sets ({seen[seed]} and {name})")
                 seen[seed] = name
-        summaries = [summarize(list(run.values()), np.random.default_rng(args.seed), args.resamples) for run in runs]
-        total = summarize([d for run in runs for d in run.values()], np.random.default_rng(args.seed), args.resamples)
+        lines = [(name, list(run.values())) for name, run in zip(args.sets, runs)]
+        if len(runs) > 1:
+            lines.append(("all", [d for run in runs for d in run.values()]))
+        summaries = [(name, summarize(docs, np.random.default_rng(args.seed), args.resamples)) for name, docs in lines]
     except CompareError as exc:
         print(f"pool_trials: {exc}", file=sys.stderr)
         return USAGE_EXIT
-    for name, s in zip(args.sets, summaries):
+    for name, s in summaries:
         print(line(name, s, args.target))
-    if len(runs) > 1:
-        print(line("all", total, args.target))
     return 0
 
 
