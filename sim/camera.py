@@ -220,11 +220,12 @@ def row_standoff(width: int, height: int, band: tuple[float, float] = ROW_BAND_M
     The smallest distance at which the band (grown by :data:`ROW_BAND_MARGIN`) fits the
     image height, but never beyond the distance where a :data:`ROW_MIN_CANE_M` cane
     spans :data:`ROW_MIN_CANE_PX` px (1.23 m at 640 x 480) nor closer than
-    :data:`MIN_STANDOFF_M`. At 640 x 480 and the default band: 0.92 m, 4.1 px per 6 mm.
+    :data:`MIN_STANDOFF_M` (which wins in small images, where no stand-off gives a thin cane
+    its pixels). At 640 x 480 and the default band: 0.92 m, 4.1 px per 6 mm.
     """
     f = d435_intrinsics(width, height)[1, 1]
     fit = (band[0] + band[1]) * (1.0 + ROW_BAND_MARGIN) * f / height
-    return float(np.clip(fit, MIN_STANDOFF_M, f * ROW_MIN_CANE_M / ROW_MIN_CANE_PX))
+    return float(max(min(fit, f * ROW_MIN_CANE_M / ROW_MIN_CANE_PX), MIN_STANDOFF_M))
 
 
 def row_views(vine: VineSpec, rng: np.random.Generator | None, width: int = DEFAULT_SIZE[0], height: int = DEFAULT_SIZE[1],

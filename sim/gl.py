@@ -50,11 +50,32 @@ def _probe(backend: str) -> bool:
     return res.returncode == 0
 
 
+def quiet_log() -> None:
+    """Keep MuJoCo's warnings on the console only: by default it also appends them to
+    ``MUJOCO_LOG.TXT`` in the working folder, which is the user's, not ours."""
+    import mujoco
+
+    if not hasattr(mujoco, "MjLogConfig"):  # MuJoCo before 3.4: a warning handler replaces the file log
+        mujoco.set_mju_user_warning(lambda message: print(f"MuJoCo warning: {message}", file=sys.stderr))
+        return
+    config = mujoco.MjLogConfig.get()
+    if config.logto_file:
+        config.logto_file = False
+        mujoco.MjLogConfig.set(config)
+
+
 def ensure_backend() -> str:
     """Return the OpenGL backend MuJoCo will use, falling back from EGL to OSMesa if EGL cannot render.
+    MuJoCo's log file is turned off (:func:`quiet_log`) once the backend is chosen.
 
     Raises :class:`BackendError` when neither works (the message says what to install).
     """
+    backend = _choose_backend()
+    quiet_log()
+    return backend
+
+
+def _choose_backend() -> str:
     backend = os.environ.get("MUJOCO_GL", "egl").strip().lower() or "egl"
     os.environ["MUJOCO_GL"] = backend
     if backend != "egl" or os.environ.get("VINEBENCH_GL_OK") == backend:

@@ -36,7 +36,8 @@ def test_layout_and_split_by_vine(tiny):
     names = {f"{s:06d}_{v:02d}" for s in range(3) for v in range(2)}
     assert {p.stem for p in (tiny / "rgb").iterdir()} == names == {p.stem for p in (tiny / "depth").iterdir()}
     assert {p.name for p in (tiny / "vines").iterdir()} == {f"{s:06d}.json" for s in range(3)}
-    assert sorted(p.name for p in tiny.iterdir()) == ["dataset.json", "depth", "rgb", "train.json", "val.json", "vines"]
+    assert sorted(p.name for p in tiny.iterdir()) == [".vinebench", "dataset.json", "depth", "rgb", "train.json", "val.json",
+                                                      "vines"]
     seen_ids = set()
     for split, seeds in (("train", train), ("val", val)):
         coco = COCO(str(tiny / f"{split}.json"))

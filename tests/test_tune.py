@@ -100,3 +100,47 @@ def test_resuming_with_other_seeds_is_refused(tmp_path, monkeypatch, capsys):
 
 def test_search_space_is_the_tunable_ranges():
     assert set(tune.search_space()) == set(tunable())
+
+
+_KILLED_CALL = """
+import os, signal, sys
+from pathlib import Path
+from vinebench import tune
+out = Path(sys.argv[1])
+out.mkdir()
+with tune.study_lock(out):
+    study = tune.open_study(tune.storage_url(None, out), [1], "panda")
+    study.ask()  # the enqueued defaults trial, now RUNNING
+    os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def test_a_trial_left_running_by_kill_9_is_failed_on_resume_and_the_defaults_queued_again(tmp_path, monkeypatch,
+                                                                                          capsys):
+    import subprocess
+    import sys
+
+    out = tmp_path / "s"
+    res = subprocess.run([sys.executable, "-c", _KILLED_CALL, str(out)], capture_output=True, text=True, timeout=120)
+    assert res.returncode == -9, res.stderr
+    study = optuna.load_study(study_name=tune.STUDY_NAME, storage=tune.storage_url(None, out))
+    assert [t.state for t in study.trials] == [optuna.trial.TrialState.RUNNING]
+    monkeypatch.setattr(tune, "evaluate", _fake_evaluate)
+    tune.run_study(2, [1], out, progress=True)
+    assert "1 trial(s) left RUNNING" in capsys.readouterr().err
+    study = optuna.load_study(study_name=tune.STUDY_NAME, storage=tune.storage_url(None, out))
+    states = [t.state for t in study.trials]
+    assert states == [optuna.trial.TrialState.FAIL, optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.COMPLETE]
+    assert study.trials[1].user_attrs.get("default")  # the defaults ran again
+    assert json.loads((out / "study.json").read_text())["default"]["trial"] == 1
+
+
+def test_a_second_live_call_on_the_same_study_is_refused(tmp_path):
+    from vinebench.errors import UsageError
+
+    with tune.study_lock(tmp_path):
+        with pytest.raises(UsageError, match="another `vinebench tune` is running"):
+            with tune.study_lock(tmp_path):
+                pass
+    with tune.study_lock(tmp_path):  # released
+        pass

@@ -51,7 +51,7 @@ def init_ray(address: str | None, workers: int):
 
 def run_trials_ray(seeds: Sequence[int], out: Path, trial_fn: Callable, *, options: dict | None = None,
                    resume: bool = False, address: str | None = None, workers: int = 2,
-                   progress: bool = True) -> dict[str, Any]:
+                   force: bool = False, progress: bool = True) -> dict[str, Any]:
     """:func:`vinebench.runner.run_trials` with one Ray task per unfinished seed instead of a process pool."""
     from tqdm import tqdm
 
@@ -60,7 +60,7 @@ def run_trials_ray(seeds: Sequence[int], out: Path, trial_fn: Callable, *, optio
 
     out = Path(out)
     options = dict(options or {})
-    done = runner.prepare_out(out, options, resume)
+    done = runner.prepare_out(out, options, resume, force)
     todo = [s for s in seeds if s not in done]
     if todo:
         ray = init_ray(address, workers)

@@ -9,9 +9,12 @@ Layout of ``--out DIR``::
     DIR/options.json        the trial options of the run (perception, robot, targets, ...):
                             ``--resume`` with other options is refused, so one folder
                             never mixes trials of two settings
+    DIR/.vinebench          marks the folder as a trials run (vinebench.io.MARKER); a
+                            non-empty folder without it is refused unless ``force``
 
 A trial folder that exists is finished: an interruption (kill -9 included) leaves
-at most hidden ``.000012.tmp-*`` folders, which ``--resume`` removes and redoes.
+at most hidden ``.000012.tmp-*`` folders, which ``--resume`` removes and redoes;
+Ctrl-C and SIGTERM stop the workers and remove them at once.
 The summary is never the source of truth, so it cannot lose or double a vine.
 """
 
@@ -29,7 +32,7 @@ from typing import Any, Callable, Iterable
 from tqdm import tqdm
 
 from vinebench.errors import UsageError
-from vinebench.io import atomic_output_dir, write_json
+from vinebench.io import check_output_dir, mark_dir, output_dir, write_json
 
 SUMMARY_FORMAT = "vinebench.trials/1"
 OPTIONS_FILE = "options.json"  # the run's trial options (prepare_out)
@@ -70,10 +73,20 @@ def _remove_partial(out: Path) -> None:
             shutil.rmtree(d, ignore_errors=True)
 
 
-def prepare_out(out: Path, options: dict, resume: bool) -> set[int]:
+#: Files that mark a folder as a trials run even without vinebench.io.MARKER (runs written before it).
+RUN_FILES: tuple[str, ...] = (OPTIONS_FILE, "summary.json")
+
+
+def prepare_out(out: Path, options: dict, resume: bool, force: bool = False) -> set[int]:
     """Check ``out`` for a run with ``options`` and return its finished seeds: a folder holding trials needs
     ``resume``, and those trials must have been run with the same options (``options.json``; folders from
-    before it was written are taken as they are). Leftovers of an interrupted run are removed."""
+    before it was written are taken as they are). Leftovers of an interrupted run are removed.
+
+    A non-empty folder that is not a trials run (no marker, no :data:`RUN_FILES`) is refused; with ``force``
+    its contents are deleted first."""
+    check_output_dir(out, force=force, accept=RUN_FILES)
+    if force and out.is_dir() and not resume:
+        shutil.rmtree(out)
     done = finished_seeds(out)
     if done and not resume:
         raise UsageError(f"--out {out}: already holds {len(done)} finished trials; pass --resume to continue them or choose another folder")
@@ -92,15 +105,24 @@ def prepare_out(out: Path, options: dict, resume: bool) -> set[int]:
                              f"run them again with those options or choose another folder")
     _remove_partial(out)
     out.mkdir(parents=True, exist_ok=True)
+    mark_dir(out, "trials")
     write_json(path, wanted)
     return done
 
 
 def _run_one(trial_fn: TrialFn, seed: int, out: Path, options: dict) -> tuple[int, dict]:
-    with atomic_output_dir(trial_dir(out, seed)) as tmp:
+    with output_dir(trial_dir(out, seed), command="trial") as tmp:
         results = trial_fn(seed, tmp, options)
         write_json(tmp / "results.json", results)
     return seed, results
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """End a pool's workers now (a SIGTERM reaches only this process; their trials are abandoned)."""
+    for proc in list((getattr(pool, "_processes", None) or {}).values()):
+        if proc.is_alive():
+            proc.terminate()
+    pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _stats(values: list[float]) -> dict[str, float | None]:
@@ -170,6 +192,7 @@ def run_trials(
     options: dict | None = None,
     workers: int = 1,
     resume: bool = False,
+    force: bool = False,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Run ``trial_fn`` for every seed not yet finished, then write and return ``summary.json``.
@@ -182,7 +205,7 @@ def run_trials(
     options = dict(options or {})
     if workers < 1:
         raise UsageError(f"--workers {workers}: need at least 1")
-    done = prepare_out(out, options, resume)
+    done = prepare_out(out, options, resume, force)
     todo = [s for s in seeds if s not in done]
     bar = tqdm(total=len(seeds), initial=len(seeds) - len(todo), desc="trials", unit="vine",
                file=sys.stderr, disable=not progress)
@@ -193,13 +216,19 @@ def run_trials(
                 bar.update(1)
         else:
             ctx = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool:
+            pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx)
+            try:
                 pending = {pool.submit(_run_one, trial_fn, s, out, options) for s in todo}
                 while pending:
                     finished, pending = wait(pending, return_when=FIRST_COMPLETED)
                     for fut in finished:
                         fut.result()  # a failed trial stops the run; finished vines stay on disk
                         bar.update(1)
+            except BaseException:
+                _stop_workers(pool)
+                _remove_partial(out)
+                raise
+            pool.shutdown()
     finally:
         bar.close()
     summary = summarize(out, seeds)

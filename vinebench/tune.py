@@ -14,7 +14,12 @@ rules. Vines are the generator's with one region per side (2-3 cuts each,
 
 Storage: Optuna's RDB storage (default ``sqlite:///OUT/study.db``) commits every finished
 trial, so an interrupted study loses none and a second call continues it. The study keeps
-its seeds and robot as user attributes; a call with other ones is refused.
+its seeds and robot as user attributes; a call with other ones is refused. A call holds
+``OUT/.tune.lock`` (an OS file lock, released even by ``kill -9``): with the default
+storage no other process can then be running trials, so a trial still RUNNING when the
+study is opened was left by a killed call and is marked FAIL (a killed default trial is
+queued again). A shared ``--storage`` relies on Optuna's heartbeat instead: a RUNNING
+trial without a heartbeat for :data:`GRACE_PERIOD_S` is marked FAIL.
 
 Outputs in ``OUT``: ``best_params.json`` (``vinebench.approach/1``, accepted by
 ``vinebench trial --approach``), ``study.json`` (the Pareto front, the pick, the defaults'
@@ -26,13 +31,18 @@ equal rates, the shortest time per cut.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
+import shutil
+import sys
+import warnings
 from pathlib import Path
 from typing import Any, Sequence
 
 from vinebench.approach import RANGES, ApproachParams, tunable
 from vinebench.errors import UsageError
+from vinebench.io import check_output_dir, mark_dir, written_by_vinebench
 
 STUDY_NAME = "vinebench-approach"
 FORMAT = "vinebench.tune/1"
@@ -42,6 +52,12 @@ DIRECTIONS = ("maximize", "minimize")
 NO_CUT_TIME_S = 1000.0
 STORAGE_SCHEMES = ("sqlite", "postgresql", "mysql")
 PICK_RULE = "Pareto front; highest cut_success_rate, then lowest time_per_cut_s"
+LOCK_FILE = ".tune.lock"
+#: Files that mark a folder as a study even without vinebench.io.MARKER (studies written before it).
+STUDY_FILES: tuple[str, ...] = ("study.db", "study.json")
+#: Optuna heartbeat of a running trial [s], and how long without one makes it stale [s] (shared storage).
+HEARTBEAT_S = 30
+GRACE_PERIOD_S = 120
 
 
 def evaluate(params: ApproachParams, seeds: Sequence[int], robot: str = "panda") -> dict[str, Any]:
@@ -98,7 +114,9 @@ def open_study(url: str, seeds: Sequence[int], robot: str, sampler_seed: int = 0
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     try:
-        storage = optuna.storages.RDBStorage(url)
+        with warnings.catch_warnings():  # the heartbeat is marked experimental; it is what shared storage needs
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            storage = optuna.storages.RDBStorage(url, heartbeat_interval=HEARTBEAT_S, grace_period=GRACE_PERIOD_S)
     except Exception as exc:  # sqlalchemy's errors for a bad path or an unreachable server
         raise UsageError(f"--storage {url}: cannot open ({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
     existing = {s.study_name for s in optuna.get_all_study_summaries(storage)}
@@ -120,6 +138,42 @@ def open_study(url: str, seeds: Sequence[int], robot: str, sampler_seed: int = 0
         default = ApproachParams()
         study.enqueue_trial({n: default.vector((n,))[0] for n in tunable()}, user_attrs={"default": True})
     return study
+
+
+@contextlib.contextmanager
+def study_lock(out: Path):
+    """Hold ``OUT/.tune.lock`` exclusively for the call; a second live call on the same folder is refused."""
+    import fcntl
+
+    try:
+        fh = open(out / LOCK_FILE, "a+")
+    except OSError as exc:
+        raise UsageError(f"--out {out}: cannot write the study's lock file: {(exc.strerror or str(exc)).lower()}") from None
+    try:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise UsageError(f"--out {out}: another `vinebench tune` is running on this study; "
+                             f"wait for it to finish or choose another --out") from None
+        yield
+    finally:
+        fh.close()  # closing releases the lock
+
+
+def fail_stale_trials(study) -> int:
+    """Mark every RUNNING trial of ``study`` FAIL (call under :func:`study_lock` with the study's own storage,
+    where no live process can be running one); a failed default trial is queued again. Returns the count."""
+    import optuna
+
+    running = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,))
+    for t in running:
+        study._storage.set_trial_state_values(t._trial_id, state=optuna.trial.TrialState.FAIL)
+    done_default = any(t.user_attrs.get("default") for t in study.get_trials(
+        deepcopy=False, states=(optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.WAITING)))
+    if not done_default and any(t.user_attrs.get("default") for t in running):
+        default = ApproachParams()
+        study.enqueue_trial({n: default.vector((n,))[0] for n in tunable()}, user_attrs={"default": True})
+    return len(running)
 
 
 def objective(seeds: Sequence[int], robot: str):
@@ -238,33 +292,44 @@ def _on_front(t, trials: list) -> bool:
 
 def run_study(n_trials: int, seeds: Sequence[int], out: Path, *, storage: str | None = None, robot: str = "panda",
               backend: str = "optuna", workers: int = 1, address: str | None = None, sampler_seed: int = 0,
-              progress: bool = True) -> dict[str, Any]:
-    """Run ``n_trials`` more trials of the study in ``out`` (created or continued); write the outputs."""
+              force: bool = False, progress: bool = True) -> dict[str, Any]:
+    """Run ``n_trials`` more trials of the study in ``out`` (created or continued); write the outputs.
+
+    ``out`` that is a non-empty folder holding neither a study nor vinebench's marker is refused, unless
+    ``force`` (then its contents are deleted)."""
     if n_trials < 1:
         raise UsageError(f"--trials {n_trials}: need at least 1")
     if workers < 1:
         raise UsageError(f"--workers {workers}: need at least 1")
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out}: exists and is not a folder")
-    url = storage_url(storage, out)
-    out.mkdir(parents=True, exist_ok=True)
-    study = open_study(url, seeds, robot, sampler_seed)
-    if backend == "optuna":
-        _optimize_embedded(study, n_trials, seeds, robot, progress)
-    elif backend == "ray":
-        from vinebench.distributed import tune_on_ray
-
-        tune_on_ray(url, n_trials, seeds, robot, out, workers=workers, address=address, sampler_seed=sampler_seed)
-        study = open_study(url, seeds, robot, sampler_seed)
-    else:
+    if backend not in ("optuna", "ray"):
         raise UsageError(f"--backend {backend!r}: choose optuna or ray")
-    return write_outputs(study, out, url)
+    out = check_output_dir(out, force=force, accept=STUDY_FILES)
+    url = storage_url(storage, out)
+    if force and out.is_dir() and not written_by_vinebench(out):
+        shutil.rmtree(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--out {out}: cannot create it: {(exc.strerror or str(exc)).lower()}") from None
+    mark_dir(out, "tune")
+    with study_lock(out):
+        study = open_study(url, seeds, robot, sampler_seed)
+        if storage is None:
+            stale = fail_stale_trials(study)
+            if stale and progress:
+                print(f"vinebench tune: {stale} trial(s) left RUNNING by an interrupted call marked FAIL",
+                      file=sys.stderr)
+        if backend == "optuna":
+            _optimize_embedded(study, n_trials, seeds, robot, progress)
+        else:
+            from vinebench.distributed import tune_on_ray
+
+            tune_on_ray(url, n_trials, seeds, robot, out, workers=workers, address=address, sampler_seed=sampler_seed)
+            study = open_study(url, seeds, robot, sampler_seed)
+        return write_outputs(study, out, url)
 
 
 def _optimize_embedded(study, n_trials: int, seeds: Sequence[int], robot: str, progress: bool) -> None:
-    import sys
-
     from tqdm import tqdm
 
     bar = tqdm(total=n_trials, desc="tune", unit="trial", file=sys.stderr, disable=not progress)

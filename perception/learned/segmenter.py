@@ -17,10 +17,23 @@ DEFAULT_WEIGHTS = Path(__file__).resolve().parent.parent / "weights" / "organs.p
 
 
 def pick_device(device: str | None) -> torch.device:
-    """``None``/``"auto"``: CUDA when present, else CPU; otherwise the named device."""
+    """``None``/``"auto"``: CUDA when present, else CPU; otherwise the named device.
+
+    Raises ``ValueError`` (one line) for a name torch does not know or a CUDA device this machine lacks.
+    """
     if device in (None, "auto"):
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError):
+        raise ValueError(f"unknown device {device!r}; expected auto, cpu or cuda") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"{device}: no CUDA device here (this torch has no CUDA or sees no GPU); use cpu or auto")
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise ValueError(f"{device}: this machine has {torch.cuda.device_count()} CUDA device(s)")
+    if dev.type not in ("cpu", "cuda"):
+        raise ValueError(f"{device}: expected auto, cpu or cuda")
+    return dev
 
 
 #: [px] The shipped weights' masks run this much wider than the organ, both edges together: the median

@@ -35,7 +35,7 @@ CLASS_WEIGHTS = (0.5, 1.0, 1.5, 2.0, 2.0, 3.0)
 class TrainConfig:
     steps: int = 3000
     batch: int = 8
-    crop: int = 256  # px, square training crops; a multiple of the network stride (16)
+    crop: int = 256  # px, square training crops; a multiple of the network stride (model.STRIDE)
     lr: float = 3e-3  # peak AdamW learning rate, after a linear warm-up, cosine decay to 0
     warmup: int = 100  # steps
     weight_decay: float = 1e-4

@@ -2,10 +2,10 @@
 
 Seeds A..B-1 give the vines; each gets K views that differ in camera jitter,
 lighting, camera response and depth noise (domain randomization; the vine's
-scene draws its own clutter and textures). ``--framing whole`` frames the whole
-vine (``sim.camera.camera_for_vine``); ``row`` uses the close views along the row
-that pruning takes (``sim.camera.row_views``), view k at row position k mod n;
-``mixed`` alternates the two. Split by vine into train/val. Layout and split
+scene draws its own clutter and textures). ``--framing row`` (default) uses the
+close views along the row that pruning takes (``sim.camera.row_views``), view k
+at row position k mod n; ``whole`` frames the whole vine
+(``sim.camera.camera_for_vine``); ``mixed`` alternates the two. Split by vine into train/val. Layout and split
 rule: docs/dataset.md.
 """
 
@@ -25,10 +25,19 @@ import numpy as np
 from perception.base import CATEGORIES
 from vinebench.commands.render import add_size_args, check_size_args
 from vinebench.errors import UsageError
-from vinebench.io import atomic_output_dir, parse_seed_range, write_json
+from vinebench.io import add_force, check_output_dir, output_dir, parse_seed_range, write_json
 
 FORMAT = "vinebench.dataset/1"
 FRAMINGS: tuple[str, ...] = ("whole", "row", "mixed")
+#: The framing pruning and the shipped weights use (``sim.camera.row_views``).
+DEFAULT_FRAMING = "row"
+
+
+def view_framing(framing: str, view: int) -> str:
+    """``whole`` or ``row``: the framing of view ``view`` of a dataset rendered with ``framing``."""
+    if framing == "mixed":
+        return "whole" if view % 2 == 0 else "row"
+    return framing
 
 
 def split_of(seeds: list[int], val_fraction: float) -> dict[int, str]:
@@ -65,11 +74,13 @@ def add_parser(sub) -> None:
     p = sub.add_parser("dataset", help="render a COCO instance-segmentation dataset (train/val split by vine)",
                        description=__doc__.split("\n\n", 1)[1])
     p.add_argument("--seeds", required=True, help="A:B renders seeds A to B-1")
-    p.add_argument("--out", type=Path, required=True, help="output folder (written atomically)")
+    p.add_argument("--out", type=Path, required=True,
+                   help="output folder, written atomically; an existing one is replaced only if vinebench wrote it")
+    add_force(p)
     p.add_argument("--views-per-vine", type=int, default=1, metavar="K", help="views per vine (default 1)")
     add_size_args(p)
-    p.add_argument("--framing", choices=FRAMINGS, default="whole",
-                   help="whole-vine views, close row views as pruning takes them, or both alternating (default whole)")
+    p.add_argument("--framing", choices=FRAMINGS, default=DEFAULT_FRAMING,
+                   help="close row views as pruning takes them (default), whole-vine views, or both alternating")
     p.add_argument("--val-fraction", type=float, default=0.2, help="share of vines in val (default 0.2)")
     p.add_argument("--no-noise", action="store_true", help="exact depth rounded to mm")
     p.add_argument("--resume", action="store_true",
@@ -85,8 +96,6 @@ def _params(args: argparse.Namespace, seeds: range, width: int, height: int) -> 
 
 def _staging(args: argparse.Namespace, params: dict[str, Any]) -> Path:
     staging = args.out.parent / f".{args.out.name}.partial"
-    if args.out.exists() and not args.out.is_dir():
-        raise UsageError(f"--out {args.out}: exists and is not a folder")
     if staging.exists() and args.resume:
         try:
             old = json.loads((staging / "params.json").read_text())
@@ -112,7 +121,7 @@ def view_camera(vine, framing: str, view: int, rng: np.random.Generator, width: 
     """
     from sim.camera import camera_for_vine, row_views
 
-    if framing == "whole" or (framing == "mixed" and view % 2 == 0):
+    if view_framing(framing, view) == "whole":
         return camera_for_vine(vine, rng, width, height)
     k = view if framing == "row" else view // 2
     cams = row_views(vine, rng, width, height)
@@ -146,7 +155,7 @@ def _render_vine(seed: int, views: list[int], staging: Path, width: int, height:
             image = {"file_name": f"rgb/{name}.png", "width": width, "height": height,
                      "depth_file": f"depth/{name}.png",
                      "camera": {k: cam[k] for k in ("K", "world_from_camera", "depth_scale")},
-                     "vine_seed": seed, "view": view}
+                     "vine_seed": seed, "view": view, "framing": view_framing(framing, view)}
             # Written last: its presence marks the view complete for --resume.
             write_json(staging / "ann" / f"{name}.json", {"image": image, "annotations": res.coco["annotations"]})
             bar.update(1)
@@ -190,6 +199,7 @@ def run(args: argparse.Namespace) -> int:
     from sim import gl
 
     gl.ensure_backend()
+    check_output_dir(args.out, force=args.force, accept=("dataset.json",))
     params = _params(args, seeds, width, height)
     staging = _staging(args, params)
     todo = {s: [v for v in range(args.views_per_vine) if not (staging / "ann" / f"{view_name(s, v)}.json").exists()]
@@ -197,9 +207,15 @@ def run(args: argparse.Namespace) -> int:
     total = seeds.stop - seeds.start
     with tqdm(total=total * args.views_per_vine, initial=total * args.views_per_vine - sum(map(len, todo.values())),
               desc="dataset", unit="view", file=sys.stderr) as bar:
-        for seed in seeds:
-            if todo[seed]:
-                _render_vine(seed, todo[seed], staging, width, height, not args.no_noise, bar, args.framing)
+        try:
+            for seed in seeds:
+                if todo[seed]:
+                    _render_vine(seed, todo[seed], staging, width, height, not args.no_noise, bar, args.framing)
+        except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the finished views stay for --resume
+            bar.close()
+            print(f"vinebench dataset: {bar.n} of {bar.total} views kept in {staging}; "
+                  f"run the same command with --resume to finish", file=sys.stderr)
+            raise
     split = split_of(list(seeds), args.val_fraction)
     counts = _assemble(staging, seeds, args.views_per_vine, split)
     write_json(staging / "dataset.json", {
@@ -211,7 +227,7 @@ def run(args: argparse.Namespace) -> int:
     })
     shutil.rmtree(staging / "ann")
     os.unlink(staging / "params.json")
-    with atomic_output_dir(args.out) as tmp:
+    with output_dir(args.out, command="dataset", force=args.force, accept=("dataset.json",)) as tmp:
         tmp.rmdir()
         os.replace(staging, tmp)
     print(f"wrote {args.out}: {counts['train']['images']} train / {counts['val']['images']} val images")

@@ -28,12 +28,14 @@ def run(args) -> int:
 
     import numpy as np
 
-    from sim.scene import build_world_spec
-    from sim.spec import atomic_write_text
-    from sim.vine_body import WoodParams
+    from sim import gl
 
-    if args.out.exists() and args.out.is_dir():
-        raise UsageError(f"--out {args.out}: is a folder; give a file name such as scene.xml")
+    gl.ensure_backend()  # before MuJoCo's import; also keeps its log out of the working folder
+    from sim.scene import build_world_spec
+    from sim.vine_body import WoodParams
+    from vinebench.io import check_output_file, write_text_output
+
+    check_output_file(args.out)
     params = WoodParams()
     if args.segment_length is not None:
         if not 0.005 <= args.segment_length <= 0.5:
@@ -48,7 +50,7 @@ def run(args) -> int:
     spec = build_world_spec(vine, np.random.default_rng(seed), params)
     model = spec.compile()
     xml = spec.to_xml()
-    atomic_write_text(args.out, xml)
+    write_text_output(args.out, xml)
     print(f"{args.out}: {model.nbody} bodies, {model.ngeom} geoms, {model.nv} dofs "
           f"(open with: python -m mujoco.viewer --mjcf {args.out})")
     return 0

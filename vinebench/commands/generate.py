@@ -46,7 +46,8 @@ def summary(vine) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from sim.generator import StyleError, generate
-    from sim.spec import load_spec, save_spec
+    from sim.spec import load_spec
+    from vinebench.io import check_output_file, check_seed, write_text_output
 
     if args.check is not None:
         if args.seed is not None or args.out is not None or args.overrides:
@@ -56,14 +57,12 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if args.seed is None or args.out is None:
         raise UsageError("give --seed S and --out FILE (or --check FILE to validate a spec)")
-    if args.seed < 0:
-        raise UsageError(f"--seed {args.seed}: seeds are non-negative")
-    if args.out.is_dir():
-        raise UsageError(f"--out {args.out}: is a folder; give a file name such as {args.out / 'vine.json'}")
+    check_seed(args.seed)
+    check_output_file(args.out)
     try:
         vine = generate(args.seed, args.style, _parse_overrides(args.overrides))
     except StyleError as exc:
         raise UsageError(f"--set/--style: {exc}") from None
-    save_spec(vine, args.out)
+    write_text_output(args.out, vine.to_json())
     print(f"wrote {args.out}: {summary(vine)} (seed {args.seed}, style {args.style})")
     return 0

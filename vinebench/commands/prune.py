@@ -33,7 +33,7 @@ import cv2
 import numpy as np
 
 from vinebench.errors import UsageError
-from vinebench.io import add_vine_source, atomic_output_dir, load_vine_source, write_json
+from vinebench.io import add_force, add_vine_source, check_output_dir, load_vine_source, output_dir, write_json
 
 
 def add_parser(sub) -> None:
@@ -49,7 +49,9 @@ def add_parser(sub) -> None:
     p.add_argument("--no-noise", action="store_true", help="with --seed/--vine: exact depth (no sensor noise)")
     p.add_argument("--views", default=None, metavar="N|auto",
                    help="with --seed/--vine: row views along the cordon, N of them or auto (default); 1 = one whole-vine view")
-    p.add_argument("--out", type=Path, required=True, help="output folder (replaced atomically)")
+    p.add_argument("--out", type=Path, required=True,
+                   help="output folder, written atomically; an existing one is replaced only if vinebench wrote it")
+    add_force(p)
     p.set_defaults(func=run)
 
 
@@ -206,6 +208,7 @@ def run(args: argparse.Namespace) -> int:
     from pruning.pipeline import pruning_document, run_pruning
 
     policy = _policy(args.policy)
+    check_output_dir(args.out, force=args.force)
     timings: dict[str, float] = {}
     t = time.perf_counter()
     vine = None
@@ -260,7 +263,7 @@ def run(args: argparse.Namespace) -> int:
                                                    None if gt is None else [g for g in gt if g["view"] == k])
                   for k, (f, v) in enumerate(zip(result.frames, result.views))}
         images["overlay.png"] = mosaic([images[f"overlay_{k}.png"] for k in range(len(pairs))])
-    with atomic_output_dir(args.out) as tmp:
+    with output_dir(args.out, command="prune", force=args.force) as tmp:
         write_json(tmp / "pruning.json", doc)
         for name, data in files.items():
             write_json(tmp / name, data)

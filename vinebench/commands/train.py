@@ -8,6 +8,10 @@ from pathlib import Path
 from vinebench.errors import UsageError
 
 
+#: The network's output stride (px): perception.learned.model.STRIDE, kept here so --help needs no torch.
+STRIDE = 32
+
+
 def add_parser(sub) -> None:
     p = sub.add_parser("train", help="train the learned organ segmenter (OrganNet) on a dataset folder",
                        description="Train OrganNet on DIR/train.json; resumes from <out>.ckpt when it exists. "
@@ -17,7 +21,8 @@ def add_parser(sub) -> None:
     p.add_argument("--split", choices=("train", "val"), default="train", help="split to train on (default train)")
     p.add_argument("--steps", type=int, default=3000, help="optimizer steps (default 3000)")
     p.add_argument("--batch", type=int, default=8, help="crops per step (default 8)")
-    p.add_argument("--crop", type=int, default=256, help="square crop side in px, a multiple of 16 (default 256)")
+    p.add_argument("--crop", type=int, default=256,
+                   help=f"square crop side in px, a positive multiple of {STRIDE} (the network's stride; default 256)")
     p.add_argument("--lr", type=float, default=3e-3, help="peak learning rate (default 3e-3)")
     p.add_argument("--seed", type=int, default=0, help="seed of initialization and data sampling (default 0)")
     p.add_argument("--checkpoint-every", type=int, default=100, help="steps between checkpoints (default 100)")
@@ -37,20 +42,24 @@ def run(args) -> int:
 
     if not args.data.is_dir():
         raise UsageError(f"--data {args.data}: not a folder (write one with `vinebench dataset --seeds A:B --out DIR`)")
+    from vinebench.io import check_output_file, check_seed
+
     if args.out.suffix != ".pt":
         raise UsageError(f"--out {args.out}: weights files end in .pt")
+    check_output_file(args.out)
+    if args.crop <= 0 or args.crop % STRIDE:
+        raise UsageError(f"--crop {args.crop}: must be a positive multiple of {STRIDE} px")
     for name in ("steps", "batch", "checkpoint_every", "threads"):
         if getattr(args, name) <= 0:
             raise UsageError(f"--{name.replace('_', '-')} {getattr(args, name)}: must be positive")
-    if args.seed < 0:
-        raise UsageError(f"--seed {args.seed}: seeds are non-negative")
+    check_seed(args.seed)
+    if not 0.0 < args.lr <= 1.0:
+        raise UsageError(f"--lr {args.lr}: expected a learning rate in (0, 1]")
     torch.set_num_threads(args.threads)
     try:
         device = pick_device(args.device)
-        if device.type == "cuda" and not torch.cuda.is_available():
-            raise UsageError("--device cuda: no CUDA device here; use --device cpu or auto")
-    except RuntimeError as exc:
-        raise UsageError(f"--device {args.device}: {exc}") from None
+    except ValueError as exc:
+        raise UsageError(f"--device {exc}") from None
     cfg = TrainConfig(steps=args.steps, batch=args.batch, crop=args.crop, lr=args.lr, seed=args.seed,
                       checkpoint_every=args.checkpoint_every)
     try:

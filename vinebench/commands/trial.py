@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from vinebench.io import add_vine_source
+from vinebench.io import add_force, add_vine_source
 
 
 def add_parser(sub) -> None:
@@ -22,12 +22,14 @@ def add_parser(sub) -> None:
     p.add_argument("--views", default="auto", metavar="N|auto",
                    help="pruning views: auto (default) = the platform camera's close views along the row; "
                         "1 = the single whole-vine view")
-    p.add_argument("--out", type=Path, required=True, help="output folder (replaced atomically)")
+    p.add_argument("--out", type=Path, required=True,
+                   help="output folder, written atomically; an existing one is replaced only if vinebench wrote it")
+    add_force(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    from vinebench.io import atomic_output_dir, load_vine_source, write_json
+    from vinebench.io import check_output_dir, load_vine_source, output_dir, write_json
     from vinebench.trial import check_options, run_trial
 
     check_options({"perception": args.perception, "robot": args.robot})
@@ -37,8 +39,9 @@ def run(args) -> int:
 
     approach = ApproachParams.from_json(args.approach) if args.approach is not None else None
     n_views = parse_views(args.views)
+    check_output_dir(args.out, force=args.force)
     vine, seed = load_vine_source(args)
-    with atomic_output_dir(args.out) as tmp:
+    with output_dir(args.out, command="trial", force=args.force) as tmp:
         results = run_trial(vine, seed, tmp, perception=args.perception, robot=args.robot, video=args.video,
                             approach=approach, views="auto" if n_views is None else n_views, targets_from=args.targets)
         write_json(tmp / "results.json", results)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from vinebench.io import parse_seed_range
+from vinebench.io import add_force, parse_seed_range
 
 
 def add_parser(sub) -> None:
@@ -20,17 +20,25 @@ def add_parser(sub) -> None:
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
                    help="run the trials as Ray tasks (pip install '.[ray]'): on this machine with --workers CPUs, "
                         "or on the cluster at ADDRESS")
-    p.add_argument("--out", type=Path, required=True, help="output folder (trials/NNNNNN/ per vine, summary.json)")
+    p.add_argument("--out", type=Path, required=True,
+                   help="output folder (trials/NNNNNN/ per vine, summary.json); a non-empty folder that is not a "
+                        "trials run is refused")
+    add_force(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    from vinebench.runner import format_table, run_trials
+    from vinebench.errors import UsageError
+    from vinebench.io import check_output_dir
+    from vinebench.runner import RUN_FILES, format_table, run_trials
     from vinebench.trial import check_options, trial_for_seed
 
     seeds = parse_seed_range(args.seeds)
     options = {"perception": args.perception, "robot": args.robot, "targets": args.targets}
     check_options(options)
+    if args.workers < 1:
+        raise UsageError(f"--workers {args.workers}: need at least 1")
+    check_output_dir(args.out, force=args.force, accept=RUN_FILES)
     if args.approach is not None:
         from vinebench.approach import ApproachParams
 
@@ -39,9 +47,11 @@ def run(args) -> int:
         from vinebench.distributed import run_trials_ray
 
         summary = run_trials_ray(seeds, args.out, trial_for_seed, options=options, resume=args.resume,
-                                 address=None if args.ray == "local" else args.ray, workers=args.workers)
+                                 address=None if args.ray == "local" else args.ray, workers=args.workers,
+                                 force=args.force)
     else:
-        summary = run_trials(seeds, args.out, trial_for_seed, options=options, workers=args.workers, resume=args.resume)
+        summary = run_trials(seeds, args.out, trial_for_seed, options=options, workers=args.workers, resume=args.resume,
+                             force=args.force)
     print(format_table(summary))
     print(f"summary: {args.out / 'summary.json'}")
     return 0

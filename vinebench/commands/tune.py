@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from vinebench.io import add_force
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser("tune", help="tune approach trajectories: maximize cut success, minimize time per cut "
@@ -17,23 +19,30 @@ def add_parser(sub) -> None:
     p.add_argument("--ray-address", default=None, help="Ray cluster address for --backend ray (default: start Ray here)")
     p.add_argument("--robot", default="panda", help="example-robot-data arm (default panda)")
     p.add_argument("--sampler-seed", type=int, default=0, help="seed of Optuna's TPE sampler (default 0)")
-    p.add_argument("--out", type=Path, required=True, help="study folder: study.db, best_params.json, study.json, study.png")
+    p.add_argument("--out", type=Path, required=True,
+                   help="study folder: study.db, best_params.json, study.json, study.png (an existing study continues; "
+                        "a non-empty folder that is not one is refused)")
+    add_force(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
+    from vinebench.errors import UsageError
     from vinebench.io import parse_seed_range
     from vinebench.trial import check_options
     from vinebench.tune import run_study
 
     seeds = parse_seed_range(args.seeds)
     check_options({"robot": args.robot})
+    if args.sampler_seed < 0:
+        raise UsageError(f"--sampler-seed {args.sampler_seed}: seeds are non-negative")
     if args.backend == "ray":
         from vinebench.distributed import require_ray
 
         require_ray()
     summary = run_study(args.trials, seeds, args.out, storage=args.storage, robot=args.robot, backend=args.backend,
-                        workers=args.workers, address=args.ray_address, sampler_seed=args.sampler_seed)
+                        workers=args.workers, address=args.ray_address, sampler_seed=args.sampler_seed,
+                        force=args.force)
     best, default = summary["best"], summary["default"]
     print(f"{summary['trials_complete']} trials: best (trial {best['trial']}) cut success {best['cut_success_rate']:.3f}, "
           f"{best['time_per_cut_s']:.2f} s/cut simulated"
