@@ -253,6 +253,13 @@ def _optional_fields() -> set[str]:
     return {f.name for f in dataclasses.fields(Policy) if "None" in str(f.type)}
 
 
+def _finite(value: int | float) -> bool:
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an int beyond float range
+        return False
+
+
 def _coerce(name: str, value: Any, default: Any) -> Any:
     if isinstance(default, bool):
         if not isinstance(value, bool):
@@ -265,7 +272,7 @@ def _coerce(name: str, value: Any, default: Any) -> Any:
     if default is None or isinstance(default, float):
         if value is None and (default is None or name in _OPTIONAL):
             return None  # JSON null turns an optional setting off
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not _finite(value) or value < 0:
             raise PolicyError(f"policy key '{name}': expected a non-negative number, got {value!r}")
         return float(value)
     if isinstance(default, str):
@@ -285,17 +292,18 @@ def policy_from_dict(data: dict[str, Any]) -> Policy:
     base = Policy()
     kwargs: dict[str, Any] = {}
     fields = {f.name: f for f in dataclasses.fields(Policy)}
+    sub_fields = [f.name for f in dataclasses.fields(ConnectionParams)]
     for key, value in data.items():
         if key not in fields:
-            raise PolicyError(f"policy key '{key}': unknown (known keys: {', '.join(fields)})")
+            raise PolicyError(f"policy key {key!r}: unknown (known keys: {', '.join(fields)})")
         default = getattr(base, key)
         if isinstance(default, ConnectionParams):
             if not isinstance(value, dict):
                 raise PolicyError(f"policy key '{key}': expected a table with dilation, max_iter, n_slots, include_top, pick")
             sub = {}
             for k2, v2 in value.items():
-                if not hasattr(default, k2):
-                    raise PolicyError(f"policy key '{key}.{k2}': unknown (known: dilation, max_iter, n_slots, include_top, pick)")
+                if k2 not in sub_fields:
+                    raise PolicyError(f"policy key {f'{key}.{k2}'!r}: unknown (known: {', '.join(sub_fields)})")
                 sub[k2] = _coerce(f"{key}.{k2}", v2, getattr(default, k2))
             kwargs[key] = dataclasses.replace(default, **sub)
         else:
@@ -312,21 +320,27 @@ def policy_from_dict(data: dict[str, Any]) -> Policy:
         if getattr(policy, c).n_slots < 1 or getattr(policy, c).dilation < 1:
             raise PolicyError(f"policy key '{c}': n_slots and dilation must be at least 1")
         if getattr(policy, c).pick not in ("base", "lowest"):
-            raise PolicyError(f"policy key '{c}.pick': '{getattr(policy, c).pick}' (use base or lowest)")
+            raise PolicyError(f"policy key '{c}.pick': {getattr(policy, c).pick!r} (use base or lowest)")
     return policy
 
 
 def load_policy(path: str | Path) -> Policy:
-    """Read a ``.toml`` or ``.json`` policy file."""
+    """Read a ``.toml`` or ``.json`` policy file; :class:`PolicyError` (one line naming the file) for
+    anything that is not a usable policy."""
     path = Path(path)
+    kind = "TOML" if path.suffix.lower() == ".toml" else "JSON"
     try:
-        text = path.read_text()
+        text = path.read_bytes().decode("utf-8-sig")
     except OSError as exc:
-        raise PolicyError(f"--policy {path}: cannot read: {exc.strerror}") from None
+        raise PolicyError(f"--policy {path}: cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise PolicyError(f"--policy {path}: not UTF-8 text (expected {kind})") from None
     try:
-        data = tomllib.loads(text) if path.suffix.lower() == ".toml" else json.loads(text)
+        data = tomllib.loads(text) if kind == "TOML" else json.loads(text)
     except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
-        raise PolicyError(f"--policy {path}: not valid {'TOML' if path.suffix.lower() == '.toml' else 'JSON'}: {exc}") from None
+        raise PolicyError(f"--policy {path}: not valid {kind}: {exc}") from None
+    except (ValueError, RecursionError):  # a number of over 4300 digits, arrays nested a thousand deep
+        raise PolicyError(f"--policy {path}: not usable {kind} (a number too long or nesting too deep)") from None
     try:
         return policy_from_dict(data)
     except PolicyError as exc:

@@ -77,6 +77,13 @@ EXECUTOR_FIXED: dict[str, float | None] = {
 }
 
 
+def _finite(v: int | float) -> bool:
+    try:
+        return math.isfinite(v)
+    except OverflowError:  # an int beyond float range
+        return False
+
+
 def _default(name: str) -> float | None:
     """The executor's (or planner's) current default of ``name``, so ApproachParams() changes nothing."""
     if name == "standoff_m":
@@ -130,7 +137,7 @@ class ApproachParams:
             v = getattr(self, name)
             if v is None and name in NULLABLE:
                 continue
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not _finite(v):
                 raise UsageError(f"approach parameter {name}: expected a number in [{lo:g}, {hi:g}], got {v!r}")
             if not lo <= float(v) <= hi:
                 raise UsageError(f"approach parameter {name} = {v:g}: out of range, choose a value in [{lo:g}, {hi:g}]")
@@ -149,18 +156,27 @@ class ApproachParams:
         for key in data:
             if key != "format" and key not in names:
                 raise UsageError(f"{source}: unknown approach parameter {key!r}; known: {', '.join(sorted(names))}")
-        return cls(**{k: v for k, v in data.items() if k != "format"})
+        try:
+            return cls(**{k: v for k, v in data.items() if k != "format"})
+        except UsageError as exc:
+            raise UsageError(f"{source}: {exc}") from None
 
     @classmethod
     def from_json(cls, path: str | Path) -> "ApproachParams":
         """Load a ``vinebench.approach/1`` file (``trial --approach``)."""
         path = Path(path)
         try:
-            data = json.loads(path.read_text())
+            data = json.loads(path.read_bytes().decode("utf-8-sig"))
         except FileNotFoundError:
             raise UsageError(f"--approach {path}: no such file") from None
+        except OSError as exc:
+            raise UsageError(f"--approach {path}: cannot read: {exc.strerror or exc}") from None
+        except UnicodeDecodeError:
+            raise UsageError(f"--approach {path}: not UTF-8 text (expected JSON)") from None
         except json.JSONDecodeError as exc:
             raise UsageError(f"--approach {path}: not valid JSON ({exc.msg}, line {exc.lineno})") from None
+        except (ValueError, RecursionError):  # a number of over 4300 digits, arrays nested a thousand deep
+            raise UsageError(f"--approach {path}: not usable JSON (a number too long or nesting too deep)") from None
         return cls.from_dict(data, f"--approach {path}")
 
     def to_dict(self) -> dict[str, Any]:

@@ -25,7 +25,6 @@ a mosaic of the per-view overlays at half size, three to a row, left to right.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -87,8 +86,13 @@ def _view_folders(images: Path) -> list[Path]:
 
 
 def _capture(args: argparse.Namespace, folder: Path, masks: Path | None, learned=None):
-    """Frame and instances of one captured view (``folder``: rgb.png, depth.png, camera.json; ``masks``: COCO)."""
-    from perception.io import FrameError, instances_from_coco, load_frame
+    """Frame and instances of one captured view (``folder``: rgb.png, depth.png, camera.json; ``masks``: COCO).
+
+    Suspect masks (perception.io.read_coco_instances: dropped polygons, areas that disagree, unknown
+    categories, ...) are printed to stderr, one warning a line, and the run goes on."""
+    import sys
+
+    from perception.io import FrameError, load_coco_instances, load_frame
 
     if not folder.is_dir():
         raise UsageError(f"--images {folder}: not a folder (expected rgb.png, depth.png, camera.json)")
@@ -98,20 +102,13 @@ def _capture(args: argparse.Namespace, folder: Path, masks: Path | None, learned
         raise UsageError(f"--images: {exc}") from None
     if learned is not None:
         return frame, learned.segment(frame), "learned"
+    option = "--masks" if args.masks is not None else "--images"  # a view's own annotations.json
     try:
-        coco = json.loads(masks.read_text())
-    except OSError as exc:
-        raise UsageError(f"--masks {masks}: cannot read: {exc.strerror}") from None
-    except json.JSONDecodeError as exc:
-        raise UsageError(f"--masks {masks}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
-    try:
-        images = coco.get("images") or []
-        for im in images:
-            if (im.get("width"), im.get("height")) != (frame.width, frame.height):
-                raise UsageError(f"--masks {masks}: image {im.get('id')} is {im.get('width')}x{im.get('height')}, the capture is {frame.width}x{frame.height}")
-        instances = instances_from_coco(coco)
-    except (FrameError, KeyError, TypeError, AttributeError) as exc:
-        raise UsageError(f"--masks {masks}: not usable COCO instance masks ({exc})") from None
+        instances, warnings = load_coco_instances(masks, frame.width, frame.height)
+    except FrameError as exc:
+        raise UsageError(f"{option} {exc}") from None
+    for line in warnings:
+        print(f"vinebench prune: warning: {option} {masks}: {line}", file=sys.stderr)
     return frame, instances, "masks"
 
 
