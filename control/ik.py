@@ -64,7 +64,7 @@ def qp_velocity(conf: pink.Configuration, tasks: Sequence, limit: ConfigurationL
     limits=[limit], safety_break=False)``, value for value, without qpsolvers' problem checks and
     wrapper. The QP is pink's own (its tasks' objectives and the limit's inequalities, summed in
     solve_ik's order); only the hand-over to DAQP is made here, as qpsolvers makes it for an
-    inequality-only problem: that layer was a fifth of each step's time, and IK is much of a
+    inequality-only problem: that layer takes a sizeable share of each step's time, and IK is much of a
     trial's planning. Raises :class:`pink.exceptions.NoSolutionFound` as solve_ik does."""
     H = QP_DAMPING * conf.tangent.eye
     c = conf.tangent.zeros.copy()
@@ -99,10 +99,10 @@ def solve_pose(
     """Drive the tool frame to ``target`` from ``q0`` by differential IK with joint limits.
 
     Stops when the pose error has not fallen by 1 % in ``stall_iter`` iterations: at a joint
-    limit or in a local minimum. In one trial's planning (vine 2006, 6083 solves, 3917 of them
-    successful) the successful solves took at most 59 iterations, while the failing ones ran to
-    the stall test and took 89 % of all iterations with a stall of 100: 40 gives the same
-    successes in 52 % of the iterations (that trial's wall time 63 -> 39 s)."""
+    limit or in a local minimum. Successful solves converge in far fewer iterations than a long
+    stall test allows, while failing ones run until it stops them, so in a trial's planning the
+    failures take most of the IK time: a shorter test saves it without losing successes
+    (``benchmarks/bench_planning.py`` counts the iterations)."""
     conf = pink.Configuration(robot.model, robot.data, np.clip(q0, robot.q_lower, robot.q_upper))
     task = FrameTask(TOOL_LINK, position_cost=1.0, orientation_cost=0.3)
     task.set_target(pin.SE3(target[:3, :3].copy(), target[:3, 3].copy()))
@@ -138,9 +138,9 @@ def solve_from(robot: RobotModel, target: np.ndarray, starts: Sequence[np.ndarra
 
     With ``polish``, when every start has failed, the attempt that came nearest, if within ``NEAR_POSITION_M`` and
     ``NEAR_ROTATION_RAD`` of the pose, is resumed from where it stopped with no stall test (up to
-    ``max_iter`` iterations; its posture target is then that configuration). On an AMD EPYC machine one
-    Panda pose of the IK test failed from all 11 starts, the nearest stalled at 2.5 mm after 64
-    iterations; resumed, it converged in 7 more."""
+    ``max_iter`` iterations; its posture target is then that configuration). The stall test can stop a
+    solve on a plateau a few mm from the pose from every start (whether one does can differ from machine
+    to machine); resumed, such a solve converges in a few more iterations."""
     if not len(starts):
         raise ValueError("solve_from needs at least one start configuration")
     near = None
@@ -164,8 +164,8 @@ def solve_cached(robot: RobotModel, target: np.ndarray, starts: Sequence[np.ndar
     """:func:`solve_from` with its stall test, reusing a solve of exactly the same pose, starts and stall
     test kept in ``memo`` (a dict the caller keeps for one robot; None: no reuse). The result's ``q`` is read-only."""
     # No polish: this is the planner's cut-pose search, which gives up early by design (a stalled pose is
-    # one of dozens of candidates); polishing made none of 15 and 10 such failures succeed on vines 9211
-    # and 2012, for 0.7 and 0.6 s more of IK a trial.
+    # one of dozens of candidates); on development vines polishing such failures made none succeed and
+    # only added IK time.
     if memo is None:
         return solve_from(robot, target, starts, polish=False, stall_iter=stall_iter)
     key = (np.asarray(target, float).tobytes(), b"".join(np.asarray(q, float).tobytes() for q in starts), stall_iter)

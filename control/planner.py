@@ -30,13 +30,12 @@ TOO_THICK = "too_thick"
 COLLISION = "collision"
 REASONS = (UNREACHABLE, TOO_THICK, COLLISION)
 #: IK stall test (iterations without 1 % progress) of the cut-pose search, which tries 10-14 rotations
-#: from 5 starts for each pose and needs only some of them: in vine 6015's plan the solves that
-#: converged took at most 26 iterations, while the failing ones, 5/6 of all iterations, ran to the
-#: test. 20 instead of :data:`control.ik.STALL_ITER` (40, which arbitrary targets from far starts
-#: need) gave the same results.json on vines 2000-2019 and 6000-6019 apart from wall times, with a
-#: third fewer iterations (vine 6015, ``benchmarks/bench_planning.py``: 221776 -> 149706). 10 halved
-#: them with the same results on those vines, but from other starts it gives up on solves that
-#: converge after a plateau (tests/test_control.py).
+#: from 5 starts for each pose and needs only some of them: its converging solves take few
+#: iterations, while the failing ones run to the test and take most of the search's iterations.
+#: 20 instead of :data:`control.ik.STALL_ITER` (40, which arbitrary targets from far starts need)
+#: gives the same results on development vines apart from wall times, with fewer iterations
+#: (``benchmarks/bench_planning.py`` counts them). 10 would save more, but from other starts it gives
+#: up on solves that converge after a plateau (tests/test_control.py).
 CUT_POSE_STALL_ITER = 20
 #: Rotations about the organ axis [rad] tried for a tilted blade plane (fewer than for the square one: a fallback).
 TILT_ANGLES = tuple(np.deg2rad([0.0, -30.0, 30.0, -60.0, 60.0]))
@@ -227,8 +226,8 @@ def order_cuts(robot: RobotModel, cuts: Sequence[PlannedCut], q_start: np.ndarra
 TRANSFER_STEP_RAD = 0.02
 #: [rad] ... and every this much on the routes the arm will take (its transfers between pre-cut poses
 #: and home): about 4 mm of tool travel for one joint at full reach, under the 3 mm wire's diameter plus
-#: the blade's 4 mm thickness. At 0.02 rad the blade could pass through a wire between two samples:
-#: vine 9219's shear met a trellis wire at 74 N on a transfer the check had passed.
+#: the blade's 4 mm thickness. At 0.02 rad (17 mm) the blade can pass through a wire between two
+#: samples, and the shear then meets a trellis wire on a transfer the check had passed.
 EXECUTED_STEP_RAD = 0.005
 
 
@@ -385,13 +384,13 @@ class Planner:
         point on the same side of the pruning point whose every pose collided: the least move that
         is clear keeps the cut nearest where the pruning side placed it (and farthest from the end
         of its estimated room). The halfway points are tried square and tilted, as fallback points are
-        (square only found none of the three such cuts of vines 9000-9019 that this finds)."""
+        (near what collided, a point is often clear only tilted)."""
         p0 = blocked[0]
         same_way = [b for b in blocked if np.dot(b - p0, p - p0) >= 0.0]
         lo = same_way[-1]  # the nearest blocked point on p's side (the pruning point itself at worst)
         hi, best = p, found
         # a point nearer the collision is taken only with as much room along its approach (up to
-        # roomy_m): the least clear move otherwise grazes what blocked the last point (seed 9008: a wire)
+        # roomy_m): the least clear move otherwise grazes what blocked the last point (such as a wire)
         need = None if self.clearance is None else min(self.roomy_m, self._approach_room(found.approach, base_x, target))
         for _ in range(self.refine_steps):
             mid = 0.5 * (lo + hi)

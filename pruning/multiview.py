@@ -92,9 +92,8 @@ def view_quality(frame: Frame, result: PruningResult, region_item: int) -> tuple
     Organs are the region item and the arms, spurs and canes below it (nodes excluded). A region
     with no canes in a view has nothing to prune there: a learned mask can leave its canes orphans
     (an arm in front of the junction, a spur split in two) where the next view connects them. With
-    exact masks a region can show no cane in one view too: this key changes no fused cut on the
-    oracle trial vines (2000-2019, 3000-3019, 9200-9319), and on vine 0 takes a ventral spur's
-    clean cut from the view whose model holds its cane.
+    exact masks a region can show no cane in one view too: the key then takes the region's cuts (a
+    ventral spur's clean cut, say) from the view whose model holds its cane.
     """
     model = result.model
     organs = [model.item(region_item)] + [it for it in model.subtree(region_item) if it.organ_type != "node"]

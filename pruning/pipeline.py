@@ -79,7 +79,7 @@ def _join_split_organs(model: PlantModel, max_gap_px: float | None) -> list[str]
 
     A learned segmenter splits a cane where a wire, a bud or another cane crosses it, and a spur or an
     arm where the network's class flips along it: the far piece cannot connect (an organ is never its
-    own type's parent), so it was an orphan with its canes, and the near piece too short to cut."""
+    own type's parent), so unjoined it is an orphan with its canes, and the near piece too short to cut."""
     notes: list[str] = []
     if max_gap_px is None:
         return notes
@@ -160,7 +160,7 @@ def _drop_buds_off_depth(model: PlantModel, frame: Frame, policy: Policy) -> dic
     In front, the tolerance is at least 3 sigma of the depth noise at the cane's depth
     (:func:`pruning.depth.axial_sigma_m`: 6 mm up to 1 m, the row views): at a whole-vine view's 3 m
     the noise is ~2 cm, and a thin cane's pixels mixed with the background read deeper, so its own buds
-    read 1-3 cm in front (seed 11)."""
+    read 1-3 cm in front."""
     behind_tol, front_tol = policy.bud_depth_tol_m, policy.bud_front_tol()
     if behind_tol is None and front_tol is None:
         return {}
@@ -226,7 +226,8 @@ def _reconnect_hidden_junctions(model: PlantModel, frame: Frame, policy: Policy,
 
     ptypes = PARENT_TYPES["cane"]
     parents = [it for it in model.items.values() if it.organ_type in ptypes]
-    # The parent behind is met past the first one, up to twice as far (vine 9208: cane 31's arm lies 16 px off)
+    # The parent behind is met past the first one, up to twice as far: the junction is hidden, so the
+    # parent's visible pixels can lie farther from the cane's base than the first search reaches
     far = replace(policy.organ_connections, max_iter=2 * policy.organ_connections.max_iter)
     for child in [it for it in model.items.values() if it.organ_type == "cane" and it.parent is not None]:
         parent = model.item(child.parent)
@@ -430,7 +431,7 @@ def centreline_axis(frame: Frame, mask: np.ndarray, uv: np.ndarray, half_px: flo
     so sections within :data:`CENTRELINE_PAD_PX` of ``occluders`` (a mask) are left out. The
     principal axis of the pixels (:func:`local_axis`) keeps those notches, and the chord between two
     buds runs from one side of the cane to the other (buds alternate sides): both miss a node cut's
-    axis by a median 2-5 deg (oracle dev vines), the midpoints by 1. None with fewer than
+    axis by a few degrees, the midpoints by about one. None with fewer than
     :data:`CENTRELINE_MIN_LINES` clear sections, or when ``direction`` lies along the optical axis."""
     R = frame.world_from_camera[:3, :3]
     d_img = (R.T @ np.asarray(direction, float))[:2]  # OpenCV camera: x right (u), y down (v)

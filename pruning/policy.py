@@ -22,7 +22,7 @@ class PolicyError(ValueError):
 
 
 #: [m] :attr:`Policy.vigor_doubt_m` for a segmenter that names none (the renderer's exact masks among
-#: them): chosen on trial seeds 2010-2019 and oracle dev vines (docs/pruning.md).
+#: them): chosen on development vines, oracle trials among them (docs/pruning.md).
 VIGOR_DOUBT_M = 0.0002
 #: [m] :attr:`Policy.bud_front_tol_m` for exact masks (the renderer's), where no segmenter sets its own.
 BUD_FRONT_TOL_M = 0.006
@@ -43,9 +43,10 @@ class ConnectionParams:
     "base" (default), the one nearest the child's base (its lowest pixels; of equally near
     ones, the one overlapped most); "lowest" (the paper), the one whose overlap reaches lowest
     in the image, the first parent on a tie. A cane rising from the top of a spur on an arm
-    meets the spur at its foot and the arm beside it, often down to the same row. Oracle dev
-    seeds 3000-3039: 571 of 594 cuts found with "lowest", 576 with "base" (chosen there; with
-    "base" and no overlap tie-break also 576, with the most-overlapped parent alone 528).
+    meets the spur at its foot and the arm beside it, often down to the same row, so "lowest" can
+    take the arm while the cane's base lies on the spur. "base" was chosen on development vines
+    (oracle), where it found more cuts than "lowest"; the overlap only breaks ties, the
+    most-overlapped parent alone (ignoring the base) found far fewer.
     Nodes always take the cane nearest them (:mod:`pruning.connections`), whatever ``pick`` says.
     """
 
@@ -96,32 +97,30 @@ class Policy:
     #: are duplicates or a neighbouring cane's bud: of the two, the one nearer the cane's main path
     #: is counted (measured with ``bud_path_tol_px`` set; without it, the first one seen).
     #: Generated internodes are 3-12 cm; 2.5 cm leaves room for a cane leaning towards the
-    #: camera. Chosen on oracle seeds 3000-3039 (0.015: 569/594 cuts found, 0.02 and 0.025: 571) and
-    #: learned val vines (0.015: 123/156, 0.02: 124/156); 0.02 -> 0.025 in the sixth session: on the
-    #: trial's views of seeds 3000-3039 574/594 cuts in their window either way, learned val 282 -> 283
-    #: of 354, and a sibling's bud 2.2 cm past node 2 (vine 7010) no longer takes node 2 off.
+    #: camera (its internodes foreshortened in the image), and a sibling cane's bud about 2 cm past
+    #: a node is taken as that node's duplicate rather than counted as the next node (which moves the
+    #: cut an internode short, taking a kept bud). Chosen on development vines, oracle and learned.
     min_internode_m: float = 0.025
     #: If set: when the first detected node lies farther from the origin than this
     #: many times the next internode, the first bud is taken as hidden (occluded at
-    #: the base) and counted. Off by default: on generated vines (seeds 2000-2019) it
-    #: misfired about as often as it helped (a sibling cane's bud at the base).
+    #: the base) and counted. Off by default: on development vines it misfired about as often
+    #: as it helped (a sibling cane's bud at the base).
     hidden_node_ratio: float | None = None
     #: If set: when an internode among the basal cane's first detected nodes is longer
     #: than this many times the next one, a bud hidden in it (behind another cane, a
     #: wire, or its own cane) is counted at its middle: internodes grow from the base,
-    #: so an internode about twice its successor holds two. 1.6 -> 1.4 in the eighteenth session: the
-    #: next internode of a hidden bud is itself longer (vine 9209 organ 16, oracle: 1.53 times), and
-    #: ``missing_node_slack`` keeps the false fills out (oracle dev seeds 3000-3039 577 -> 579 of 594,
-    #: 1.2 and 1.3 the same; learned val 287 either way; learned seeds 0-179 2161 -> 2163 of 2643).
+    #: so an internode about twice its successor holds two. The threshold lies well under 2: the
+    #: internode after a hidden bud is itself longer than the two it follows, so the gap they make
+    #: reads under twice it; ``missing_node_slack`` keeps out the false fills a lower threshold lets
+    #: in. Chosen on development vines, oracle and learned (docs/pruning.md).
     missing_node_ratio: float | None = 1.4
     #: Internodes grow from the base, so a virtual node (``missing_node_ratio``) must leave them growing:
     #: the two halves may be at most this many times the next internode, and the internode before at
     #: most this many times the halves (slack for the image's foreshortening). A sibling's bud just
     #: past a node makes a "next" internode far shorter than half (a node put in the true first
-    #: internode takes its bud); one in the third internode halves it behind two long ones. Oracle dev
-    #: seeds 3000-3039 (trial views): the 11 true fills were within 1.02 either way, the 2 false ones
-    #: 1.7 and 2.0; 576 of 594 cuts against 574 (learned val 286 of 354 either way, damaging estimates
-    #: 17 -> 16; learned seeds 0-179 2154 -> 2158 of 2643, 97 -> 91). docs/pruning.md. None: no check.
+    #: internode takes its bud); one in the third internode halves it behind two long ones. On
+    #: development vines (oracle trial views) true fills kept the growth to within a few per cent and
+    #: false ones broke it by over half, so 1.3 lies between (docs/pruning.md). None: no check.
     missing_node_slack: float | None = 1.3
     #: Detected nodes scoring below this (the segmenter's confidence, 0-1) are not used. A false
     #: bud shifts the count and the cut lands an internode short, taking a kept bud; a missed
@@ -135,21 +134,21 @@ class Policy:
     #: If set: a detected bud whose depth (median over its mask) lies more than this [m] behind its
     #: cane's near surface around it (the cane's own pixels within ``BUD_DEPTH_RADIUS_PX`` of the bud) is
     #: not counted on it: a bud of a cane passing behind, attached by the image alone. A bud on its cane
-    #: reads at its near surface (median -1.0 mm, p95 0.0 mm, with the trial's depth noise). Trial views,
-    #: nodes attached to canes: oracle seeds 3000-3019 and 9200-9219, 3 of 8685 of a cane's own buds lie
-    #: over 6 mm behind it, 137 of the 198 other canes' buds; learned val vines, 8 of 3996 true buds, 25
-    #: of 69 with no bud of the vine within 12 mm (docs/pruning.md). In front is not tested: a learned
+    #: reads at its near surface, within about a millimetre with the trial's depth noise; 6 mm is 3 sigma
+    #: of that noise at 1 m (pruning.depth.axial_sigma_m). On development vines (trial views, oracle and
+    #: learned) almost no cane's own bud read that far behind it, while most buds of other canes and many
+    #: false detections did (docs/pruning.md). In front is not tested: a learned
     #: cane mask's pixels off the cane read far behind, so true buds read up to cm in front.
     bud_depth_tol_m: float | None = 0.006
     #: A detected bud whose depth lies more than this [m] in front of its cane around it (as for
     #: ``bud_depth_tol_m``; at least 3 sigma of the depth noise there, pruning.pipeline) is not counted on
-    #: it: a bud of a cane crossing in front, attached by the image alone (vine 9201: such a bud was
-    #: counted as a spur's first, and its cut took bud 2).
+    #: it: a bud of a cane crossing in front, attached by the image alone (counted as a spur's first
+    #: bud, it moves the cut an internode short, which takes the spur's second kept bud).
     #: Unset: the segmenter's own (:meth:`for_segmenter`, :meth:`bud_front_tol`): :data:`BUD_FRONT_TOL_M`
     #: for exact masks; off for the learned segmenter (``bud_front_tol_m`` = 0), whose cane masks run onto
-    #: pixels reading far behind, so its true buds read up to cm in front. 0 turns it off. Oracle trial
-    #: views, buds attached to canes after the test behind: seeds 3000-3019 (chosen there), no own bud of
-    #: 4075 over 4.5 mm in front and 9 of the 14 other canes' buds over 6 mm; 9200-9219, 0 of 4441 and 6 of 19.
+    #: pixels reading far behind, so its true buds read up to cm in front. 0 turns it off. Chosen on
+    #: development vines (oracle trial views, buds left attached by the test behind): no cane's own bud
+    #: read over 4.5 mm in front of it, many buds of canes crossing in front over 6 mm.
     bud_front_tol_m: float | None = None
     #: A cane whose base, where Algorithm 1 met its parent, reads more than this many parent thicknesses
     #: (the parent's mean diameter) behind that parent passes behind it: the junction is hidden and the
@@ -158,24 +157,24 @@ class Policy:
     #: the segmenter's own (:meth:`for_segmenter`, :meth:`junction_depth`): :data:`JUNCTION_DEPTH_RATIO` for
     #: exact masks; off for the learned segmenter (0), on whose masks a right parent reads up to 17 mm in
     #: front of its cane (docs/pruning.md).
-    #: 0 turns it off. Oracle trial views, canes connected by Algorithm 1: seeds 3000-3019 (chosen
-    #: there), 0 of 599 right parents over 0.75 parent thicknesses (the cordon: 0.4) and 2 of 2 wrong ones
-    #: over 1; 9200-9219, 0 of 634 and 7 of 13.
+    #: 0 turns it off. Chosen on development vines (oracle trial views, canes connected by Algorithm 1):
+    #: a cane's base reads under 0.75 thicknesses behind a right parent (under 0.4 behind the cordon),
+    #: since it grows from that parent's surface, and behind many wrong ones by over 1.
     junction_depth_ratio: float | None = None
     #: If set: a cane seen for less than this [m] is not taken as its region's basal cane while a
     #: longer one is in the region. A learned segmenter leaves pieces of a few pixels where canes
-    #: leave their spur; nearest the cordon of all, such a piece was the basal cane, its vigor and
-    #: lean meaningless, and the base-bud cut it drew took the cane behind it. Learned val vines
-    #: (23): 283 -> 286 of 354 cuts in their window (0.01: 287, 0.015: 286, 0.03 and 0.045: 285),
-    #: base-bud cuts on canes the exact model keeps 6 -> 3; oracle seeds 3000-3039 unchanged (574 / 594).
+    #: leave their spur; nearest the cordon of all, such a piece would be the basal cane, its vigor and
+    #: lean meaningless, and the base-bud cut it draws takes the cane behind it. Chosen on the learned
+    #: segmenter's val vines: fewer base-bud cuts on canes the exact model keeps, with the oracle's cuts
+    #: unchanged.
     #: Nor is such a piece cut as one of the region's other canes (pruning.rules, docs/pruning.md):
-    #: with both, val 285 / 354 and cuts below a kept bud 12 -> 9; held-out 124 -> 127 / 150, 6 -> 4.
+    #: on those vines that also made fewer cuts below a kept bud.
     min_basal_seen_m: float | None = 0.02
     #: If set: a cane, spur or arm with no parent whose origin lies within this [px] of the far end of a
     #: connected organ of its type, going on in its direction (within 45 deg), is that organ's far part
     #: and is joined to it: a learned segmenter splits a cane where a wire, a bud or another cane crosses
     #: it, and a spur or arm where its class flips along it; the far piece (an organ cannot be its own
-    #: type's parent) was an orphan, with its canes, and the near one too short to cut or without canes.
+    #: type's parent) is otherwise an orphan, with its canes, and the near one too short to cut or without canes.
     join_gap_px: float | None = 8.0
     #: [px] how much wider than the organ a segmenter's masks run, both edges together: vigor takes it off
     #: each row's width before back-projecting it. None (the default): the segmenter's own calibration
@@ -183,19 +182,19 @@ class Policy:
     #: network's); a number here overrides it.
     mask_edge_px: float | None = None
     #: Paper's user distance d [m] from the origin when nodes are missing (at least 15 mm past the
-    #: farthest node seen). On generated canes (seeds 3000-3059, 1022 canes) 0.05 m lies short of
-    #: node 2 (a kept bud removed) on 100 % of them; 0.085 m lies between node 2 and 3 on 64 %,
-    #: short of node 2 on 26 %.
+    #: farthest node seen). Generated canes have their first node 1.5-4 cm up and internodes of 3-12 cm
+    #: growing from the base: 0.05 m lies short of node 2 (a kept bud removed) on every one of them,
+    #: 0.085 m between nodes 2 and 3 on most.
     fallback_distance_m: float = 0.085
     #: Clean cut distance [m] beyond the visible origin of a cane on the cordon (ventral, too close).
     clean_cut_distance_m: float = 0.008
     #: Clean cut distance [m] beyond the visible origin of a region's other canes (rule other_cane:
     #: they leave a spur or arm). The window starts at the parent's surface, and such an origin, seen
-    #: at a tangle, lies up to 8 mm too far back (oracle dev seeds 3000-3039, trial views: 2 of 32
-    #: other-cane cuts before the window at 8 mm, none at 12 mm, all 32 with >= 13 mm to the window's
-    #: end). Canes on the cordon are seen to start within 4.1 mm of it (56 cuts), so theirs stay at
-    #: :attr:`clean_cut_distance_m`: 12 mm for them too moved oracle trial cuts both ways (seeds
-    #: 2000-2019, 9200-9319, 3000-3019: 2 gained, 1 lost; with the exact points 3 lost).
+    #: at a tangle, lies up to 8 mm too far back: at 8 mm some such cuts fall before the window, at
+    #: 12 mm none do and every one keeps over 1 cm to the window's far end (development vines, oracle
+    #: trial views). Canes on the cordon are seen to start within a few mm of it, so theirs stay at
+    #: :attr:`clean_cut_distance_m`: 12 mm for them too gained oracle trial cuts no more often than it
+    #: lost them, and only lost them with the exact points.
     other_cane_distance_m: float = 0.012
     #: Base-bud cut distance [m] beyond the basal cane's origin.
     base_bud_distance_m: float = 0.012

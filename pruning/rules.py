@@ -42,10 +42,10 @@ NODE_MARGIN_M = 0.005
 ORIGIN_WINDOW_M = 0.03
 PARENT_WINDOW_M = 0.04
 #: [m] taken off a parent cut's room where the next organ on the parent ends it: the gap to that
-#: organ, measured in the image from the basal cane's origin to the next organ's, runs long. Oracle
-#: trial views, parent cuts whose exact window the next organ ends: the room's far end lay a median
-#: 2.8 mm (p90 6.3 mm) beyond the window's on seeds 3000-3039 (138 cuts), 2.9 mm on 2000-2019 (60);
-#: where 4 cm ends it, 0.7 / 0.4 mm (benchmarks/bench_pruning.py --trial-views --rooms).
+#: organ, measured in the image from the basal cane's origin to the next organ's, runs long: on
+#: development vines (oracle trial views) the room's far end lay a median of about 3 mm beyond the
+#: exact window's where the next organ ends it, under 1 mm where the 4 cm window does
+#: (benchmarks/bench_pruning.py --trial-views --rooms measures it).
 NEXT_ORGAN_BIAS_M = 0.003
 #: [m] a fallback cut (too few nodes seen) stays at least this far beyond the farthest seen node.
 FALLBACK_PAST_NODE_M = 0.015

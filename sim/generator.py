@@ -105,8 +105,8 @@ class CordonSpurStyle:
     """Least gap along a spur between the surfaces of neighbouring canes [m]; the spur is lengthened to fit.
     A spur is last year's cane cut to its base buds, so its canes grow an internode apart (centres
     4.5-6 cm here, within ``internode_m``), which also leaves room above the basal cane for a parent cut
-    whose blades clear it (with 12 mm, 9 of 34 ground-truth parent cuts on spurs of seeds 2000-2009 had
-    any clear shear position, 29 of 33 with 35 mm: benchmarks/parent_cut_room.py)."""
+    whose blades clear it (with a 12 mm gap most ground-truth parent cuts on spurs had no clear shear
+    position, with 35 mm nearly all have one: benchmarks/parent_cut_room.py)."""
     spur_cane_fan_deg: Range = (25.0, 45.0)
     """Angle from the spur's axis at which a cane below the spur's tip leaves it [deg]; it curves back so its base-to-tip direction is kept."""
     arm_length_m: Range = (0.08, 0.25)
@@ -793,8 +793,8 @@ def _separate_regions(st: CordonSpurStyle, organs: list[Organ], roots: list[Orga
     """Turn organs of different regions apart until no two come within ``wood_clearance_m`` of each other.
 
     Each region is grown on its own, so an arm leaning over its neighbour, or the canes of two regions
-    3-6 cm apart, can share space: organs passing through one another (seeds 9200-9219 had 76 such
-    pairs, 35 of them with an arm or a spur; 1 is left). A real vine's wood grows around the wood it meets, in
+    3-6 cm apart, can share space: organs passing through one another (common on generated vines,
+    arms and spurs among them). A real vine's wood grows around the wood it meets, in
     front of it or behind it. The worst pair is taken first and its two sides move apart in y (the
     row's depth), each half the missing gap, by a turn (``_mover``): a cane met 5 cm or more from its
     base tilts about its base; otherwise the region rolls about the cordon's axis at its origin (the

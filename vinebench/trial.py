@@ -58,26 +58,24 @@ STEEP_TILT_DEG = (25.0,)
 SIDE_DEG = (90.0,)
 #: Halvings of a fallback point's move back towards the last point that collided
 #: (``Planner(refine_steps=...)``): the least clear move keeps the cut away from the far end of its
-#: estimated room. Moved cuts had been 10 of the 1211 of vines 6000-9019 that ended 0.1-2.7 mm past their
-#: window, 7 of them moved over the whole room.
-#: With SIDE_DEG, oracle vines 6000-9019: 1059 -> 1064 of 1211 cuts, the same 6 damaging cuts.
+#: estimated room, which is a few mm off: cuts that end past their window are mostly ones moved over the
+#: whole room. With SIDE_DEG, chosen on development vines: more cuts found, no more damaging ones.
 REFINE_STEPS = 2
 #: [m] the planner's last resort (``Planner(shallow_m=...)``): when every pose of a cut collides, the whole
 #: search again with the tool point this far back along each pose's approach axis. The organ then sits 3 mm
 #: deeper in the jaw (its far side stays inside the 15 mm the blade tips reach past the cutting point, for
-#: organs up to 20 mm) and the tips reach 3 mm less far past it, into what lies behind. Oracle vines
-#: 2000-2019, 9200-9219 and 9300-9319: 774 -> 776 of 879 cuts; learned 1000-1009 and 9100-9319: 768 -> 769
-#: of 1033; as many damaging cuts on every set.
+#: organs up to 20 mm) and the tips reach 3 mm less far past it, into what lies behind. On development
+#: vines, oracle and learned, it found a few more cuts and no more damaging ones.
 SHALLOW_M = 0.003
 #: Whether the planner takes, of two clear straight approaches, one that pushes through no wood the plan
 #: removes (``Planner(plough_check=...)``): such wood pushes back, tens of N, and bends the arm off its line
-#: by mm at the cut. Oracle vines 9200-9219: attempts with more than 1 mm of tracking error at the cut
-#: 22 -> 13 of 274, cuts 252 -> 253 of 303.
+#: by mm at the cut. On development vines (oracle) it made fewer attempts with more than 1 mm of tracking
+#: error at the cut, and no fewer cuts.
 PREFER_CLEAN_APPROACH = True
 #: Whether a cut pose's room (``Planner(clearance=...)``, roomy poses tried first) counts the gap from the
 #: moving blade, at each of :data:`vinebench.execute.CLOSE_SWEEP`, to kept wood: the blade closes nearer it
-#: than the open one stands. Oracle vines 2000-2019, 9200-9319 and dev 3000-3019: 1065 -> 1068 of 1166
-#: cuts (9200-9219 269 -> 271), no damaging cut; learned 1000-1009 and 9100-9319: 779 -> 778 of 1033.
+#: than the open one stands. On development vines it found a few more oracle cuts, no damaging one, and
+#: about as many learned ones.
 SWEEP_ROOM = True
 
 
@@ -165,9 +163,8 @@ SLIDES_M = {
 }
 
 #: [m] kept inside each end of a cut's estimated room (``room_m`` of a pruning cut) when the cut
-#: is moved: the room is estimated from the images, a few mm off. Seeds 2000-2009: 2 mm gave
-#: cut_success_rate 0.738 with 3 of 147 cuts 0.2-4.1 mm past the far end of their window;
-#: 5 mm gave 0.729 (fewer clear points) with 2 such cuts, 0.5-1.1 mm past.
+#: is moved: the room is estimated from the images, a few mm off. Chosen on development vines: a
+#: wider margin (5 mm) found fewer clear points and hardly fewer cuts past their window's far end.
 ROOM_MARGIN_M = 0.002
 
 
@@ -183,9 +180,10 @@ def slides(kind: str, room_m: list[float] | None) -> tuple[float, ...]:
     ``room_m``), three moves spread over the room ahead and two over the room behind, each
     :data:`ROOM_MARGIN_M` inside it: a parent cut just above a basal cane that fans out of its
     spur is clear of that cane only near the far end of its window. Node cuts move back (towards
-    the kept bud) at most as far as :data:`SLIDES_M` lets them (with learned perception a 15 mm move
-    took a kept bud, seed 1002) and on over their whole room: a move past the next bud keeps one bud
-    too many, a move past the kept one takes it (a damaging cut). Without a room, :data:`SLIDES_M`."""
+    the kept bud) at most as far as :data:`SLIDES_M` lets them (with learned perception, whose bud
+    positions are the least sure, a 15 mm move back can take a kept bud) and on over their whole room:
+    a move past the next bud keeps one bud too many, a move past the kept one takes it (a damaging cut).
+    Without a room, :data:`SLIDES_M`."""
     if room_m is None:
         return SLIDES_M[kind]
     back, on = _inside(room_m)
@@ -305,7 +303,7 @@ def _targets(cuts: list[dict], models: list, frames: list, instances: list[list]
                             "cuts": [], "contacts": [], "sim_time_s": 0.0})
             continue
         # the organ's direction at the cut (pruning's "along"); a cut without one: its item's chord, which
-        # on a curving cane can miss the direction at its base by 40 deg (oracle seeds 3000-3039)
+        # on a curving cane can miss the direction at its base by as much as 40 deg
         along = np.asarray(c.get("along", (0.0, 0.0, 0.0)), float)
         if "along" not in c and item is not None and item.origin_3d is not None and item.endpoint_3d is not None:
             along = np.asarray(item.endpoint_3d, float) - np.asarray(item.origin_3d, float)
@@ -331,7 +329,7 @@ def _removed_wood_of(vine: VineSpec, cuts: list[dict]) -> tuple[list[tuple[int, 
     removed, beyond = plan_removal(vine, cuts)
     # In the jaw only organs cut at their own base: an organ the plan removes by cutting its parent is
     # kept when that cut is refused, and a wrong plan must not turn into a cut of wood the vine keeps
-    # (measured: allowing all removed wood in the jaw gave 10 damaging cuts instead of 4, seeds 2000-2009).
+    # (allowing all removed wood in the jaw made more damaging cuts on development vines).
     clean = {int(c["organ"]) for c in cuts if c.get("cut_type") == "clean" and c.get("organ") is not None}
     return sorted([(o, -1.0) for o in removed] + list(beyond.items())), clean
 
@@ -356,8 +354,8 @@ def farthest_removal(vine: VineSpec, cuts: list[dict], targets: list) -> list:
 
     The plan is made once, before any cut, so an approach planned past a neighbour's stub cannot know
     where on its window that neighbour's cut will land; wood up to the farthest fallback point may stay
-    (vine 9215: a base-bud cut made 11 mm up its window kept the first bud, which the next cut's
-    approach, planned as if it went, pressed at 45 N). The scoring counts all of a window as kept."""
+    (a base-bud cut made a cm up its window keeps the first bud, and the next cut's approach, planned as
+    if that bud went, presses into it at tens of N). The scoring counts all of a window as kept."""
     far: list[dict | None] = []  # per target its cut at its farthest point (None: no organ)
     for t in targets:
         c = cuts[int(t.id[3:])]
@@ -592,7 +590,7 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
                                                      close_sweep=close_sweep),
                           **(approach.planner_kwargs() if approach is not None else {}))
         # side approaches (SIDE_DEG) in the last pass: once wood is cut away a cut refused now may
-        # have a way in from the front (vine 9005 organ 3)
+        # have a way in from the front
         plan = planner.plan(targets, x_centre, sides=not replan)
         requested = {t.id: np.asarray(t.position, float) for t in targets}
 

@@ -38,9 +38,9 @@ class GroupingParams:
     erode_px: tuple[int, ...] = (0, 0, 0, 0, 0)  # per class: erosion radius that parts organs touching by a thin neck
     split_lines: tuple[str, ...] = ("cane",)  # classes whose components are cut by line orientation
     #: Classes whose pieces are joined when collinear, with the thresholds of each (perception.learned.lines).
-    #: Cane thresholds chosen on the 23 val vines of the training seeds by learned pruning (cuts found
-    #: on the dataset's views: 267 of 354 with coherence 0.8 / offset 12 px and no regrowth, 281 with
-    #: 0.9 / 8 px, 287 with the regrowth; on the trial's own views 254 -> 283), never on held-out vines.
+    #: Cane thresholds chosen on the val vines of the training seeds by the cuts learned pruning finds
+    #: there (coherence 0.9 with an 8 px offset found more than 0.8 with 12 px, the regrowth more
+    #: again), never on held-out vines.
     lines: Mapping[str, LineParams] = field(default_factory=lambda: {
         "cane": LineParams(sigma_px=2.0, max_turn_deg=10.0, min_coherence=0.9, join_angle_deg=25.0, join_offset_px=8.0,
                           regrow_px=3),

@@ -37,16 +37,17 @@ def pick_device(device: str | None) -> torch.device:
 
 
 #: [px] The shipped weights' masks run this much wider than the organ, both edges together: the median
-#: of (vigor from the masks - true diameter) in pixels over the 203 basal canes that pruning measures on
-#: the val vines of the training seeds (0.27-0.40 px in each band of 5-15 mm canes; the renderer's exact
-#: masks: about 0). Vigor takes it off each row's width (pruning.Policy.mask_edge_px).
+#: of (vigor from the masks - true diameter) in pixels over the basal canes that pruning measures on
+#: the val vines of the training seeds (about the same in every band of 5-15 mm canes, so one number
+#: serves them all; the renderer's exact masks: about 0). Vigor takes it off each row's width
+#: (pruning.Policy.mask_edge_px).
 MASK_EDGE_PX = 0.3
 #: [m] How far under pruning's vigor minimum a vigor from these weights' masks still counts as in range
 #: (pruning.Policy.vigor_doubt_m): 0.2 mm, as for exact masks. On the val vines of the training seeds
-#: (``benchmarks/bench_vigor.py``; trial views 203 basal canes, dataset views 206), counting a kept cane
-#: read too thin (a base-bud cut that takes its kept buds) twice and a thin cane read in range once,
-#: 0.4 mm scored 19 + 17 against 21 + 25; the learned trials then lost 3 cuts of 1033 and one damaging
-#: cut, so 0.2 mm stays (docs/pruning.md).
+#: (``benchmarks/bench_vigor.py``, trial and dataset views), counting a kept cane read too thin (a
+#: base-bud cut that takes its kept buds) twice and a thin cane read in range once, 0.4 mm misjudged
+#: fewer canes, but the learned trials with it found fewer cuts and made more damaging ones, so 0.2 mm
+#: stays (docs/pruning.md).
 VIGOR_DOUBT_M = 0.0002
 
 
