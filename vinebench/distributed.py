@@ -41,7 +41,10 @@ def init_ray(address: str | None, workers: int):
         return ray
     try:
         if address in (None, "", "local"):
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, configure_logging=False)
+            # address="local": a new Ray of our own, even when another one runs on this machine (its
+            # /tmp/ray/ray_current_cluster would otherwise be joined, refusing num_cpus)
+            ray.init(address="local", num_cpus=workers, include_dashboard=False, log_to_driver=False,
+                     configure_logging=False)
         else:
             ray.init(address=address, include_dashboard=False, log_to_driver=False, configure_logging=False)
     except (ConnectionError, ValueError, RuntimeError) as exc:
