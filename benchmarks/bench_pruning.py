@@ -28,23 +28,23 @@ import collections
 import statistics
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
-
-from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, not an installed copy
 
 from perception.base import Frame
 from perception.oracle import OracleSegmenter
-from pruning.multiview import multiview_ground_truth, run_multiview
+from pruning.multiview import run_multiview
 from pruning.policy import Policy, load_policy
 from pruning.rules import PARENT_WINDOW_M
-from pruning.scoring import label_cuts, match_cuts
 from sim.camera import DEFAULT_SIZE
 from sim.generator import generate
 from vinebench.commands.prune import parse_views, render_views
+from vinebench.evaluation.ground_truth import multiview_ground_truth
+from vinebench.evaluation.pruning_score import label_cuts, match_cuts
 from vinebench.io import parse_seed_range
 from vinebench.scoring import damaging_cuts, kept_parts
 from vinebench.trial import trial_scene

@@ -35,9 +35,10 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, not an installed copy
 
 from bench_pruning import segmented_views  # this folder: the script's own
-from pruning.multiview import run_multiview, vigor_errors
+from pruning.multiview import run_multiview
 from pruning.policy import Policy, load_policy
 from sim.generator import generate
+from vinebench.evaluation.ground_truth import vigor_errors
 from vinebench.io import UsageError, parse_seed_range
 
 #: Margins under ``min_vigor_m`` [mm] (``Policy.vigor_doubt_m``) the threshold calls are counted for.

@@ -2,7 +2,7 @@
 
     python benchmarks/parent_cut_room.py [--seeds 2000:2010] [--set key=value ...]
 
-For each ground-truth parent cut on a spur (pruning.ground_truth: the spur cut above its
+For each ground-truth parent cut on a spur (vinebench.evaluation.ground_truth: the spur cut above its
 basal cane), its window (from the basal cane's surface to 4 cm beyond or the next cane's
 surface) is sampled at 6 points. At each, the
 shear alone (no arm) is placed with its blade plane square to the spur (or tilted 15 or 25
@@ -27,8 +27,8 @@ import pinocchio as pin
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from control.description import SHEAR, ShearSpec  # noqa: E402
-from pruning.ground_truth import gt_cuts_and_regions  # noqa: E402
 from sim.generator import generate  # noqa: E402
+from vinebench.evaluation.ground_truth import gt_cuts_and_regions  # noqa: E402
 from vinebench.io import parse_seed_range  # noqa: E402
 
 

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from control.robots import RobotError, RobotInfo, robot_info, robots_dir
-from sim.spec import atomic_write_text
+from vbcommon.files import atomic_write_text
 
 PACKAGE_PREFIX = "package://example-robot-data/robots/"
 SHEAR_JOINT = "shear_joint"

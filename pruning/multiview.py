@@ -33,11 +33,9 @@ import numpy as np
 
 from perception.base import Frame, Instance
 from pruning.assessments import canes_number
-from pruning.ground_truth import gt_cuts_and_regions, plant_model_from_spec
 from pruning.pipeline import PruningResult, pruning_document, run_pruning
 from pruning.policy import Policy
 from pruning.rules import RegionReport
-from sim.spec import VineSpec
 
 #: Regions of different views whose 3D origins are closer than this are one region (m).
 #: Origins of one region seen from two views differ by a few mm (depth noise ~2 mm at 1 m,
@@ -173,65 +171,6 @@ def run_multiview(views: Sequence[tuple[Frame, list[Instance]]], policy: Policy 
     policy = policy or Policy()
     frames = [f for f, _ in views]
     return fuse(frames, [run_pruning(f, inst, policy) for f, inst in views], distance_m)
-
-
-def multiview_ground_truth(vine: VineSpec, policy: Policy, result: MultiViewResult) -> tuple[list[dict[str, Any]], list[RegionReport]]:
-    """Exact cuts and region reports (view-independent), each cut with ``view`` and ``image_xy``
-    in the view its region was fused from (the fused region nearest the exact region
-    origin, within 2 x FUSE_DISTANCE_M), else in view 0; the approach is that view's axis.
-    """
-    exact = plant_model_from_spec(vine, policy)
-    per_view: dict[int, tuple[list[dict[str, Any]], list[RegionReport]]] = {}
-
-    def gt_in(k: int) -> tuple[list[dict[str, Any]], list[RegionReport]]:
-        if k not in per_view:
-            per_view[k] = gt_cuts_and_regions(vine, policy, result.frames[k])
-        return per_view[k]
-
-    base, reports = gt_in(0)
-    out = []
-    for j, g in enumerate(base):
-        view = 0
-        if result.region_origins:
-            origin = exact.item(g["region"]).origin_3d
-            d = [np.inf if o is None else float(np.linalg.norm(o - origin)) for o in result.region_origins]
-            i = int(np.argmin(d))
-            if d[i] <= 2 * FUSE_DISTANCE_M:
-                view = result.region_views[i]
-        out.append({**gt_in(view)[0][j], "view": view})
-    return out, reports
-
-
-def vigor_errors(vine: VineSpec, policy: Policy, result: MultiViewResult,
-                 gt_regions: list[RegionReport] | None = None) -> list[dict[str, Any]]:
-    """Each fused region's measured vigor against the exact one, for calibrating a segmenter's masks.
-
-    A fused region is paired with the exact region whose origin (world) lies nearest its own, within
-    :data:`FUSE_DISTANCE_M`; regions with no vigor on either side are left out. Each dict: ``region``
-    (exact organ id), ``view``, ``measured_m`` and ``true_m`` (diameter [m], ``Policy.vigor_length_m``
-    basal mean), ``m_per_px`` (one pixel [m] at the origin's depth in that view: z / f), so
-    ``(measured_m - true_m) / m_per_px`` is how many pixels wider than the organ the masks read
-    (``Policy.mask_edge_px`` is that excess, both edges together). ``gt_regions``: the exact region
-    reports of :func:`multiview_ground_truth`, when already at hand.
-    """
-    if gt_regions is None:
-        _, gt_regions = multiview_ground_truth(vine, policy, result)
-    exact = plant_model_from_spec(vine, policy)
-    truth = [(g, exact.item(g.region).origin_3d) for g in gt_regions if g.vigor_m is not None]
-    truth = [(g, np.asarray(o, float)) for g, o in truth if o is not None]
-    out = []
-    for rep, origin, k in zip(result.regions, result.region_origins, result.region_views):
-        if rep.vigor_m is None or origin is None or not truth:
-            continue
-        d = [float(np.linalg.norm(o - origin)) for _, o in truth]
-        i = int(np.argmin(d))
-        if d[i] > FUSE_DISTANCE_M:
-            continue
-        frame = result.frames[k]
-        z = float(frame.project(origin[None])[1][0])
-        out.append({"region": truth[i][0].region, "view": k, "measured_m": float(rep.vigor_m),
-                    "true_m": float(truth[i][0].vigor_m), "m_per_px": z / float(frame.K[0, 0])})
-    return out
 
 
 def multiview_document(result: MultiViewResult, policy: Policy, source: dict[str, Any],

@@ -3,8 +3,8 @@
 import importlib.util
 from pathlib import Path
 
-from pruning.ground_truth import gt_cuts
 from sim.spec import load_spec
+from vinebench.evaluation.ground_truth import gt_cuts
 
 _ROOT = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location("bench_pruning", _ROOT / "benchmarks" / "bench_pruning.py")

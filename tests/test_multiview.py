@@ -8,15 +8,15 @@ import numpy as np
 import pytest
 
 from perception.base import Frame
-from pruning.ground_truth import plant_model_from_spec
-from pruning.multiview import BORDER_MARGIN_PX, multiview_ground_truth, run_multiview, view_quality, vigor_errors
+from pruning.multiview import BORDER_MARGIN_PX, run_multiview, view_quality
 from pruning.policy import Policy
-from pruning.scoring import label_cuts, score
-from pruning.synthetic import default_frame_geometry, look_at_camera, rasterize
 from sim.camera import ROW_OVERLAP, row_views
 from sim.generator import generate
 from sim.spec import load_spec
 from vinebench.cli import main
+from vinebench.evaluation.ground_truth import multiview_ground_truth, plant_model_from_spec, vigor_errors
+from vinebench.evaluation.pruning_score import label_cuts, score
+from vinebench.evaluation.synthetic import default_frame_geometry, look_at_camera, rasterize
 
 VINES = Path(__file__).resolve().parent.parent / "assets" / "vines"
 

@@ -8,10 +8,10 @@ import pytest
 
 from perception.base import Frame
 from perception.oracle import OracleSegmenter
-from pruning.ground_truth import gt_cuts
 from pruning.pipeline import run_pruning
-from pruning.scoring import label_cuts, score
 from vinebench.cli import main
+from vinebench.evaluation.ground_truth import gt_cuts
+from vinebench.evaluation.pruning_score import label_cuts, score
 
 pytest.importorskip("mujoco")
 

@@ -9,8 +9,8 @@ import pytest
 from perception.base import Instance
 from pruning.pipeline import pruning_document, run_pruning
 from pruning.policy import Policy, policy_from_dict
-from pruning.synthetic import default_frame_geometry, rasterize
 from sim.spec import load_spec
+from vinebench.evaluation.synthetic import default_frame_geometry, rasterize
 
 VINE = load_spec(Path(__file__).resolve().parent.parent / "assets" / "vines" / "rules_regions.json")
 

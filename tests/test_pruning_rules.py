@@ -7,12 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pruning.ground_truth import gt_cuts, plant_model_from_spec
 from pruning.pipeline import run_pruning
 from pruning.policy import Policy, PolicyError, load_policy, policy_from_dict
-from pruning.scoring import label_cuts, score
-from pruning.synthetic import add_depth_noise, default_frame_geometry, rasterize
 from sim.spec import load_spec
+from vinebench.evaluation.ground_truth import gt_cuts, plant_model_from_spec
+from vinebench.evaluation.pruning_score import label_cuts, score
+from vinebench.evaluation.synthetic import add_depth_noise, default_frame_geometry, rasterize
 
 ASSETS = sorted((Path(__file__).resolve().parent.parent / "assets" / "vines").glob("rules_*.json"))
 
@@ -68,7 +68,7 @@ def test_a_regions_other_canes_are_cut_further_from_their_parent_than_canes_on_t
     """other_cane_distance_m (12 mm: seen at a tangle, such a cane's origin lies up to 8 mm too far
     back) places the clean cut of a cane leaving a spur; clean_cut_distance_m (8 mm) that of a cane on
     the cordon, whose origin is seen within ~4 mm. Each key moves only its own cuts."""
-    from pruning.ground_truth import _exit_s
+    from vinebench.evaluation.ground_truth import _exit_s
 
     def offsets(path, policy=None):
         vine = load_spec(ASSETS[0].parent / path)

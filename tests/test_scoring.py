@@ -22,7 +22,7 @@ def small_vine() -> VineSpec:
     ]})
 
 
-# windows worded as pruning.ground_truth.gt_cuts words them
+# windows worded as vinebench.evaluation.ground_truth.gt_cuts words them
 GT = [
     {"window": {"organ": 2, "s_min": 0.08, "s_max": 0.11, "below": "damages bud 2", "above": "keeps bud 3"}},
     {"window": {"organ": 3, "s_min": 0.004, "s_max": 0.02, "below": "wounds the parent", "above": "leaves a long stub"}},

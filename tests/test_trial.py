@@ -306,7 +306,7 @@ def test_fallback_moves_spread_over_the_estimated_room_and_stay_inside_it():
 
 def test_ground_truth_targets_carry_their_exact_window_as_room():
     """``--targets ground_truth``: each exact cut's room is its window, so its fallback points stay in it."""
-    from pruning.ground_truth import gt_cuts
+    from vinebench.evaluation.ground_truth import gt_cuts
     from vinebench.trial import ground_truth_targets, slides
 
     vine = load_spec(VINE)

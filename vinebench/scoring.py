@@ -2,7 +2,7 @@
 
 Inputs, all plain JSON-style dicts:
 
-* ground-truth cuts (:func:`pruning.ground_truth.gt_cuts`), each with
+* ground-truth cuts (:func:`vinebench.evaluation.ground_truth.gt_cuts`), each with
   ``window: {organ, s_min, s_max, below, above}`` (arc length on that organ, m;
   ``below`` / ``above`` say in words what a cut before ``s_min`` / after
   ``s_max`` does, see :func:`window_side`);
@@ -100,7 +100,7 @@ SIDES = ("bud_damaged", "extra_bud_left", "stub_too_long", "parent_wounded")
 def window_side(g: dict, below: bool) -> tuple[str, str]:
     """(canonical side, the ground truth's own words) for a cut before (``below``) or after a window.
 
-    The ground truth (:func:`pruning.ground_truth.gt_cuts`) describes each side in
+    The ground truth (:func:`vinebench.evaluation.ground_truth.gt_cuts`) describes each side in
     words (``window.below`` / ``window.above``, e.g. "damages bud 2", "keeps bud 3",
     "leaves a long stub"); windows between two buds name a bud on both sides.
     """

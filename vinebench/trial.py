@@ -8,7 +8,7 @@ Stages (wall time of each in ``metrics.stage_wall_time_s``):
    arm folded away). ``camera.json`` is the calibration the controller uses.
 3. ``perception``: oracle masks from the renderer, or ``perception.learned``.
 4. ``pruning``: plant model, rules and placed cuts (``pruning.pipeline``), the exact
-   ground truth with windows (``pruning.ground_truth``), their comparison.
+   ground truth with windows (``vinebench.evaluation.ground_truth``), their comparison.
 5. ``planning``: targets on the main cordon are refused as damaging; the controller
    (``control.planner``) places the platform, orders cuts and refuses the rest with a reason.
 6. ``execution``: every planned cut in MuJoCo (:mod:`vinebench.execute`).
@@ -501,12 +501,12 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
 
     from control.planner import Planner
     from perception.base import Frame
-    from pruning.ground_truth import gt_cuts_and_regions
+    from vinebench.evaluation.ground_truth import gt_cuts_and_regions, multiview_ground_truth
     from pruning.overlay import draw_overlay
-    from pruning.multiview import multiview_document, multiview_ground_truth, run_multiview
+    from pruning.multiview import multiview_document, run_multiview
     from pruning.pipeline import pruning_document, run_pruning
     from pruning.policy import Policy
-    from pruning.scoring import label_cuts, score as score_pruning
+    from vinebench.evaluation.pruning_score import label_cuts, score as score_pruning
     from sim.cutting import prune_spec
     from sim.render import SceneRenderer
     from sim.robot import clearance_meter, collision_checker, tool_checker

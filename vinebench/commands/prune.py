@@ -187,7 +187,7 @@ def _scored(vine, cuts: list, ground_truth, timings: dict[str, float]):
     """(gt_cuts, gt_regions, metrics) from ``ground_truth()`` with ``cuts`` labelled; all None without a vine."""
     if vine is None:
         return None, None, None
-    from pruning.scoring import label_cuts, score
+    from vinebench.evaluation.pruning_score import label_cuts, score
 
     t = time.perf_counter()
     gt, gt_regions = ground_truth()
@@ -241,14 +241,15 @@ def run(args: argparse.Namespace) -> int:
         frame, instances = pairs[0]
         result = run_pruning(frame, instances, policy)
         timings.update(result.timings_s)
-        from pruning.ground_truth import gt_cuts_and_regions
+        from vinebench.evaluation.ground_truth import gt_cuts_and_regions
 
         gt, gt_regions, metrics = _scored(vine, result.cuts, lambda: gt_cuts_and_regions(vine, policy, frame), timings)
         doc = pruning_document(result, policy, source, gt, gt_regions, metrics, timings)
         files = {"model.json": result.model.to_dict()}
         images = {"overlay.png": draw_overlay(frame.rgb, result.model, result.cuts, gt)}
     else:
-        from pruning.multiview import multiview_document, multiview_ground_truth, run_multiview
+        from pruning.multiview import multiview_document, run_multiview
+        from vinebench.evaluation.ground_truth import multiview_ground_truth
 
         result = run_multiview(pairs, policy)
         timings.update(result.timings_s)

@@ -1,6 +1,6 @@
 """The shared part of the environments: a vine, its ground-truth cuts as planner targets, the MuJoCo world.
 
-Targets are the exact ground truth (:func:`pruning.ground_truth.gt_cuts`: position,
+Targets are the exact ground truth (:func:`vinebench.evaluation.ground_truth.gt_cuts`: position,
 orientation wxyz with x = organ axis and z = approach toward +y, window), not perception's
 output: the environments score the approach, not the pruning decision.
 """
@@ -38,7 +38,7 @@ def resolve_vine(vine: VineSpec | str | Path | None, vine_seed: int | None) -> V
 def cut_targets(vine: VineSpec) -> tuple[list[dict[str, Any]], list]:
     """(ground-truth cuts sorted along the row, one :class:`control.planner.CutTarget` each, id ``gt{k}``)."""
     from control.planner import CutTarget
-    from pruning.ground_truth import gt_cuts
+    from vinebench.evaluation.ground_truth import gt_cuts
 
     gt = sorted(gt_cuts(vine), key=lambda g: (float(g["position"][0]), int(g["organ"])))
     targets = []

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from pruning.geometry import project_points
+from sim.geometry import project_points
 from sim.spec import VineSpec
 
 LABEL_MAX_M = 0.02
