@@ -22,7 +22,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sim.robot import TOUCH  # noqa: E402
-from vinebench.execute import JAW_OTHERS  # noqa: E402
+from vinebench.sim_execution import JAW_OTHERS  # noqa: E402
 from vinebench.io import parse_seed_range  # noqa: E402
 from vinebench.runner import format_table, run_trials, trial_dir  # noqa: E402
 from vinebench.trial import trial_for_seed  # noqa: E402

@@ -158,7 +158,7 @@ class ExecutionReport:
 def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None,
                  approach_speed: float = 0.05, retreat_speed: float | None = None,
                  before_close=None) -> ExecutionReport:
-    """Run a :class:`control.planner.CutPlan`: per stop, move the platform (arm at home), then per cut
+    """Run a :class:`control.planner.Plan`: per stop, move the platform (arm at home), then per cut
     ptp through the cut's via poses -> pre-cut, straight approach (``approach_speed`` [m/s]), close, open, retreat; home at the end.
 
     ``before_close(cut) -> bool``: asked at the end of each approach; False leaves the shear open (the

@@ -28,7 +28,7 @@ from control.trajectory import LinePath, TrajectoryError, line_path
 UNREACHABLE = "unreachable"
 TOO_THICK = "too_thick"
 COLLISION = "collision"
-REASONS = (UNREACHABLE, TOO_THICK, COLLISION)
+REFUSAL_REASONS = (UNREACHABLE, TOO_THICK, COLLISION)
 #: IK stall test (iterations without 1 % progress) of the cut-pose search, which tries 10-14 rotations
 #: from 5 starts for each pose and needs only some of them: its converging solves take few
 #: iterations, while the failing ones run to the test and take most of the search's iterations.
@@ -100,7 +100,7 @@ class PlannedCut:
 
 @dataclass(frozen=True)
 class Refusal:
-    """A target skipped, with ``reason`` in :data:`REASONS` and a one-line ``detail``."""
+    """A target skipped, with ``reason`` in :data:`REFUSAL_REASONS` and a one-line ``detail``."""
 
     target: CutTarget
     reason: str
@@ -117,7 +117,7 @@ class BaseStop:
 
 
 @dataclass
-class CutPlan:
+class Plan:
     """Ordered platform stops with their cuts, and the refused targets."""
 
     stops: list[BaseStop]
@@ -156,7 +156,7 @@ class CutPlan:
 CollisionCheck = Callable[[np.ndarray, float, CutTarget], "str | None"]
 #: ``tool_check(T, target)``: why the tool frame at world pose ``T`` (4x4) would be refused as a cut pose
 #: of ``target`` from every arm configuration and platform position (None: it may not be), e.g.
-#: :func:`vinebench.execute.tool_pose_check`.
+#: :func:`vinebench.sim_execution.tool_pose_check`.
 ToolCheck = Callable[[np.ndarray, CutTarget], "str | None"]
 
 
@@ -539,7 +539,7 @@ class Planner:
         qs = list(path.q[::2]) + [path.q[-1]]
         return min(self.clearance(q, base_x, target) for q in qs)
 
-    def plan(self, targets: Iterable[CutTarget], base_x0: float = 0.0, sides: bool = True) -> CutPlan:
+    def plan(self, targets: Iterable[CutTarget], base_x0: float = 0.0, sides: bool = True) -> Plan:
         """Stops along the row (platform reach window :attr:`RobotInfo.reach`), cuts per stop in a
         short order, refusals with reasons. The platform travels the row once, from the end nearer
         ``base_x0`` [m]. With ``sides`` (and :attr:`side_deg`), a target refused as ``collision`` from
@@ -609,7 +609,7 @@ class Planner:
                 refusals.append(Refusal(last.target, COLLISION, "no collision-free way back from the pre-cut pose"))
             if stop.cuts:
                 ordered.append(stop)
-        return CutPlan(ordered, refusals, base_x0)
+        return Plan(ordered, refusals, base_x0)
 
     def segment_collision(self, qa: np.ndarray, qb: np.ndarray, base_x: float, target: CutTarget | None,
                           step: float = TRANSFER_STEP_RAD) -> str | None:
@@ -640,6 +640,6 @@ class Planner:
 
 
 __all__ = [
-    "COLLISION", "REASONS", "TOO_THICK", "UNREACHABLE", "BaseStop", "CollisionCheck", "CutPlan", "CutTarget",
+    "COLLISION", "REFUSAL_REASONS", "TOO_THICK", "UNREACHABLE", "BaseStop", "CollisionCheck", "Plan", "CutTarget",
     "PlannedCut", "Planner", "Refusal", "ToolCheck", "joint_limits_check", "order_cuts", "target_from_axes",
 ]

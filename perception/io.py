@@ -32,7 +32,7 @@ class FrameError(ValueError):
 
 CAMERA_FORMAT = "vinebench.camera/1"
 #: Largest image side [px] a camera or mask file may state.
-MAX_SIDE_PX = 16384
+MAX_IMAGE_SIDE_PX = 16384
 
 
 def read_json(path: Path, missing: str, fields: tuple[str, ...], field_hint: str = "") -> dict:
@@ -109,8 +109,8 @@ def load_camera(path: str | Path) -> dict:
     if cam.get("convention", "opencv") != "opencv":
         raise FrameError(f"{path}: convention {_show(cam['convention'])}: expected 'opencv' (x right, y down, z forward)")
     for key in ("width", "height"):
-        if not _is_whole(cam[key]) or not 1 <= cam[key] <= MAX_SIDE_PX:
-            raise FrameError(f"{path}: {key} {_show(cam[key])}: expected a whole number of pixels from 1 to {MAX_SIDE_PX}")
+        if not _is_whole(cam[key]) or not 1 <= cam[key] <= MAX_IMAGE_SIDE_PX:
+            raise FrameError(f"{path}: {key} {_show(cam[key])}: expected a whole number of pixels from 1 to {MAX_IMAGE_SIDE_PX}")
     K = _matrix(cam["K"], 3, 3)
     T = _matrix(cam["world_from_camera"], 4, 4)
     if K is None or T is None:
@@ -349,9 +349,9 @@ def read_coco_instances(coco: Any, width: int | None = None, height: int | None 
     if img is None:
         raise FrameError(f"no image with id {_show(image_id)}")
     iw, ih = img.get("width"), img.get("height")
-    if not (_is_whole(iw) and _is_whole(ih) and 1 <= iw <= MAX_SIDE_PX and 1 <= ih <= MAX_SIDE_PX):
+    if not (_is_whole(iw) and _is_whole(ih) and 1 <= iw <= MAX_IMAGE_SIDE_PX and 1 <= ih <= MAX_IMAGE_SIDE_PX):
         raise FrameError(f"image {_show(image_id)}: width {_show(iw)}, height {_show(ih)}: expected whole numbers of "
-                         f"pixels from 1 to {MAX_SIDE_PX}")
+                         f"pixels from 1 to {MAX_IMAGE_SIDE_PX}")
     if width is not None and (iw, ih) != (width, height):
         raise FrameError(f"image {_show(image_id)} is {iw}x{ih}, the capture is {width}x{height}")
     names: dict[Any, str] = {}

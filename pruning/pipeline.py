@@ -24,7 +24,7 @@ from pruning.model import PARENT_TYPES, GrapevineItem, PlantModel, mask_bbox
 from pruning.points import move_onto_mask, orientation_angle, pruning_point
 from pruning.policy import Policy
 from pruning.pose import cut_pose
-from pruning.rules import CutPlan, RegionReport, plan_cuts
+from pruning.rules import RuleCut, RegionReport, plan_cuts
 
 QUATERNION_ORDER = "wxyz"
 TOOL_AXES = {"x": "organ axis (blade-plane normal)", "y": "z cross x", "z": "approach (camera optical axis)"}
@@ -505,7 +505,7 @@ def _occluders(model: PlantModel, it: GrapevineItem) -> np.ndarray:
     return occ
 
 
-def place_cut(frame: Frame, model: PlantModel, plan: CutPlan, policy: Policy) -> tuple[dict[str, Any] | None, str | None]:
+def place_cut(frame: Frame, model: PlantModel, plan: RuleCut, policy: Policy) -> tuple[dict[str, Any] | None, str | None]:
     """Place one planned cut: pruning point, move onto the mask, 3D pose. (cut, None) or (None, reason)."""
     it = model.item(plan.item)
     if plan.p1_px is not None and plan.p2_px is not None and it.m_per_px:

@@ -35,7 +35,7 @@ from pruning.points import pruning_point
 from pruning.policy import Policy
 
 #: Extents of a cut's acceptable window (docs/pruning.md, "Ground truth"), shared by the
-#: ground-truth windows and the estimated room a cut leaves the robot (:attr:`CutPlan.room`):
+#: ground-truth windows and the estimated room a cut leaves the robot (:attr:`RuleCut.room`):
 #: a node cut stays this far [m] from both nodes; an origin cut within this [m] of the origin;
 #: a parent cut within this [m] beyond the basal cane's surface.
 NODE_MARGIN_M = 0.005
@@ -52,7 +52,7 @@ FALLBACK_PAST_NODE_M = 0.015
 
 
 @dataclass
-class CutPlan:
+class RuleCut:
     """A cut before it is placed: on ``item`` between p1 and p2 (world, m) at distance d (m) from p1.
 
     anchor says what the cut is relative to, for ground-truth windows:
@@ -130,12 +130,12 @@ def _toward(model: PlantModel, it: GrapevineItem) -> tuple[np.ndarray, np.ndarra
     return it.endpoint_3d, it.endpoint_px
 
 
-def _origin_cut(model: PlantModel, it: GrapevineItem, cut_type: str, region: int, rule: str, d: float) -> CutPlan | None:
+def _origin_cut(model: PlantModel, it: GrapevineItem, cut_type: str, region: int, rule: str, d: float) -> RuleCut | None:
     if it.origin_3d is None or it.endpoint_3d is None:
         return None
     p2, p2_px = _toward(model, it)
     room = (0.0, min(ORIGIN_WINDOW_M, float(np.linalg.norm(p2 - it.origin_3d))))
-    return CutPlan(it.id, cut_type, region, rule, it.origin_3d, p2, d, {"kind": "origin"}, it.origin_px, p2_px, room=room)
+    return RuleCut(it.id, cut_type, region, rule, it.origin_3d, p2, d, {"kind": "origin"}, it.origin_px, p2_px, room=room)
 
 
 def _along(P: GrapevineItem, X: GrapevineItem) -> float:
@@ -171,7 +171,7 @@ def _close_losers(regions: list[GrapevineItem], policy: Policy) -> set[int]:
     return losers
 
 
-def plan_cuts(model: PlantModel, policy: Policy, nodes_complete: bool = False) -> tuple[list[CutPlan], list[RegionReport]]:
+def plan_cuts(model: PlantModel, policy: Policy, nodes_complete: bool = False) -> tuple[list[RuleCut], list[RegionReport]]:
     """Apply the rules to every pruning region.
 
     ``nodes_complete``: the model knows every node (ground truth); a basal cane with
@@ -181,7 +181,7 @@ def plan_cuts(model: PlantModel, policy: Policy, nodes_complete: bool = False) -
     regions = model.regions()
     dists = adjacent_distances([r.origin_3d for r in regions])
     losers = _close_losers(regions, policy)
-    plans: list[CutPlan] = []
+    plans: list[RuleCut] = []
     reports: list[RegionReport] = []
     for r, dist in zip(regions, dists):
         rep = RegionReport(r.id, r.organ_type, location=r.location, adjacent_distance_m=dist)
@@ -255,7 +255,7 @@ def plan_cuts(model: PlantModel, policy: Policy, nodes_complete: bool = False) -
     return plans, reports
 
 
-def _add(plans: list[CutPlan], rep: RegionReport, plan: CutPlan | None) -> None:
+def _add(plans: list[RuleCut], rep: RegionReport, plan: RuleCut | None) -> None:
     if plan is None:
         rep.reasons.append("an organ to cut has no 3D origin/endpoint (no valid depth): cut dropped")
     else:
@@ -315,7 +315,7 @@ def _fill_missing(nodes: list[GrapevineItem], m_per_px: float | None, policy: Po
 
 
 def _node_cut(model: PlantModel, B: GrapevineItem, cut_type: str, region: int, policy: Policy, rep: RegionReport,
-              nodes_complete: bool = False) -> CutPlan | None:
+              nodes_complete: bool = False) -> RuleCut | None:
     """The cut above node N of basal cane B; None (reason in ``rep``) when too few nodes are seen
     and the cane is seen for less than the fallback distance."""
     N = policy.keep_nodes
@@ -331,7 +331,7 @@ def _node_cut(model: PlantModel, B: GrapevineItem, cut_type: str, region: int, p
         # The hidden first bud is node N: cut between the origin side and the first seen node.
         D = float(np.linalg.norm(nodes[0].origin_3d - B.origin_3d))
         # The hidden bud lies somewhere below the midpoint: the room reaches only forwards.
-        return CutPlan(B.id, cut_type, region, f"{cut_type}:node", B.origin_3d, nodes[0].origin_3d,
+        return RuleCut(B.id, cut_type, region, f"{cut_type}:node", B.origin_3d, nodes[0].origin_3d,
                        D / 2, {"kind": "node", "n": policy.keep_nodes},
                        B.origin_px, nodes[0].origin_px, 0.5, room=(D / 2, max(D - NODE_MARGIN_M, D / 2)))
     if len(nodes) >= N + 1:
@@ -340,7 +340,7 @@ def _node_cut(model: PlantModel, B: GrapevineItem, cut_type: str, region: int, p
         D = float(np.linalg.norm(p2 - p1))
         d = D / 2 if mid else policy.node_cut_distance_m
         room = (min(NODE_MARGIN_M, D / 2), max(D - NODE_MARGIN_M, D / 2))
-        return CutPlan(B.id, cut_type, region, f"{cut_type}:node", p1, p2, d, {"kind": "node", "n": policy.keep_nodes},
+        return RuleCut(B.id, cut_type, region, f"{cut_type}:node", p1, p2, d, {"kind": "node", "n": policy.keep_nodes},
                        nodes[N - 1].origin_px, nodes[N].origin_px, 0.5 if mid else None, room=room)
     d = policy.fallback_distance_m
     if nodes:
@@ -356,11 +356,11 @@ def _node_cut(model: PlantModel, B: GrapevineItem, cut_type: str, region: int, p
                            f"{seen:.3f} m, short of the cut distance d = {d:.3f} m: cut dropped")
         return None
     rep.reasons.append(f"basal cane {B.id}: {len(nodes)} nodes detected, fewer than {N + 1}: cut at d = {d:.3f} m from its origin")
-    return CutPlan(B.id, cut_type, region, f"{cut_type}:fallback", B.origin_3d, B.endpoint_3d, d,
+    return RuleCut(B.id, cut_type, region, f"{cut_type}:fallback", B.origin_3d, B.endpoint_3d, d,
                    {"kind": "fallback"}, B.origin_px, B.endpoint_px)
 
 
-def _parent_cut(model: PlantModel, B: GrapevineItem, region: int, policy: Policy, plans: list[CutPlan], rep: RegionReport) -> set[int]:
+def _parent_cut(model: PlantModel, B: GrapevineItem, region: int, policy: Policy, plans: list[RuleCut], rep: RegionReport) -> set[int]:
     """Rule 5: cut the basal cane's parent just above it; return the ids removed by that cut."""
     P = model.item(B.parent)
     if P.origin_3d is None or P.endpoint_3d is None:
@@ -386,7 +386,7 @@ def _parent_cut(model: PlantModel, B: GrapevineItem, region: int, policy: Policy
         d = min(d, max(gap / 2, half))
         top = min(top, gap - (nxt.thickness_m or 0.0) / 2 - NEXT_ORGAN_BIAS_M)
     cut_type = "spur" if P.organ_type == "spur" else "replacement"
-    plans.append(CutPlan(P.id, cut_type, region, f"{cut_type}:parent", attach, P.endpoint_3d, d, {"kind": "parent", "child": B.id},
+    plans.append(RuleCut(P.id, cut_type, region, f"{cut_type}:parent", attach, P.endpoint_3d, d, {"kind": "parent", "child": B.id},
                          attach_px, P.endpoint_px, room=(half, max(top, half))))
     removed: set[int] = set()
     for c in beyond:

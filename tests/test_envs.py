@@ -191,7 +191,7 @@ def test_bad_approach_params_are_refused_in_one_line(tmp_path, data, word):
 
 
 def test_defaults_are_the_executors_and_lie_in_range():
-    from vinebench.execute import MotionParams
+    from vinebench.sim_execution import MotionParams
 
     p, m = ApproachParams(), MotionParams()
     assert p.to_motion_params() == m

@@ -230,13 +230,13 @@ def test_the_weights_metadata_sets_the_segmenters_vigor_calibration(tmp_path):
     figures, and a pruning policy takes them from the segmenter (``Policy.for_segmenter``)."""
     from perception.learned import LearnedSegmenter
     from perception.learned.model import save_weights
-    from perception.learned.segmenter import MASK_EDGE_PX, VIGOR_DOUBT_M
+    from perception.learned.segmenter import MASK_EDGE_PX, WEIGHTS_VIGOR_DOUBT_M
     from pruning.policy import Policy
 
     save_weights(tmp_path / "plain.pt", OrganNet(SMALL), {})
     save_weights(tmp_path / "cal.pt", OrganNet(SMALL), {"mask_edge_px": 0.5, "vigor_doubt_m": 0.0004})
     plain, cal = LearnedSegmenter(tmp_path / "plain.pt"), LearnedSegmenter(tmp_path / "cal.pt")
-    assert (plain.mask_edge_px, plain.vigor_doubt_m) == (MASK_EDGE_PX, VIGOR_DOUBT_M)
+    assert (plain.mask_edge_px, plain.vigor_doubt_m) == (MASK_EDGE_PX, WEIGHTS_VIGOR_DOUBT_M)
     policy = Policy().for_segmenter(cal)
     assert (policy.mask_edge_px, policy.vigor_doubt_m) == (0.5, 0.0004)
 

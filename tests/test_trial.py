@@ -200,7 +200,7 @@ def test_removed_wood_starts_at_each_cuts_farthest_fallback_point():
 def test_the_shears_own_blocks_are_told_from_the_arms():
     """A tool pose the shear's housing, blade or jaw blocks is blocked from anywhere (the planner tries it
     from one platform position only); a block by an arm link or the arm itself depends on the joints."""
-    from vinebench.execute import tool_pose_blocked
+    from vinebench.sim_execution import tool_pose_blocked
 
     assert tool_pose_blocked("robot/shear would touch vine/o4/s0")
     assert tool_pose_blocked("robot/shear_blade would touch arena/wire/cordon")
@@ -211,14 +211,14 @@ def test_the_shears_own_blocks_are_told_from_the_arms():
 
 
 def test_second_pass_replans_only_collision_refusals_of_a_plan_that_cut():
-    from control.planner import COLLISION, TOO_THICK, UNREACHABLE, BaseStop, CutPlan, Refusal, target_from_axes
+    from control.planner import COLLISION, TOO_THICK, UNREACHABLE, BaseStop, Plan, Refusal, target_from_axes
     from vinebench.trial import replan_targets
 
     t = [target_from_axes(f"cut{i}", [0.0, 0.0, 1.0], [1, 0, 0], [0, 1, 0], 0.01) for i in range(3)]
     refusals = [Refusal(t[0], COLLISION, "jaw"), Refusal(t[1], UNREACHABLE, "far"), Refusal(t[2], TOO_THICK, "thick"),
                 Refusal(t[0], COLLISION, "every reachable cut pose collides (robot/shear would touch arena/wire/cordon)")]
-    assert replan_targets(CutPlan([], refusals, 0.0)) == []
-    made = CutPlan([BaseStop(0.0, cuts=[object()])], refusals, 0.0)
+    assert replan_targets(Plan([], refusals, 0.0)) == []
+    made = Plan([BaseStop(0.0, cuts=[object()])], refusals, 0.0)
     assert [x.id for x in replan_targets(made)] == ["cut0"]
 
 
@@ -229,14 +229,14 @@ def test_a_withheld_cut_comes_back_from_another_angle_and_both_approaches_are_sc
     record keeps the first approach's contacts and time."""
     import dataclasses
 
-    from control.planner import BaseStop, CutPlan, PlannedCut, target_from_axes
+    from control.planner import BaseStop, Plan, PlannedCut, target_from_axes
     from vinebench.trial import merge_retry, withheld_targets
 
     asked = [dataclasses.replace(target_from_axes(f"cut{i}", [0.0, 0.0, 1.0], [1, 0, 0], [0, 1, 0], 0.01),
                                  alternatives=((0.004, 0.0, 1.0),)) for i in range(4)]
     cuts = [PlannedCut(dataclasses.replace(t, alternatives=()), 0.0, np.eye(4), 0.7 + i, None, None, None)
             for i, t in enumerate(asked)]
-    plan = CutPlan([BaseStop(0.0, cuts=cuts)], [], 0.0)
+    plan = Plan([BaseStop(0.0, cuts=cuts)], [], 0.0)
     soft = [{"peak_force_n": 2.5}]
     attempts = [
         {"target": {"id": "cut0"}, "status": "executed", "contacts": soft, "withheld": "not closed: organ(s) [19] pushed into the jaw",
@@ -265,7 +265,7 @@ def test_a_withheld_cut_that_pressed_only_wood_the_plan_removes_comes_back():
     nothing; pressing kept wood or the trellis harder than the limit has failed already."""
     import dataclasses
 
-    from control.planner import BaseStop, CutPlan, PlannedCut, target_from_axes
+    from control.planner import BaseStop, Plan, PlannedCut, target_from_axes
     from vinebench.trial import withheld_targets
 
     base = dataclasses.replace(target_from_axes("t", [0.0, 0.0, 1.0], [1, 0, 0], [0, 1, 0], 0.01), organ_id=9,
@@ -278,7 +278,7 @@ def test_a_withheld_cut_that_pressed_only_wood_the_plan_removes_comes_back():
             ("kept", {"with": "vine", "organ": 5, "s": 0.1}, False),
             ("wire", {"with": "wire", "organ": None}, False)]
     asked = [dataclasses.replace(base, id=name) for name, _, _ in hard]
-    plan = CutPlan([BaseStop(0.0, cuts=[PlannedCut(t, 0.0, np.eye(4), 0.3, None, None, None) for t in asked])], [], 0.0)
+    plan = Plan([BaseStop(0.0, cuts=[PlannedCut(t, 0.0, np.eye(4), 0.3, None, None, None) for t in asked])], [], 0.0)
     attempts = [{"target": {"id": name}, "status": "executed", "withheld": "not closed: ...",
                  "contacts": [{**c, "peak_force_n": 30.0}]} for name, c, _ in hard]
     assert [t.id for t in withheld_targets(asked, plan, attempts, 5.0)] == [name for name, _, ok in hard if ok]

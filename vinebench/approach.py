@@ -1,6 +1,6 @@
 """Approach parameters: how the shear comes in to a cut, as one documented, JSON-loadable dataclass.
 
-One cut (``vinebench.execute.execute_plan``)::
+One cut (``vinebench.sim_execution.execute_in_sim``)::
 
     joint moves (velocity/acceleration/jerk scales) --> pre-cut pose (standoff_m back along the
       approach axis) --(approach speed, straight line)--> cut pose --(dwell, close)--> open
@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from vinebench.errors import UsageError
-from vinebench.execute import MotionParams
+from vinebench.sim_execution import MotionParams
 
 FORMAT = "vinebench.approach/1"
 
@@ -51,7 +51,7 @@ RANGES: dict[str, tuple[float, float]] = {
     "retreat_accel_mps2": (0.2, 3.0),
 }
 
-#: ApproachParams field -> :class:`vinebench.execute.MotionParams` field it sets.
+#: ApproachParams field -> :class:`vinebench.sim_execution.MotionParams` field it sets.
 MOTION_FIELDS: dict[str, str] = {
     "approach_speed_mps": "approach_speed",
     "approach_accel_mps2": "approach_accel",
@@ -189,7 +189,7 @@ class ApproachParams:
 
     # -- where each parameter goes ------------------------------------------------------
     def to_motion_params(self):
-        """The executor's :class:`vinebench.execute.MotionParams` (fields it does not have yet are skipped:
+        """The executor's :class:`vinebench.sim_execution.MotionParams` (fields it does not have yet are skipped:
         see :func:`unrouted`)."""
         have = {f.name for f in dataclasses.fields(MotionParams)}
         kw = {}

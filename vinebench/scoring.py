@@ -6,7 +6,7 @@ Inputs, all plain JSON-style dicts:
   ``window: {organ, s_min, s_max, below, above}`` (arc length on that organ, m;
   ``below`` / ``above`` say in words what a cut before ``s_min`` / after
   ``s_max`` does, see :func:`window_side`);
-* attempts, one per planned cut, as :mod:`vinebench.execute` writes them::
+* attempts, one per planned cut, as :mod:`vinebench.sim_execution` writes them::
 
     {"index": k, "target": {"organ": id | None, "point": [x, y, z]},
      "status": "executed" | "refused", "reason": None | "unreachable" | "too_thick" | "collision" | "damaging",
@@ -36,7 +36,7 @@ from sim.cutting import removed_by_cut
 from sim.spec import VineSpec
 
 #: Failure reasons, in the issue's words.
-REASONS = ("missed", "outside_window", "wrong_organ", "collision", "unreachable", "too_thick", "blade_angle",
+FAILURE_REASONS = ("missed", "outside_window", "wrong_organ", "collision", "unreachable", "too_thick", "blade_angle",
            "damaging")
 
 
@@ -217,7 +217,7 @@ def score_trial(vine: VineSpec, gt_cuts: list[dict], attempts: list[dict],
     per_gt = [score_gt_cut(vine, g, attempts, kept, kept_to, params) for g in gt_cuts]
     damaging = damaging_cuts(vine, attempts, kept_buds)
     succeeded = sum(1 for r in per_gt if r["success"])
-    reasons = {r: sum(1 for x in per_gt if x["reason"] == r) for r in REASONS}
+    reasons = {r: sum(1 for x in per_gt if x["reason"] == r) for r in FAILURE_REASONS}
     collisions = sum(1 for a in attempts if _collisions(vine, a, (a.get("target") or {}).get("organ"), kept, kept_to, params))
     return {
         "gt": per_gt,

@@ -11,7 +11,7 @@ Stages (wall time of each in ``metrics.stage_wall_time_s``):
    ground truth with windows (``vinebench.evaluation.ground_truth``), their comparison.
 5. ``planning``: targets on the main cordon are refused as damaging; the controller
    (``control.planner``) places the platform, orders cuts and refuses the rest with a reason.
-6. ``execution``: every planned cut in MuJoCo (:mod:`vinebench.execute`).
+6. ``execution``: every planned cut in MuJoCo (:mod:`vinebench.sim_execution`).
 7. ``scoring``: per ground-truth cut (:mod:`vinebench.scoring`).
 8. ``images``: before.png (the perception view), after.png (same camera, after the
    trial, robot hidden), overlay.png, report.html, optional video.mp4.
@@ -73,7 +73,7 @@ SHALLOW_M = 0.003
 #: error at the cut, and no fewer cuts.
 PREFER_CLEAN_APPROACH = True
 #: Whether a cut pose's room (``Planner(clearance=...)``, roomy poses tried first) counts the gap from the
-#: moving blade, at each of :data:`vinebench.execute.CLOSE_SWEEP`, to kept wood: the blade closes nearer it
+#: moving blade, at each of :data:`vinebench.sim_execution.CLOSE_SWEEP`, to kept wood: the blade closes nearer it
 #: than the open one stands. On development vines it found a few more oracle cuts, no damaging one, and
 #: about as many learned ones.
 SWEEP_ROOM = True
@@ -278,7 +278,7 @@ def _targets(cuts: list[dict], models: list, frames: list, instances: list[list]
     stays, and the planner's jaw check refuses it.
     """
     from control.planner import CutTarget
-    from vinebench.execute import jaw_clear_target
+    from vinebench.sim_execution import jaw_clear_target
 
     view = [int(c["view"]) if c.get("view") is not None else _view_of(c["position"], frames) for c in cuts]
     on_main = [(c.get("item") is not None and models[k].item(c["item"]).organ_type == "main_cordon")
@@ -377,7 +377,7 @@ def farthest_removal(vine: VineSpec, cuts: list[dict], targets: list) -> list:
 
 
 def replan_targets(plan) -> list:
-    """Targets refused as ``collision`` in ``plan`` (a :class:`control.planner.CutPlan`) that made at least
+    """Targets refused as ``collision`` in ``plan`` (a :class:`control.planner.Plan`) that made at least
     one cut: worth planning again once those cuts have removed wood. Not those blocked by a post, wire or
     the trunk (``arena/...`` geoms): no cut moves them."""
     from control.planner import COLLISION
@@ -436,7 +436,7 @@ class TrialScene:
     """What a trial has before perception: the simulated world, its renderer, the whole-vine camera
     and view (``before.png``, ``camera.json``) and the pruning views (cameras and renders)."""
 
-    world: Any  # vinebench.execute.SimWorld
+    world: Any  # vinebench.sim_execution.SimWorld
     renderer: Any  # sim.render.SceneRenderer, open: the caller closes it
     camera: Any  # sim.camera.CameraModel of the whole-vine view
     view: Any  # its render (sim.render.RenderResult)
@@ -455,7 +455,7 @@ def trial_scene(vine: VineSpec, seed: int, robot: str = "panda", views: int | st
     """
     from sim.camera import camera_for_vine, row_views
     from sim.render import SceneRenderer
-    from vinebench.execute import build_sim_world, hidden_robot
+    from vinebench.sim_execution import build_sim_world, hidden_robot
 
     clock = clock or StageClock()
     multi = views != 1
@@ -483,11 +483,11 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
 
     ``extra_targets`` (tests, experiments): cuts in the pruning output's format
     (``position``, ``orientation`` wxyz) appended to the pipeline's. ``motion``:
-    :class:`vinebench.execute.MotionParams` (default speeds when None). ``targets_from``:
+    :class:`vinebench.sim_execution.MotionParams` (default speeds when None). ``targets_from``:
     ``"pipeline"`` (the pruning points) or ``"ground_truth"`` (the exact cuts, with the organ's
     true diameter and direction: what the robot alone gets right, perception and pruning aside).
     ``soft_depth_m``: how far the planner lets the shear press into canes near the target
-    (:func:`vinebench.execute.jaw_clear_check`; 0 = any contact is a collision). ``replan``: after the
+    (:func:`vinebench.sim_execution.jaw_clear_check`; 0 = any contact is a collision). ``replan``: after the
     plan, plan the targets it refused as ``collision`` again on the pruned vine and cut those that are clear.
     ``removed_first``: per platform stop, cuts that remove more buds first (:func:`removal_order`).
     ``close_sweep``: the planner checks the moving blade's closing sweep at the cut pose.
@@ -511,8 +511,8 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     from sim.render import SceneRenderer
     from sim.robot import clearance_meter, collision_checker, tool_checker
     from vinebench.approach import ApproachParams
-    from vinebench.execute import (CLOSE_SWEEP, MotionParams, execute_plan, hidden_robot, jaw_clear_check, tool_pose_blocked,
-                                   tool_pose_check)
+    from vinebench.sim_execution import (CLOSE_SWEEP, MotionParams, execute_in_sim, hidden_robot, jaw_clear_check,
+                                         tool_pose_blocked, tool_pose_check)
     from vinebench.io import write_json
     from vinebench.report import draw_outcomes, render_report
     from vinebench.scoring import ScoringParams, score_trial
@@ -619,7 +619,7 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     t_sim0 = world.sim.time()
     index_of = {t.id: int(t.id[3:]) for t in targets}
     with clock("execution"):
-        attempts = execute_plan(world, plan, params=motion, on_frame=on_frame, index_of=index_of)
+        attempts = execute_in_sim(world, plan, params=motion, on_frame=on_frame, index_of=index_of)
     retry = replan_targets(plan) + withheld_targets(targets, plan, attempts, ScoringParams().force_limit_n) if replan else []
     retry_plan = None
     if retry:
@@ -628,7 +628,7 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
         with clock("planning"):
             retry_plan = planner.plan(retry, world.sim.base_x())
         with clock("execution"):
-            again = {a["target"]["id"]: a for a in execute_plan(world, retry_plan, params=motion, on_frame=on_frame,
+            again = {a["target"]["id"]: a for a in execute_in_sim(world, retry_plan, params=motion, on_frame=on_frame,
                                                                 index_of=index_of)}
         firsts = {a["target"]["id"]: a for a in attempts}
         attempts = [a for a in attempts if a["target"]["id"] not in again]

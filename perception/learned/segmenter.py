@@ -48,7 +48,7 @@ MASK_EDGE_PX = 0.3
 #: base-bud cut that takes its kept buds) twice and a thin cane read in range once, 0.4 mm misjudged
 #: fewer canes, but the learned trials with it found fewer cuts and made more damaging ones, so 0.2 mm
 #: stays (docs/pruning.md).
-VIGOR_DOUBT_M = 0.0002
+WEIGHTS_VIGOR_DOUBT_M = 0.0002
 
 
 class LearnedSegmenter:
@@ -70,7 +70,7 @@ class LearnedSegmenter:
         # [px] how much wider than the organ the masks run (both edges): the weights' own calibration, else
         # the shipped weights' (pruning.Policy.mask_edge_px)
         self.mask_edge_px = float(self.meta.get("mask_edge_px", MASK_EDGE_PX))
-        self.vigor_doubt_m = float(self.meta.get("vigor_doubt_m", VIGOR_DOUBT_M))  # [m], likewise
+        self.vigor_doubt_m = float(self.meta.get("vigor_doubt_m", WEIGHTS_VIGOR_DOUBT_M))  # [m], likewise
         # [m] pruning's test for buds in front of their cane is off (0): these masks run onto pixels
         # reading far behind the cane, so its own buds read up to cm in front (pruning.Policy.bud_front_tol_m)
         self.bud_front_tol_m = 0.0

@@ -8,8 +8,8 @@ from pathlib import Path
 from vinebench.errors import UsageError
 
 
-#: The network's output stride (px): perception.learned.model.STRIDE, kept here so --help needs no torch.
-STRIDE = 32
+#: The network's output stride (px): perception.learned.model.CROP_MULTIPLE_PX, kept here so --help needs no torch.
+CROP_MULTIPLE_PX = 32
 
 
 def add_parser(sub) -> None:
@@ -22,7 +22,7 @@ def add_parser(sub) -> None:
     p.add_argument("--steps", type=int, default=3000, help="optimizer steps (default 3000)")
     p.add_argument("--batch", type=int, default=8, help="crops per step (default 8)")
     p.add_argument("--crop", type=int, default=256,
-                   help=f"square crop side in px, a positive multiple of {STRIDE} (the network's stride; default 256)")
+                   help=f"square crop side in px, a positive multiple of {CROP_MULTIPLE_PX} (the network's stride; default 256)")
     p.add_argument("--lr", type=float, default=3e-3, help="peak learning rate (default 3e-3)")
     p.add_argument("--seed", type=int, default=0, help="seed of initialization and data sampling (default 0)")
     p.add_argument("--checkpoint-every", type=int, default=100, help="steps between checkpoints (default 100)")
@@ -47,8 +47,8 @@ def run(args) -> int:
     if args.out.suffix != ".pt":
         raise UsageError(f"--out {args.out}: weights files end in .pt")
     check_output_file(args.out)
-    if args.crop <= 0 or args.crop % STRIDE:
-        raise UsageError(f"--crop {args.crop}: must be a positive multiple of {STRIDE} px")
+    if args.crop <= 0 or args.crop % CROP_MULTIPLE_PX:
+        raise UsageError(f"--crop {args.crop}: must be a positive multiple of {CROP_MULTIPLE_PX} px")
     for name in ("steps", "batch", "checkpoint_every", "threads"):
         if getattr(args, name) <= 0:
             raise UsageError(f"--{name.replace('_', '-')} {getattr(args, name)}: must be positive")

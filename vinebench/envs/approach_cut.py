@@ -17,7 +17,7 @@ one environment step is ``control_dt`` (20 ms: 10 physics steps).
 Closing (decided here): the shear closes **automatically** when the tool reaches the
 cut pose (within :attr:`Tolerances.cut_position_m` and :attr:`Tolerances.cut_angle_rad`),
 as the trial's executor does at the end of its approach; the arm then holds while the
-blade closes and :class:`vinebench.execute.CutTrigger` cuts the vine as it is at that
+blade closes and :class:`vinebench.sim_execution.CutTrigger` cuts the vine as it is at that
 moment (bent by the approach). The episode terminates after that closing.
 
 Reward per step (weights in :class:`RewardWeights`):

@@ -58,13 +58,13 @@ def vine_key(vine: VineSpec) -> str:
 @dataclass
 class CutWorld:
     """A vine's MuJoCo world with the robot and the planner's collision check (the trial's:
-    :func:`vinebench.execute.jaw_clear_check` around :func:`sim.robot.collision_checker`); ``base_x``: platform start [m].
+    :func:`vinebench.sim_execution.jaw_clear_check` around :func:`sim.robot.collision_checker`); ``base_x``: platform start [m].
 
     Built once per environment; :meth:`restore` brings it back to its first state between episodes.
     """
 
     vine: VineSpec
-    sim_world: Any  # vinebench.execute.SimWorld
+    sim_world: Any  # vinebench.sim_execution.SimWorld
     checker: Any  # planner collision check
     base_x: float
     geom_rest: tuple[np.ndarray, ...] = ()  # the geom fields a cut changes (sim.cutting._make_inert), as built
@@ -73,7 +73,7 @@ class CutWorld:
     def build(cls, vine: VineSpec, robot: str, rng: np.random.Generator) -> "CutWorld":
         """Arena looks from ``rng``; the arm at home, the platform at the cordon's centre (as in a trial)."""
         from sim.robot import collision_checker
-        from vinebench.execute import build_sim_world, jaw_clear_check
+        from vinebench.sim_execution import build_sim_world, jaw_clear_check
 
         x = float(np.mean(vine.main_cordon.points[:, 0]))
         world = build_sim_world(vine, robot, rng, x)

@@ -3,7 +3,7 @@
 Episode: the ground-truth cuts of one vine (:func:`vinebench.envs.cut_world.cut_targets`,
 sorted along the row). Each step plans the next target with the action's
 :class:`vinebench.approach.ApproachParams` (stand-off, tilt) and executes it in MuJoCo
-(:func:`vinebench.execute.execute_plan`: speeds, limits, closing, retreat); the vine keeps
+(:func:`vinebench.sim_execution.execute_in_sim`: speeds, limits, closing, retreat); the vine keeps
 what earlier steps did to it.
 
 * Action: Box over the ranges of :func:`vinebench.approach.tunable` (physical units, in
@@ -112,16 +112,16 @@ class PruneVineEnv(gym.Env):
 
     # -- one cut --------------------------------------------------------------------------
     def execute_cut(self, k: int, params: ApproachParams) -> dict[str, Any]:
-        """Plan and execute target ``k`` with ``params``; returns the attempt record (vinebench.execute)."""
+        """Plan and execute target ``k`` with ``params``; returns the attempt record (vinebench.sim_execution)."""
         from control.planner import Planner
-        from vinebench.execute import execute_plan
+        from vinebench.sim_execution import execute_in_sim
 
         w = self.world
         target = params.tilt(self.targets[k])
         planner = Planner(w.sim_world.robot, collision_check=w.checker,
                           rng=np.random.default_rng(int(self.np_random.integers(2**62))), **params.planner_kwargs())
         plan = planner.plan([target], w.sim_world.sim.base_x())
-        attempts = execute_plan(w.sim_world, plan, params=params.to_motion_params(), index_of={target.id: k})
+        attempts = execute_in_sim(w.sim_world, plan, params=params.to_motion_params(), index_of={target.id: k})
         return attempts[0]
 
     def score(self, k: int, attempt: dict[str, Any]) -> dict[str, Any]:

@@ -32,7 +32,7 @@ from pruning.model import GrapevineItem, PlantModel
 from pruning.multiview import FUSE_DISTANCE_M, MultiViewResult
 from pruning.policy import Policy
 from pruning.pose import quat_wxyz, tool_rotation
-from pruning.rules import NODE_MARGIN_M, ORIGIN_WINDOW_M, PARENT_WINDOW_M, CutPlan, RegionReport, plan_cuts
+from pruning.rules import NODE_MARGIN_M, ORIGIN_WINDOW_M, PARENT_WINDOW_M, RuleCut, RegionReport, plan_cuts
 from sim.geometry import exit_arc_length, project_points
 from sim.spec import VineSpec
 
@@ -86,7 +86,7 @@ def plant_model_from_spec(vine: VineSpec, policy: Policy | None = None) -> Plant
     return model
 
 
-def _window(vine: VineSpec, plan: CutPlan, model: PlantModel) -> tuple[float, float, str, str]:
+def _window(vine: VineSpec, plan: RuleCut, model: PlantModel) -> tuple[float, float, str, str]:
     """(s_min, s_max, below, above) for a plan on the exact model (see module docstring)."""
     organ = vine.organ(model.item(plan.item).organ_id)
     kind = plan.anchor["kind"]

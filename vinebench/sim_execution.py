@@ -456,9 +456,9 @@ class _AttemptLog:
         self.world.cutter.release_kerf(self.world.model)  # a second plan sees the last stub whole
 
 
-def execute_plan(world: SimWorld, plan, *, params: MotionParams = MotionParams(),
+def execute_in_sim(world: SimWorld, plan, *, params: MotionParams = MotionParams(),
                  on_frame=None, index_of: dict[str, int] | None = None, verify_jaw: bool = True) -> list[dict[str, Any]]:
-    """Run ``plan`` (a :class:`control.planner.CutPlan`) with :func:`control.executor.execute_plan`
+    """Run ``plan`` (a :class:`control.planner.Plan`) with :func:`control.executor.execute_plan`
     in the simulation, watching contacts and cutting when the shear closes.
 
     Returns one attempt record per target (executed or refused; see :mod:`vinebench.scoring`),
