@@ -34,6 +34,9 @@ CONTACT_WORLD = 1
 CONTACT_VINE = 2
 CONTACT_ROBOT = 4
 
+#: Shortest trunk drawn (m), foot to cordon.
+MIN_TRUNK_LENGTH_M = 0.001
+
 #: Default bark colours (linear RGB 0..1) per organ type; the scene block may override.
 BARK_RGB: dict[str, tuple[float, float, float]] = {
     "main_cordon": (0.33, 0.25, 0.19),
@@ -165,6 +168,8 @@ def add_trellis(spec: mujoco.MjSpec, vine: VineSpec, trellis: Trellis, bark: dic
     bx, by = trellis.trunk_base
     cordon = vine.main_cordon
     top = cordon.point_at(cordon.project(np.array([bx, by, trellis.cordon_z]))[0])
+    if np.linalg.norm(top - [bx, by, 0.0]) < MIN_TRUNK_LENGTH_M:
+        return  # a cordon lying on the ground where the trunk stands: no trunk (MuJoCo refuses a zero-length fromto)
     _static(wb.add_geom(name="arena/trunk", type=cap, size=[trellis.trunk_radius, 0, 0],
                         fromto=[bx, by, 0.0, float(top[0]), float(top[1]), float(top[2])]), bark["main_cordon"])
 

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from sim.spec import SpecError, VineSpec
+from sim.spec import SpecError, VineSpec, show_value
 
 #: D435 colour stream focal length (px) at 640 x 480; other sizes scale with the height
 #: (1280 x 720 gives 922.5 px, the D435's ~920 px).
@@ -125,7 +125,7 @@ def check_size(width: Any, height: Any) -> None:
     """Raise ``ValueError`` naming the bad side unless both are whole pixel counts in 16..MAX_SIDE_PX."""
     for name, v in (("width", width), ("height", height)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 16 <= int(v) <= MAX_SIDE_PX:
-            raise ValueError(f"{name} {v!r}: expected a whole number of pixels from 16 to {MAX_SIDE_PX} (e.g. 640 x 480 or 1280 x 720)")
+            raise ValueError(f"{name} {show_value(v)}: expected a whole number of pixels from 16 to {MAX_SIDE_PX} (e.g. 640 x 480 or 1280 x 720)")
 
 
 def auto_frame(vine: VineSpec, width: int, height: int, rng: np.random.Generator | None) -> np.ndarray:

@@ -146,7 +146,7 @@ def _frame_along(z_new: np.ndarray, R_prev: np.ndarray) -> np.ndarray:
     z_old = R_prev[:, 2]
     v = np.cross(z_old, z_new)
     c = float(np.clip(z_old @ z_new, -1.0, 1.0))
-    if np.linalg.norm(v) < 1e-12:
+    if np.linalg.norm(v) < 1e-12 or 1.0 + c < 1e-9:  # (anti)parallel: the formula below divides by 1 + c
         if c > 0:
             return R_prev.copy()
         axis = R_prev[:, 0]
