@@ -27,7 +27,6 @@ import argparse
 import collections
 import statistics
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -36,13 +35,13 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, not an installed copy
 
 from perception.base import Frame
-from perception.oracle import OracleSegmenter
 from pruning.multiview import run_multiview
 from pruning.policy import Policy, load_policy
 from pruning.rules import PARENT_WINDOW_M
 from sim.camera import DEFAULT_SIZE
 from sim.generator import generate
-from vinebench.commands.prune import parse_views, render_views
+from vinebench.api import render_views, segment
+from vinebench.commands.prune import parse_views
 from vinebench.evaluation.ground_truth import multiview_ground_truth
 from vinebench.evaluation.pruning_score import label_cuts, match_cuts
 from vinebench.io import parse_seed_range
@@ -60,12 +59,8 @@ def segmented_views(vine, seed: int, learned=None, trial_views: bool = False, vi
         ts.renderer.close()
         rendered = ts.pviews  # each with its camera
     else:
-        rendered = render_views(vine, np.random.default_rng(seed), views, noise=noise, width=width, height=height)
-    pairs = []
-    for r in rendered:
-        frame = Frame(r.rgb, r.depth_m, r.camera.K, r.camera.world_from_camera)
-        pairs.append((frame, (learned if learned is not None else OracleSegmenter(r.coco)).segment(frame)))
-    return pairs
+        rendered = render_views(vine, seed, views, noise=noise, width=width, height=height)
+    return segment(rendered, learned)
 
 
 def damaging_estimates(vine, cuts: list[dict], gt: list[dict]) -> list[int]:

@@ -26,10 +26,10 @@ import numpy as np  # noqa: E402
 from sim.annotate import coco_single, instance_image  # noqa: E402
 from sim.camera import CameraModel, camera_for_vine, mujoco_camera_pose  # noqa: E402
 from sim.noise import DepthNoise, apply_depth_noise, quantize  # noqa: E402
-from sim.scene import build_scene, geom_maps  # noqa: E402
-from sim.spec import VineSpec, atomic_write_text  # noqa: E402
+from sim.scene import CAMERA_NAME, build_scene, geom_maps  # noqa: E402
+from sim.spec import VineSpec  # noqa: E402
+from vbcommon.files import atomic_write_text  # noqa: E402
 
-CAMERA_NAME = "rgbd"
 #: Largest depth a 16-bit millimetre PNG holds (m).
 MAX_PNG_DEPTH_M = 65.535
 #: Per-view lighting jitter (dataset domain randomization): light gain and camera

@@ -195,9 +195,9 @@ def test_prune_views_auto_meets_the_regression_threshold(pruned_auto):
 
 def test_prune_on_a_multiview_capture(pruned_auto, tmp_path):
     from sim.render import write_render
-    from vinebench.commands.prune import render_views
+    from vinebench.api import render_views
 
-    for k, r in enumerate(render_views(generate(3), np.random.default_rng(3), None)):
+    for k, r in enumerate(render_views(generate(3), 3, None)):
         write_render(r, tmp_path / "cap" / f"view_{k}")
     assert main(["prune", "--images", str(tmp_path / "cap"), "--out", str(tmp_path / "o")]) == 0
     doc = json.loads((tmp_path / "o" / "pruning.json").read_text())

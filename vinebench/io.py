@@ -26,6 +26,7 @@ import tempfile
 from pathlib import Path
 from typing import Any, Iterator
 
+from vbcommon.files import atomic_write_text
 from vinebench.errors import UsageError
 
 #: The file that marks a folder as vinebench's output (replaceable without ``--force``).
@@ -219,8 +220,6 @@ def write_text_output(path: str | os.PathLike, text: str, *, option: str = "--ou
 
 def write_json(path: str | os.PathLike, data: Any) -> None:
     """Write JSON atomically (temporary file, then rename)."""
-    from sim.spec import atomic_write_text
-
     atomic_write_text(path, json.dumps(data, indent=1) + "\n")
 
 

@@ -153,57 +153,7 @@ def parse_views(text: str) -> int | None:
     return n
 
 
-def render_views(vine, rng: np.random.Generator, views: int | None, *, noise: bool = True, width: int | None = None,
-                 height: int | None = None) -> list:
-    """Rendered views of a vine (``sim.render.RenderResult``), all draws from ``rng``.
-
-    ``views == 1``: the whole-vine view of ``vinebench render`` (:func:`sim.render.render_vine`).
-    Otherwise one scene and :func:`sim.camera.row_views` (``views`` of them, ``None``: as many as
-    the row needs), rendered in order with one renderer.
-    """
-    from sim.render import render_vine
-
-    if views == 1:
-        return [render_vine(vine, rng, width=width, height=height, noise=noise)]
-    import mujoco
-
-    from sim.camera import DEFAULT_SIZE, row_views
-    from sim.render import SceneRenderer
-    from sim.scene import build_scene
-
-    scene = build_scene(vine, rng)
-    block = vine.camera or {}
-    w = width if width is not None else int(block.get("width", DEFAULT_SIZE[0]))
-    h = height if height is not None else int(block.get("height", DEFAULT_SIZE[1]))
-    cameras = row_views(vine, rng, w, h, count=views)
-    cam0 = cameras[0]
-    data = mujoco.MjData(scene.model)
-    mujoco.mj_forward(scene.model, data)
-    with SceneRenderer(scene.model, cam0.width, cam0.height) as renderer:
-        return [renderer.render(data, cam, vine, rng, noise) for cam in cameras]
-
-
-def _scored(vine, cuts: list, ground_truth, timings: dict[str, float]):
-    """(gt_cuts, gt_regions, metrics) from ``ground_truth()`` with ``cuts`` labelled; all None without a vine."""
-    if vine is None:
-        return None, None, None
-    from vinebench.evaluation.pruning_score import label_cuts, score
-
-    t = time.perf_counter()
-    gt, gt_regions = ground_truth()
-    timings["ground_truth_s"] = time.perf_counter() - t
-    t = time.perf_counter()
-    label_cuts(cuts, vine)
-    metrics = score(cuts, gt)
-    timings["scoring_s"] = time.perf_counter() - t
-    return gt, gt_regions, metrics
-
-
 def run(args: argparse.Namespace) -> int:
-    from perception.base import Frame
-    from pruning.overlay import draw_overlay, mosaic
-    from pruning.pipeline import pruning_document, run_pruning
-
     policy = _policy(args.policy)
     check_output_dir(args.out, force=args.force)
     timings: dict[str, float] = {}
@@ -222,52 +172,28 @@ def run(args: argparse.Namespace) -> int:
         vine, seed = load_vine_source(args)
         perception = args.perception or "oracle"
         learned = _learned(args.weights) if perception == "learned" else None  # fail before rendering
-        from perception.oracle import OracleSegmenter
+        from vinebench.api import render_views, segment
 
-        rendered = render_views(vine, np.random.default_rng(seed), views, noise=not args.no_noise)
+        rendered = render_views(vine, seed, views, noise=not args.no_noise)
         timings["render_s"] = time.perf_counter() - t
         t = time.perf_counter()
-        pairs = []
-        for r in rendered:
-            frame = Frame(r.rgb, r.depth_m, r.camera.K, r.camera.world_from_camera)
-            pairs.append((frame, (OracleSegmenter(r.coco) if learned is None else learned).segment(frame)))
+        pairs = segment(rendered, learned)
         timings["perception_s"] = time.perf_counter() - t
         source = {"seed": seed if args.seed is not None else None, "vine": None if args.vine is None else str(args.vine),
                   "name": vine.name, "perception": perception, "depth_noise": not args.no_noise}
         if len(pairs) > 1:
             source["views"] = len(pairs)
-    policy = policy.for_segmenter(learned)  # the learned masks' edge calibration; given masks are exact
-    if len(pairs) == 1:
-        frame, instances = pairs[0]
-        result = run_pruning(frame, instances, policy)
-        timings.update(result.timings_s)
-        from vinebench.evaluation.ground_truth import gt_cuts_and_regions
+    from vinebench.api import prune_views
 
-        gt, gt_regions, metrics = _scored(vine, result.cuts, lambda: gt_cuts_and_regions(vine, policy, frame), timings)
-        doc = pruning_document(result, policy, source, gt, gt_regions, metrics, timings)
-        files = {"model.json": result.model.to_dict()}
-        images = {"overlay.png": draw_overlay(frame.rgb, result.model, result.cuts, gt)}
-    else:
-        from pruning.multiview import multiview_document, run_multiview
-        from vinebench.evaluation.ground_truth import multiview_ground_truth
-
-        result = run_multiview(pairs, policy)
-        timings.update(result.timings_s)
-        gt, gt_regions, metrics = _scored(vine, result.cuts, lambda: multiview_ground_truth(vine, policy, result), timings)
-        doc = multiview_document(result, policy, source, gt, gt_regions, metrics, timings)
-        files = {f"model_{k}.json": v.model.to_dict() for k, v in enumerate(result.views)}
-        files["model.json"] = {"format": "vinebench.plant_model_views/1", "views": [f"model_{k}.json" for k in range(len(pairs))]}
-        images = {f"overlay_{k}.png": draw_overlay(f.rgb, v.model, [c for c in result.cuts if c["view"] == k],
-                                                   None if gt is None else [g for g in gt if g["view"] == k])
-                  for k, (f, v) in enumerate(zip(result.frames, result.views))}
-        images["overlay.png"] = mosaic([images[f"overlay_{k}.png"] for k in range(len(pairs))])
+    pruned = prune_views(pairs, policy, segmenter=learned, vine=vine, source=source, timings=timings)
+    doc, metrics, gt = pruned.document, pruned.document.get("metrics"), pruned.document.get("gt_cuts")
     with output_dir(args.out, command="prune", force=args.force) as tmp:
         write_json(tmp / "pruning.json", doc)
-        for name, data in files.items():
+        for name, data in pruned.files.items():
             write_json(tmp / name, data)
-        for name, rgb in images.items():
+        for name, rgb in pruned.images.items():
             _write_png(tmp / name, rgb)
-    line = f"wrote {args.out}: {len(pairs)} view{'s' if len(pairs) > 1 else ''}, {len(result.cuts)} cuts"
+    line = f"wrote {args.out}: {len(pairs)} view{'s' if len(pairs) > 1 else ''}, {len(pruned.cuts)} cuts"
     if metrics is not None:
         err = metrics["pp_median_error_mm"]
         line += (f", {len(gt)} ground-truth cuts, precision {metrics['pp_precision']:.2f}, recall {metrics['pp_recall']:.2f}, "

@@ -1,0 +1,186 @@
+"""The Python API: the command line's stages as functions (``import vinebench``; docs/api.md).
+
+Each function is what a command does, without the files: ``generate`` is ``vinebench generate``,
+``render_views`` the views ``prune`` and ``trial`` take, ``segment`` their perception, ``prune`` the
+``vinebench prune`` document, ``run_trial`` ``vinebench trial``. The commands call these, so the two
+cannot drift apart. Every random draw comes from the ``seed`` given (one generator per call).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+
+def generate(seed: int, style: str = "cordon-spur", **overrides: Any):
+    """A procedural vine (:class:`sim.spec.VineSpec`) for ``seed``; ``overrides`` are style keys
+    (docs/vine-spec.md), e.g. ``generate(7, p_leaning=0.5)``."""
+    from sim.generator import generate as _generate
+    from vinebench.io import check_seed
+
+    check_seed(seed, "seed")
+    return _generate(seed, style, {k: str(v) for k, v in overrides.items()})
+
+
+def load_vine(path: str | os.PathLike):
+    """A ``vinebench.vine/1`` file, validated (:class:`sim.spec.SpecError` names what is wrong)."""
+    from sim.spec import load_spec
+
+    return load_spec(path)
+
+
+def render_views(vine, seed: int = 0, views: int | None = None, *, noise: bool = True, width: int | None = None,
+                 height: int | None = None) -> list:
+    """Rendered RGB-D views of ``vine`` (:class:`sim.render.RenderResult`: ``rgb``, ``depth_m``, ``camera``,
+    exact ``coco`` masks), all draws from ``seed``.
+
+    ``views``: None, the close views along the row that a platform camera takes
+    (:func:`sim.camera.row_views`, as ``prune`` and ``trial`` use); N for N of them; 1 for the single
+    whole-vine view of ``vinebench render``.
+    """
+    from sim import gl
+
+    gl.ensure_backend()
+    from sim.render import SceneRenderer, render_vine
+
+    rng = np.random.default_rng(seed)
+    if views == 1:
+        return [render_vine(vine, rng, width=width, height=height, noise=noise)]
+    import mujoco
+
+    from sim.camera import DEFAULT_SIZE, row_views
+    from sim.scene import build_scene
+
+    scene = build_scene(vine, rng)
+    block = vine.camera or {}
+    w = width if width is not None else int(block.get("width", DEFAULT_SIZE[0]))
+    h = height if height is not None else int(block.get("height", DEFAULT_SIZE[1]))
+    cameras = row_views(vine, rng, w, h, count=views)
+    data = mujoco.MjData(scene.model)
+    mujoco.mj_forward(scene.model, data)
+    with SceneRenderer(scene.model, cameras[0].width, cameras[0].height) as renderer:
+        return [renderer.render(data, cam, vine, rng, noise) for cam in cameras]
+
+
+def segment(rendered: Sequence, segmenter=None) -> list[tuple]:
+    """(:class:`perception.base.Frame`, instances) per rendered view: the renderer's exact masks
+    (``segmenter`` None: :class:`perception.oracle.OracleSegmenter`), or any object with
+    ``segment(frame) -> list[Instance]`` (e.g. :class:`perception.learned.LearnedSegmenter`)."""
+    from perception.base import Frame
+    from perception.oracle import OracleSegmenter
+
+    pairs = []
+    for r in rendered:
+        frame = Frame(r.rgb, r.depth_m, r.camera.K, r.camera.world_from_camera)
+        pairs.append((frame, (segmenter or OracleSegmenter(r.coco)).segment(frame)))
+    return pairs
+
+
+@dataclass
+class PruneOutput:
+    """What ``vinebench prune`` writes: ``document`` (pruning.json, ``vinebench.pruning/1``), the plant
+    model files (name -> JSON) and the overlays (name -> RGB image)."""
+
+    document: dict[str, Any]
+    files: dict[str, Any]
+    images: dict[str, np.ndarray]
+    views: int
+    cuts: list[dict[str, Any]] = field(default_factory=list)
+
+
+def prune_views(pairs: Sequence[tuple], policy=None, *, segmenter=None, vine=None,
+                source: dict[str, Any] | None = None, timings: dict[str, float] | None = None) -> PruneOutput:
+    """The pruning stage on (frame, instances) pairs: one view's plant model, or the views fused
+    (:mod:`pruning.multiview`). With the simulated ``vine``, the exact ground truth and the scores are added.
+
+    ``policy``: :class:`pruning.policy.Policy` (default: the defaults), calibrated for ``segmenter``.
+    """
+    from pruning.overlay import draw_overlay, mosaic
+    from pruning.pipeline import pruning_document, run_pruning
+    from pruning.policy import Policy
+
+    policy = (policy or Policy()).for_segmenter(segmenter)  # a learned segmenter's edge calibration
+    timings = dict(timings or {})
+    source = dict(source or {})
+    if len(pairs) == 1:
+        from vinebench.evaluation.ground_truth import gt_cuts_and_regions
+
+        frame, instances = pairs[0]
+        result = run_pruning(frame, instances, policy)
+        timings.update(result.timings_s)
+        gt, gt_regions, metrics = _scored(vine, result.cuts, lambda: gt_cuts_and_regions(vine, policy, frame), timings)
+        doc = pruning_document(result, policy, source, gt, gt_regions, metrics, timings)
+        files = {"model.json": result.model.to_dict()}
+        images = {"overlay.png": draw_overlay(frame.rgb, result.model, result.cuts, gt)}
+        return PruneOutput(doc, files, images, 1, result.cuts)
+    from pruning.multiview import multiview_document, run_multiview
+    from vinebench.evaluation.ground_truth import multiview_ground_truth
+
+    result = run_multiview(list(pairs), policy)
+    timings.update(result.timings_s)
+    gt, gt_regions, metrics = _scored(vine, result.cuts, lambda: multiview_ground_truth(vine, policy, result), timings)
+    doc = multiview_document(result, policy, source, gt, gt_regions, metrics, timings)
+    files = {f"model_{k}.json": v.model.to_dict() for k, v in enumerate(result.views)}
+    files["model.json"] = {"format": "vinebench.plant_model_views/1", "views": [f"model_{k}.json" for k in range(len(pairs))]}
+    images = {f"overlay_{k}.png": draw_overlay(f.rgb, v.model, [c for c in result.cuts if c["view"] == k],
+                                               None if gt is None else [g for g in gt if g["view"] == k])
+              for k, (f, v) in enumerate(zip(result.frames, result.views))}
+    images["overlay.png"] = mosaic([images[f"overlay_{k}.png"] for k in range(len(pairs))])
+    return PruneOutput(doc, files, images, len(pairs), result.cuts)
+
+
+def _scored(vine, cuts: list, ground_truth, timings: dict[str, float]):
+    """(gt_cuts, gt_regions, metrics) from ``ground_truth()`` with ``cuts`` labelled; all None without a vine."""
+    if vine is None:
+        return None, None, None
+    from vinebench.evaluation.pruning_score import label_cuts, score
+
+    t = time.perf_counter()
+    gt, gt_regions = ground_truth()
+    timings["ground_truth_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    label_cuts(cuts, vine)
+    metrics = score(cuts, gt)
+    timings["scoring_s"] = time.perf_counter() - t
+    return gt, gt_regions, metrics
+
+
+def prune(vine, seed: int = 0, *, views: int | None = None, segmenter=None, policy=None,
+          noise: bool = True) -> PruneOutput:
+    """``vinebench prune --seed S`` / ``--vine FILE`` without the files: render the views, segment them
+    (exact masks unless ``segmenter``), run the pruning stage and score it against the vine's truth.
+    ``document["metrics"]`` holds the scores (``pp_precision``, ``pp_recall``, ...)."""
+    t = time.perf_counter()
+    rendered = render_views(vine, seed, views, noise=noise)
+    timings = {"render_s": time.perf_counter() - t}
+    t = time.perf_counter()
+    pairs = segment(rendered, segmenter)
+    timings["perception_s"] = time.perf_counter() - t
+    source = {"seed": seed, "vine": None, "name": vine.name,
+              "perception": "oracle" if segmenter is None else "learned", "depth_noise": noise}
+    if len(pairs) > 1:
+        source["views"] = len(pairs)
+    return prune_views(pairs, policy, segmenter=segmenter, vine=vine, source=source, timings=timings)
+
+
+def run_trial(vine, seed: int = 0, out: str | os.PathLike | None = None, **options: Any) -> dict[str, Any]:
+    """``vinebench trial`` on ``vine``: the results dict of results.json. The trial's files (images,
+    report.html) go into ``out`` (a new folder, written atomically), or are dropped when ``out`` is None.
+    ``options`` as :func:`vinebench.trial.run_trial` (``perception``, ``robot``, ``targets_from``, ...)."""
+    import tempfile
+
+    from vinebench.io import output_dir, write_json
+    from vinebench.trial import run_trial as _run_trial
+
+    if out is None:
+        with tempfile.TemporaryDirectory() as tmp:
+            return _run_trial(vine, seed, Path(tmp), **options)
+    with output_dir(out, command="trial") as tmp:
+        results = _run_trial(vine, seed, tmp, **options)
+        write_json(tmp / "results.json", results)
+    return results
