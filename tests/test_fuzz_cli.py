@@ -166,6 +166,7 @@ def _check(argv: list[str]) -> None:
         assert len(lines) == 1, (argv, text)
 
 
+@pytest.mark.slow
 @settings(max_examples=500, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(argv=_argv())
 def test_any_arguments_are_refused_in_one_line_or_reach_the_work(sentinels, argv):

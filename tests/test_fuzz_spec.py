@@ -80,6 +80,7 @@ def test_mutants_of_the_minimal_example_load_or_are_refused(data):
     _from_dict(spec_mutants.mutate(DrawChooser(data), MINIMAL))
 
 
+@pytest.mark.slow
 @_fuzz(1000)
 @given(st.data())
 def test_mutants_of_trial_small_load_or_are_refused(data):
@@ -102,6 +103,7 @@ def test_byte_mutants_of_a_spec_file_load_or_are_refused(data):
         _load(f)
 
 
+@pytest.mark.slow
 @_fuzz(30)
 @given(st.data())
 def test_accepted_mutants_build_their_scene_and_render(data):

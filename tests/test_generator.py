@@ -308,6 +308,7 @@ def _cross_region_overlaps(v: VineSpec, clearance: float = 0.0) -> list[tuple[in
     return out
 
 
+@pytest.mark.slow
 def test_organs_of_different_regions_do_not_pass_through_one_another(vines):
     """Organs of different regions are turned apart: of 84 pairs that shared space on seeds 0-29
     with the step off (an arm leaning through its neighbour's spur, canes of regions 3-6 cm apart),

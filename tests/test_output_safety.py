@@ -180,6 +180,7 @@ def _terminate_during(argv: list[str], tmp_path: Path, started) -> subprocess.Co
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 
+@pytest.mark.slow
 def test_sigterm_during_a_trial_leaves_no_temporary_folder(tmp_path):
     res = _terminate_during(["trial", "--vine", str(SMALL_VINE), "--out", "t"], tmp_path,
                             lambda: any(".t.tmp-" in p.name for p in tmp_path.iterdir()))
@@ -188,6 +189,7 @@ def test_sigterm_during_a_trial_leaves_no_temporary_folder(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_sigterm_during_a_dataset_leaves_no_temporary_folder_and_resumes(tmp_path):
     args = ["dataset", "--seeds", "0:3", "--width", "160", "--height", "120", "--out", "ds"]
     partial = tmp_path / ".ds.partial"

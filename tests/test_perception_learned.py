@@ -124,6 +124,7 @@ def test_targets_and_augmentation_shapes(tiny_dataset):
     assert np.allclose(vv + o[1, vv, uu] * OFFSET_SCALE_PX, 20.0, atol=1e-3)
 
 
+@pytest.mark.slow
 def test_training_steps_lower_the_loss(tiny_dataset, tmp_path):
     cfg = TrainConfig(steps=40, batch=4, crop=64, lr=1e-2, warmup=5, log_every=5, checkpoint_every=1000)
     out = tmp_path / "w.pt"

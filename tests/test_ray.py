@@ -61,6 +61,7 @@ def test_trials_on_ray_match_the_runner_layout_and_resume(tmp_path, local_ray):
     assert (runner.trial_dir(out, 3) / "results.json").stat().st_mtime_ns == before  # finished vines are kept
 
 
+@pytest.mark.slow
 def test_tune_backend_ray_fills_the_optuna_study(tmp_path, local_ray):
     import optuna
 
