@@ -14,7 +14,6 @@ masks (RLE or polygons) are read and checked by :func:`read_coco_instances` (doc
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -24,6 +23,7 @@ import numpy as np
 from pycocotools import mask as mask_utils
 
 from perception.base import CATEGORIES, Frame, Instance
+from vbcommon.files import InputError, read_json_file
 
 
 class FrameError(ValueError):
@@ -40,19 +40,9 @@ def read_json(path: Path, missing: str, fields: tuple[str, ...], field_hint: str
     (``missing`` says what it should be), unreadable, not UTF-8 JSON, not an object, or lacks one
     of ``fields``."""
     try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise FrameError(f"{path}: missing ({missing})") from None
-    except OSError as exc:
-        raise FrameError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    try:
-        data = json.loads(raw.decode("utf-8-sig"))
-    except UnicodeDecodeError:
-        raise FrameError(f"{path}: not UTF-8 text (expected JSON)") from None
-    except json.JSONDecodeError as exc:
-        raise FrameError(f"{path}: not valid JSON ({exc.msg}, line {exc.lineno})") from None
-    except (ValueError, RecursionError):  # a number of over 4300 digits, arrays nested a thousand deep
-        raise FrameError(f"{path}: not usable JSON (a number too long or nesting too deep)") from None
+        data = read_json_file(path)
+    except InputError as exc:
+        raise FrameError(f"{path}: missing ({missing})" if exc.missing else f"{path}: {exc}") from None
     if not isinstance(data, dict):
         raise FrameError(f"{path}: expected a JSON object, got {type(data).__name__}")
     for key in fields:

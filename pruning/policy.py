@@ -9,12 +9,13 @@ connection parameters); unknown keys are refused so a typo cannot pass silently.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from vbcommon.files import InputError, parse_json, read_text_file
 
 
 class PolicyError(ValueError):
@@ -329,17 +330,18 @@ def load_policy(path: str | Path) -> Policy:
     path = Path(path)
     kind = "TOML" if path.suffix.lower() == ".toml" else "JSON"
     try:
-        text = path.read_bytes().decode("utf-8-sig")
-    except OSError as exc:
-        raise PolicyError(f"--policy {path}: cannot read: {exc.strerror or exc}") from None
-    except UnicodeDecodeError:
-        raise PolicyError(f"--policy {path}: not UTF-8 text (expected {kind})") from None
-    try:
-        data = tomllib.loads(text) if kind == "TOML" else json.loads(text)
-    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
-        raise PolicyError(f"--policy {path}: not valid {kind}: {exc}") from None
-    except (ValueError, RecursionError):  # a number of over 4300 digits, arrays nested a thousand deep
-        raise PolicyError(f"--policy {path}: not usable {kind} (a number too long or nesting too deep)") from None
+        text = read_text_file(path, kind)
+        if kind == "JSON":
+            data = parse_json(text)
+        else:
+            try:
+                data = tomllib.loads(text)
+            except tomllib.TOMLDecodeError as exc:
+                raise InputError(f"not valid TOML: {exc}") from None
+            except (ValueError, RecursionError):  # a number of over 4300 digits, tables nested a thousand deep
+                raise InputError("not usable TOML (a number too long or nesting too deep)") from None
+    except InputError as exc:
+        raise PolicyError(f"--policy {path}: {exc}") from None
     try:
         return policy_from_dict(data)
     except PolicyError as exc:

@@ -1,11 +1,14 @@
-"""Atomic file writes: a temporary file beside the target, then one rename, so a reader never sees
-half a file and a failed write leaves the old one in place."""
+"""Files: atomic writes (a temporary file beside the target, then one rename, so a reader never sees
+half a file and a failed write leaves the old one in place), and reading user files whose every
+failure is one line (:class:`InputError`)."""
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 from pathlib import Path
+from typing import Any
 
 
 def _umask() -> int:
@@ -33,3 +36,44 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     """:func:`atomic_write_bytes` of ``text`` in UTF-8."""
     atomic_write_bytes(path, text.encode("utf-8"))
+
+
+class InputError(ValueError):
+    """A file that cannot be read as the text or JSON it should hold; the message is one line, without the
+    path (the caller names the file and its option). ``missing`` is True when the file does not exist."""
+
+    def __init__(self, message: str, missing: bool = False):
+        super().__init__(message)
+        self.missing = missing
+
+
+def read_text_file(path: str | os.PathLike, kind: str = "JSON") -> str:
+    """The UTF-8 text of ``path`` (a byte-order mark dropped); :class:`InputError` when it is missing,
+    unreadable or not UTF-8 (``kind`` names what it should hold)."""
+    try:
+        raw = Path(path).read_bytes()
+    except FileNotFoundError:
+        raise InputError("no such file", missing=True) from None
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror or exc}") from None
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        raise InputError(f"not UTF-8 text (expected {kind})") from None
+
+
+def parse_json(text: str) -> Any:
+    """``json.loads`` whose every failure is one :class:`InputError` line: bad syntax, and the two that
+    ``json`` raises as other exceptions (an integer past Python's 4300-digit limit, nesting past the
+    recursion limit)."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"not valid JSON ({exc.msg}, line {exc.lineno})") from None
+    except (ValueError, RecursionError):
+        raise InputError("not usable JSON (a number too long or nesting too deep)") from None
+
+
+def read_json_file(path: str | os.PathLike) -> Any:
+    """:func:`read_text_file` then :func:`parse_json`."""
+    return parse_json(read_text_file(path, "JSON"))

@@ -22,7 +22,6 @@ with one line naming the key and its range.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from vbcommon.files import InputError, read_json_file
 from vinebench.errors import UsageError
 from vinebench.sim_execution import MotionParams
 
@@ -166,17 +166,9 @@ class ApproachParams:
         """Load a ``vinebench.approach/1`` file (``trial --approach``)."""
         path = Path(path)
         try:
-            data = json.loads(path.read_bytes().decode("utf-8-sig"))
-        except FileNotFoundError:
-            raise UsageError(f"--approach {path}: no such file") from None
-        except OSError as exc:
-            raise UsageError(f"--approach {path}: cannot read: {exc.strerror or exc}") from None
-        except UnicodeDecodeError:
-            raise UsageError(f"--approach {path}: not UTF-8 text (expected JSON)") from None
-        except json.JSONDecodeError as exc:
-            raise UsageError(f"--approach {path}: not valid JSON ({exc.msg}, line {exc.lineno})") from None
-        except (ValueError, RecursionError):  # a number of over 4300 digits, arrays nested a thousand deep
-            raise UsageError(f"--approach {path}: not usable JSON (a number too long or nesting too deep)") from None
+            data = read_json_file(path)
+        except InputError as exc:
+            raise UsageError(f"--approach {path}: {exc}") from None
         return cls.from_dict(data, f"--approach {path}")
 
     def to_dict(self) -> dict[str, Any]:
