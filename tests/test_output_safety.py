@@ -202,3 +202,19 @@ def test_sigterm_during_a_dataset_leaves_no_temporary_folder_and_resumes(tmp_pat
                          text=True, timeout=600)
     assert res.returncode == 0, res.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]
+
+
+def test_mujoco_writes_no_log_file_into_the_working_folder(tmp_path):
+    """A MuJoCo warning (here: an unstable simulation) goes to the console only, not to MUJOCO_LOG.TXT."""
+    code = ("from sim import gl\n"
+            "gl.ensure_backend()\n"
+            "import mujoco\n"
+            "m = mujoco.MjModel.from_xml_string('<mujoco><worldbody><body><freejoint/><geom size=\".1\"/></body>"
+            "</worldbody></mujoco>')\n"
+            "d = mujoco.MjData(m)\n"
+            "d.qpos[0] = float('nan')\n"
+            "mujoco.mj_step(m, d)\n")
+    res = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert "Nan" in res.stdout + res.stderr  # the warning was given
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
