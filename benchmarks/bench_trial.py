@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import dataclasses
 import json
 import platform
 import sys
@@ -21,6 +22,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from control.planner_params import PlannerParams, load_planner_params  # noqa: E402
 from sim.robot import TOUCH  # noqa: E402
 from vinebench.sim_execution import JAW_OTHERS  # noqa: E402
 from vinebench.io import parse_seed_range  # noqa: E402
@@ -58,16 +60,18 @@ def main() -> int:
                     help="print every failed ground-truth cut (reason, detail) and every damaging cut")
     ap.add_argument("--views", default="auto", help="pruning views: auto (row views) or a number (1 = whole vine)")
     ap.add_argument("--keep", type=Path, help="keep the trial folders here (default: a temporary folder)")
+    ap.add_argument("--planner", type=Path, help="planner parameters, TOML or JSON (control.planner_params)")
     args = ap.parse_args()
     seeds = parse_seed_range(args.seeds)
     out = args.keep or Path(tempfile.mkdtemp(prefix="bench_trial_"))
-    summary = run_trials(seeds, out, trial_for_seed, options={"perception": args.perception, "robot": args.robot,
-                                                                    "targets": args.targets, "soft_depth_m": args.soft_depth,
-                                                                    "replan": not args.no_replan,
-                                                                    "removed_first": args.removed_first,
-                                                                    "close_sweep": not args.no_close_sweep,
-                                                                    "views": args.views if args.views == "auto" else int(args.views)},
-                         resume=True)
+    planner = dataclasses.replace(load_planner_params(args.planner) if args.planner else PlannerParams(),
+                                  soft_depth_m=args.soft_depth, replan=not args.no_replan,
+                                  removed_first=args.removed_first, close_sweep=not args.no_close_sweep)
+    options = {"perception": args.perception, "robot": args.robot, "targets": args.targets,
+               "views": args.views if args.views == "auto" else int(args.views)}
+    if planner != PlannerParams():
+        options["planner"] = planner.to_dict()
+    summary = run_trials(seeds, out, trial_for_seed, options=options, resume=True)
     print(f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}")
     print(format_table(summary))
     reasons: collections.Counter = collections.Counter()

@@ -10,12 +10,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from vbcommon.files import InputError, parse_json, read_text_file
+from vbcommon.files import InputError, parse_json, parse_toml, read_text_file
 
 
 class PolicyError(ValueError):
@@ -331,15 +330,7 @@ def load_policy(path: str | Path) -> Policy:
     kind = "TOML" if path.suffix.lower() == ".toml" else "JSON"
     try:
         text = read_text_file(path, kind)
-        if kind == "JSON":
-            data = parse_json(text)
-        else:
-            try:
-                data = tomllib.loads(text)
-            except tomllib.TOMLDecodeError as exc:
-                raise InputError(f"not valid TOML: {exc}") from None
-            except (ValueError, RecursionError):  # a number of over 4300 digits, tables nested a thousand deep
-                raise InputError("not usable TOML (a number too long or nesting too deep)") from None
+        data = parse_json(text) if kind == "JSON" else parse_toml(text)
     except InputError as exc:
         raise PolicyError(f"--policy {path}: {exc}") from None
     try:

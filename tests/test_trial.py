@@ -125,7 +125,9 @@ def test_a_shear_closing_on_wood_over_its_capacity_stalls_and_scores_too_thick(t
     real = ShearCutter.from_scene.__func__
     monkeypatch.setattr(ShearCutter, "from_scene", classmethod(lambda cls, scene, jaw_radius_m=0.0125, capacity_m=0.0:
                                                                real(cls, scene, jaw_radius_m, 0.001)))
-    results = run_trial(load_spec(VINE), 0, tmp_path, replan=False)
+    from control.planner_params import PlannerParams
+
+    results = run_trial(load_spec(VINE), 0, tmp_path, planner=PlannerParams(replan=False))
     executed = [a for a in results["execution"] if a["status"] == "executed"]
     assert executed and all(not a["cuts"] and "over the shear's 1 mm capacity" in a["stalled"] for a in executed)
     reasons = {g["reason"] for g in results["scoring"]["gt"]}
@@ -285,7 +287,10 @@ def test_a_withheld_cut_that_pressed_only_wood_the_plan_removes_comes_back():
 
 
 def test_fallback_moves_spread_over_the_estimated_room_and_stay_inside_it():
-    from vinebench.trial import JAW_SHIFTS_M, ROOM_MARGIN_M, SLIDES_M, jaw_shifts, slides
+    from control.planner_params import PlannerParams
+    from vinebench.trial import jaw_shifts, slides
+
+    ROOM_MARGIN_M, SLIDES_M, JAW_SHIFTS_M = PlannerParams().room_margin_m, PlannerParams().slides_m, PlannerParams().jaw_shifts_m
 
     # a parent cut 12 mm above its basal cane's surface, 30 mm below the next organ
     moves = slides("parent", [-0.012, 0.030])

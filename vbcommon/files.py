@@ -74,6 +74,18 @@ def parse_json(text: str) -> Any:
         raise InputError("not usable JSON (a number too long or nesting too deep)") from None
 
 
+def parse_toml(text: str) -> Any:
+    """``tomllib.loads`` whose every failure is one :class:`InputError` line."""
+    import tomllib
+
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"not valid TOML: {exc}") from None
+    except (ValueError, RecursionError):  # an integer past 4300 digits, tables nested past the recursion limit
+        raise InputError("not usable TOML (a number too long or nesting too deep)") from None
+
+
 def read_json_file(path: str | os.PathLike) -> Any:
     """:func:`read_text_file` then :func:`parse_json`."""
     return parse_json(read_text_file(path, "JSON"))

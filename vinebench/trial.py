@@ -33,6 +33,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
+from control.planner_params import PlannerParams
 from sim.spec import VineSpec
 from vinebench.errors import UsageError
 
@@ -41,42 +42,6 @@ PERCEPTIONS = ("oracle", "learned")
 #: Video: one frame every this many control steps (2 ms each: 25 frames per simulated second).
 VIDEO_EVERY = 20
 VIDEO_SIZE = (512, 384)  # multiples of 16: H.264 macro blocks, no padding
-
-
-#: Blade-plane tilts [deg] the planner tries when a square cut is refused: half the scoring's 30 deg
-#: limit, the rest is margin for a cane the approach bends.
-TILT_DEG = (15.0,)
-#: Steeper blade-plane tilts [deg] (``Planner(steep_tilt_deg=...)``), the planner's last resort before a side
-#: approach, once every square and TILT_DEG pose at the point and at its fallback points collides: at an
-#: acute fork the blade plane leaning 25 deg away from the neighbour meets it about 1.5 times as far from the
-#: cutting point as a square one (15 deg: 1.2 times; a 30 deg fork). 5 deg left for the axis error.
-STEEP_TILT_DEG = (25.0,)
-#: Rotations about the organ axis [deg] the planner tries last, both ways, when every pose within
-#: +-60 deg of the requested approach and every fallback point collides, from every platform position
-#: tried, in the trial's second planning pass (in its only one with ``replan=False``): the shear comes
-#: in along the row, across the cane.
-SIDE_DEG = (90.0,)
-#: Halvings of a fallback point's move back towards the last point that collided
-#: (``Planner(refine_steps=...)``): the least clear move keeps the cut away from the far end of its
-#: estimated room, which is a few mm off: cuts that end past their window are mostly ones moved over the
-#: whole room. With SIDE_DEG, chosen on development vines: more cuts found, no more damaging ones.
-REFINE_STEPS = 2
-#: [m] the planner's last resort (``Planner(shallow_m=...)``): when every pose of a cut collides, the whole
-#: search again with the tool point this far back along each pose's approach axis. The organ then sits 3 mm
-#: deeper in the jaw (its far side stays inside the 15 mm the blade tips reach past the cutting point, for
-#: organs up to 20 mm) and the tips reach 3 mm less far past it, into what lies behind. On development
-#: vines, oracle and learned, it found a few more cuts and no more damaging ones.
-SHALLOW_M = 0.003
-#: Whether the planner takes, of two clear straight approaches, one that pushes through no wood the plan
-#: removes (``Planner(plough_check=...)``): such wood pushes back, tens of N, and bends the arm off its line
-#: by mm at the cut. On development vines (oracle) it made fewer attempts with more than 1 mm of tracking
-#: error at the cut, and no fewer cuts.
-PREFER_CLEAN_APPROACH = True
-#: Whether a cut pose's room (``Planner(clearance=...)``, roomy poses tried first) counts the gap from the
-#: moving blade, at each of :data:`vinebench.sim_execution.CLOSE_SWEEP`, to kept wood: the blade closes nearer it
-#: than the open one stands. On development vines it found a few more oracle cuts, no damaging one, and
-#: about as many learned ones.
-SWEEP_ROOM = True
 
 
 def check_options(options: dict[str, Any]) -> None:
@@ -141,65 +106,38 @@ def on_cordon(frame, instances, position: np.ndarray, margin_m: float = 0.01) ->
     return False
 
 
-#: Moves [m] along the organ (towards its tip) tried when another organ lies in the jaw at the
-#: pruning point: parent cuts may go up to the window's far end, the others stay near the point.
-JAW_SHIFTS_M = {
-    "parent": (0.01, 0.02, 0.03),
-    "node": (0.005, -0.005, 0.01, -0.01, 0.015),
-    "origin": (0.005, 0.01, 0.015),
-}
+def _inside(room_m: list[float], margin_m: float) -> tuple[float, float]:
+    """The cut's room ``[back, on]`` [m], ``margin_m`` inside each end."""
+    return float(room_m[0]) + margin_m, float(room_m[1]) - margin_m
 
 
-#: Moves [m] along the organ (towards its tip) of the cutting points the planner may fall back on
-#: (:attr:`control.planner.CutTarget.alternatives`) when every pose at the pruning point collides,
-#: each inside the cut's acceptable window for a point within ~2 mm of where it should be: a node
-#: cut sits mid-internode (internodes >= 3 cm, window to 5 mm of each node), a parent cut
-#: ~13-15 mm above the basal cane (>= 12 mm of room to the next organ on the parent), an origin
-#: cut 8-12 mm from the origin (window 30 mm).
-SLIDES_M = {
-    "parent": (0.004, 0.008),
-    "node": (0.005, -0.005, 0.01, -0.01),
-    "origin": (0.005, 0.01),
-}
-
-#: [m] kept inside each end of a cut's estimated room (``room_m`` of a pruning cut) when the cut
-#: is moved: the room is estimated from the images, a few mm off. Chosen on development vines: a
-#: wider margin (5 mm) found fewer clear points and hardly fewer cuts past their window's far end.
-ROOM_MARGIN_M = 0.002
-
-
-def _inside(room_m: list[float]) -> tuple[float, float]:
-    """The cut's room ``[back, on]`` [m], :data:`ROOM_MARGIN_M` inside each end."""
-    return float(room_m[0]) + ROOM_MARGIN_M, float(room_m[1]) - ROOM_MARGIN_M
-
-
-def slides(kind: str, room_m: list[float] | None) -> tuple[float, ...]:
+def slides(kind: str, room_m: list[float] | None, params: PlannerParams = PlannerParams()) -> tuple[float, ...]:
     """Moves [m] along the organ of a cut's fallback points, nearest first.
 
     With the cut's estimated room (``[back, on]`` [m] from the pruning point, the pruning stage's
     ``room_m``), three moves spread over the room ahead and two over the room behind, each
-    :data:`ROOM_MARGIN_M` inside it: a parent cut just above a basal cane that fans out of its
+    ``params.room_margin_m`` inside it: a parent cut just above a basal cane that fans out of its
     spur is clear of that cane only near the far end of its window. Node cuts move back (towards
-    the kept bud) at most as far as :data:`SLIDES_M` lets them (with learned perception, whose bud
+    the kept bud) at most as far as ``params.slides_m`` lets them (with learned perception, whose bud
     positions are the least sure, a 15 mm move back can take a kept bud) and on over their whole room:
     a move past the next bud keeps one bud too many, a move past the kept one takes it (a damaging cut).
-    Without a room, :data:`SLIDES_M`."""
+    Without a room, ``params.slides_m``."""
     if room_m is None:
-        return SLIDES_M[kind]
-    back, on = _inside(room_m)
-    if kind == "node":  # bud positions are the least sure part of the model: back only within SLIDES_M's reach
-        back = max(back, -max(abs(d) for d in SLIDES_M["node"]))
+        return params.slides_m[kind]
+    back, on = _inside(room_m, params.room_margin_m)
+    if kind == "node":  # bud positions are the least sure part of the model: back only within slides_m's reach
+        back = max(back, -max(abs(d) for d in params.slides_m["node"]))
     moves = [on * f for f in (1 / 3, 2 / 3, 1.0)] if on > 0.003 else []
     moves += [back * f for f in (0.5, 1.0)] if back < -0.003 else []
     return tuple(sorted(moves, key=abs))
 
 
-def jaw_shifts(kind: str, room_m: list[float] | None) -> tuple[float, ...]:
-    """:data:`JAW_SHIFTS_M` of ``kind``, without the moves that leave the cut's estimated room."""
+def jaw_shifts(kind: str, room_m: list[float] | None, params: PlannerParams = PlannerParams()) -> tuple[float, ...]:
+    """``params.jaw_shifts_m`` of ``kind``, without the moves that leave the cut's estimated room."""
     if room_m is None:
-        return JAW_SHIFTS_M[kind]
-    back, on = _inside(room_m)
-    return tuple(d for d in JAW_SHIFTS_M[kind] if back <= d <= on)
+        return params.jaw_shifts_m[kind]
+    back, on = _inside(room_m, params.room_margin_m)
+    return tuple(d for d in params.jaw_shifts_m[kind] if back <= d <= on)
 
 
 def ground_truth_targets(vine: VineSpec, gt: list[dict]) -> list[dict]:
@@ -266,7 +204,8 @@ def _view_of(position: np.ndarray, frames: list) -> int:
     return best
 
 
-def _targets(cuts: list[dict], models: list, frames: list, instances: list[list], world) -> tuple[list, list[dict], dict[str, float]]:
+def _targets(cuts: list[dict], models: list, frames: list, instances: list[list], world,
+             params: PlannerParams = PlannerParams()) -> tuple[list, list[dict], dict[str, float]]:
     """Planner targets for the pruning cuts: (targets, refusals as attempt records, moves [m] by target id).
 
     ``models``, ``frames``, ``instances``: per pruning view; a cut's ``view`` says which one it came from.
@@ -274,7 +213,7 @@ def _targets(cuts: list[dict], models: list, frames: list, instances: list[list]
     Targets on the perceived main cordon are refused as damaging. Wood the other cuts remove
     (:func:`plan_removal`, from each cut's farthest fallback point: :func:`farthest_removal`) may be
     touched and may be in the jaw (``touch_ok``, ``touch_beyond``). A target with another organ between the blades
-    is moved along its organ to the first clear spot (:data:`JAW_SHIFTS_M`); if none is clear it
+    is moved along its organ to the first clear spot (``params.jaw_shifts_m``); if none is clear it
     stays, and the planner's jaw check refuses it.
     """
     from control.planner import CutTarget
@@ -310,7 +249,7 @@ def _targets(cuts: list[dict], models: list, frames: list, instances: list[list]
         if np.linalg.norm(along) > 1e-6:
             unit = along / np.linalg.norm(along)
             room = c.get("room_m")
-            clear = jaw_clear_target(world, target, unit, jaw_shifts(kind, room))
+            clear = jaw_clear_target(world, target, unit, jaw_shifts(kind, room, params))
             shift = 0.0
             if clear is not None and clear is not target:
                 shift = float(np.dot(clear.position - target.position, unit))
@@ -318,7 +257,7 @@ def _targets(cuts: list[dict], models: list, frames: list, instances: list[list]
                 target = clear
             room = None if room is None else [room[0] - shift, room[1] - shift]
             target = dataclasses.replace(target, alternatives=tuple(
-                tuple(float(v) for v in target.position + d * unit) for d in slides(kind, room)))
+                tuple(float(v) for v in target.position + d * unit) for d in slides(kind, room, params)))
         targets.append(target)
     return farthest_removal(world.scene.vine, cuts, targets), refused, moved
 
@@ -476,8 +415,7 @@ def trial_scene(vine: VineSpec, seed: int, robot: str = "panda", views: int | st
 
 def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle", robot: str = "panda",
               video: bool = False, extra_targets: list[dict] | None = None, motion=None,
-              targets_from: str = "pipeline", soft_depth_m: float = 0.0, replan: bool = True,
-              removed_first: bool = False, close_sweep: bool = True,
+              targets_from: str = "pipeline", planner: PlannerParams = PlannerParams(),
               approach=None, views: int | str = "auto") -> dict[str, Any]:
     """Run one trial and write its files into ``out`` (an existing folder); returns the results dict.
 
@@ -486,11 +424,8 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     :class:`vinebench.sim_execution.MotionParams` (default speeds when None). ``targets_from``:
     ``"pipeline"`` (the pruning points) or ``"ground_truth"`` (the exact cuts, with the organ's
     true diameter and direction: what the robot alone gets right, perception and pruning aside).
-    ``soft_depth_m``: how far the planner lets the shear press into canes near the target
-    (:func:`vinebench.sim_execution.jaw_clear_check`; 0 = any contact is a collision). ``replan``: after the
-    plan, plan the targets it refused as ``collision`` again on the pruned vine and cut those that are clear.
-    ``removed_first``: per platform stop, cuts that remove more buds first (:func:`removal_order`).
-    ``close_sweep``: the planner checks the moving blade's closing sweep at the cut pose.
+    ``planner``: :class:`control.planner_params.PlannerParams`, every knob of the planner and of the
+    planning passes (``--planner FILE``; the defaults are the shipped behaviour).
     ``approach``: :class:`vinebench.approach.ApproachParams` (stand-off, speeds, scaling, tilt);
     None = the defaults. ``motion``, when given, overrides its executor part.
     ``views``: the pruning views: ``"auto"`` (default) the platform camera's close views along the row
@@ -570,28 +505,30 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
                else pruning_document(pr, policy, source, gt, gt_regions, pruning_metrics))
         doc.pop("timings_s")
 
+    pp = planner
     with clock("planning"):
-        targets, damaging_refusals, moved = _targets(cuts, models, frames, instances, world)
+        targets, damaging_refusals, moved = _targets(cuts, models, frames, instances, world, pp)
         if approach is not None:
             targets = [approach.tilt(t) for t in targets]
         contacts = collision_checker(world.sim, scene=world.scene)
-        checker = jaw_clear_check(world, contacts, soft_depth_m, close_sweep=close_sweep)
+        checker = jaw_clear_check(world, contacts, pp.soft_depth_m, close_sweep=pp.close_sweep)
         # the same contacts with only the target's own organ excused: the wood the plan removes counts
         plough = ((lambda q, x, t: contacts(q, x, dataclasses.replace(t, touch_ok=(), touch_beyond=())))
-                  if PREFER_CLEAN_APPROACH else None)
+                  if pp.prefer_clean_approach else None)
         # the closing blade's gap to kept wood counts in a cut pose's room, as its contacts count in the check
-        sweep = tuple(f * world.robot.shear.close_angle for f in CLOSE_SWEEP) if close_sweep and SWEEP_ROOM else ()
-        planner = Planner(world.robot, collision_check=checker, rng=rng_plan, tilt_deg=TILT_DEG, steep_tilt_deg=STEEP_TILT_DEG,
-                          plough_check=plough,
-                          tool_blocked=tool_pose_blocked, order_key=removal_order(vine, cuts) if removed_first else None,
-                          clearance=clearance_meter(world.sim, scene=world.scene, sweep=sweep),
-                          side_deg=SIDE_DEG, refine_steps=REFINE_STEPS, shallow_m=SHALLOW_M,
-                          tool_check=tool_pose_check(world, tool_checker(world.sim, scene=world.scene), soft_depth_m,
-                                                     close_sweep=close_sweep),
-                          **(approach.planner_kwargs() if approach is not None else {}))
-        # side approaches (SIDE_DEG) in the last pass: once wood is cut away a cut refused now may
+        sweep = tuple(f * world.robot.shear.close_angle for f in CLOSE_SWEEP) if pp.close_sweep and pp.sweep_room else ()
+        arm_planner = Planner(
+            world.robot, collision_check=checker, rng=rng_plan, tilt_deg=pp.tilt_deg, steep_tilt_deg=pp.steep_tilt_deg,
+            plough_check=plough, tool_blocked=tool_pose_blocked,
+            order_key=removal_order(vine, cuts) if pp.removed_first else None,
+            clearance=clearance_meter(world.sim, scene=world.scene, sweep=sweep),
+            side_deg=pp.side_deg, refine_steps=pp.refine_steps, shallow_m=pp.shallow_m,
+            tool_check=tool_pose_check(world, tool_checker(world.sim, scene=world.scene), pp.soft_depth_m,
+                                       close_sweep=pp.close_sweep),
+            **(approach.planner_kwargs() if approach is not None else {}))
+        # side approaches (side_deg) in the last pass: once wood is cut away a cut refused now may
         # have a way in from the front
-        plan = planner.plan(targets, x_centre, sides=not replan)
+        plan = arm_planner.plan(targets, x_centre, sides=not pp.replan)
         requested = {t.id: np.asarray(t.position, float) for t in targets}
 
     writer = None
@@ -620,13 +557,13 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     index_of = {t.id: int(t.id[3:]) for t in targets}
     with clock("execution"):
         attempts = execute_in_sim(world, plan, params=motion, on_frame=on_frame, index_of=index_of)
-    retry = replan_targets(plan) + withheld_targets(targets, plan, attempts, ScoringParams().force_limit_n) if replan else []
+    retry = replan_targets(plan) + withheld_targets(targets, plan, attempts, ScoringParams().force_limit_n) if pp.replan else []
     retry_plan = None
     if retry:
         # Second pass on the vine as the first left it: the removed wood is inert now (sim.cutting),
         # so cuts it blocked (jaw, shear body) may be clear; a withheld cut comes in another way.
         with clock("planning"):
-            retry_plan = planner.plan(retry, world.sim.base_x())
+            retry_plan = arm_planner.plan(retry, world.sim.base_x())
         with clock("execution"):
             again = {a["target"]["id"]: a for a in execute_in_sim(world, retry_plan, params=motion, on_frame=on_frame,
                                                                 index_of=index_of)}
@@ -729,8 +666,7 @@ def trial_for_seed(seed: int, out: Path, options: dict) -> dict[str, Any]:
 
     return run_trial(generate(seed), seed, out, perception=options.get("perception", "oracle"),
                      robot=options.get("robot", "panda"), video=bool(options.get("video", False)),
-                     targets_from=options.get("targets", "pipeline"), soft_depth_m=float(options.get("soft_depth_m", 0.0)),
-                     replan=bool(options.get("replan", True)), removed_first=bool(options.get("removed_first", False)),
-                     close_sweep=bool(options.get("close_sweep", True)),
+                     targets_from=options.get("targets", "pipeline"),
+                     planner=PlannerParams.from_dict(options["planner"]) if options.get("planner") else PlannerParams(),
                      approach=ApproachParams.from_dict(options["approach"]) if options.get("approach") else None,
                      views=options.get("views", "auto"))

@@ -4,7 +4,20 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from vinebench.errors import UsageError
 from vinebench.io import add_force, add_vine_source
+
+
+def load_planner(path: Path | None):
+    """``--planner FILE`` as :class:`control.planner_params.PlannerParams` (None: the defaults)."""
+    from control.planner_params import PlannerParams, PlannerParamsError, load_planner_params
+
+    if path is None:
+        return PlannerParams()
+    try:
+        return load_planner_params(path)
+    except PlannerParamsError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def add_parser(sub) -> None:
@@ -19,6 +32,8 @@ def add_parser(sub) -> None:
     p.add_argument("--video", action="store_true", help="also write video.mp4 of the arm at work")
     p.add_argument("--approach", type=Path, default=None,
                    help="approach parameters JSON (vinebench.approach/1, e.g. vinebench tune's best_params.json)")
+    p.add_argument("--planner", type=Path, default=None,
+                   help="planner parameters, TOML or JSON (vinebench.planner/1; docs/control.md)")
     p.add_argument("--views", default="auto", metavar="N|auto",
                    help="pruning views: auto (default) = the platform camera's close views along the row; "
                         "1 = the single whole-vine view")
@@ -38,12 +53,14 @@ def run(args) -> int:
     from vinebench.commands.prune import parse_views
 
     approach = ApproachParams.from_json(args.approach) if args.approach is not None else None
+    planner = load_planner(args.planner)
     n_views = parse_views(args.views)
     check_output_dir(args.out, force=args.force)
     vine, seed = load_vine_source(args)
     with output_dir(args.out, command="trial", force=args.force) as tmp:
         results = run_trial(vine, seed, tmp, perception=args.perception, robot=args.robot, video=args.video,
-                            approach=approach, views="auto" if n_views is None else n_views, targets_from=args.targets)
+                            approach=approach, views="auto" if n_views is None else n_views, targets_from=args.targets,
+                            planner=planner)
         write_json(tmp / "results.json", results)
     m = results["metrics"]
     print(f"{vine.name}: cut success {m['cut_success_rate']:.2f} ({m['cuts_succeeded']}/{m['gt_cuts']}), "

@@ -15,6 +15,8 @@ def add_parser(sub) -> None:
     p.add_argument("--perception", choices=("oracle", "learned"), default="oracle")
     p.add_argument("--robot", default="panda", help="example-robot-data arm (default panda)")
     p.add_argument("--approach", type=Path, default=None, help="approach parameters JSON (vinebench.approach/1)")
+    p.add_argument("--planner", type=Path, default=None,
+                   help="planner parameters, TOML or JSON (vinebench.planner/1; docs/control.md)")
     p.add_argument("--targets", choices=("pipeline", "ground_truth"), default="pipeline",
                    help="cut the pipeline's pruning points (default) or the exact ones (measures the robot alone)")
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
@@ -39,6 +41,10 @@ def run(args) -> int:
     if args.workers < 1:
         raise UsageError(f"--workers {args.workers}: need at least 1")
     check_output_dir(args.out, force=args.force, accept=RUN_FILES)
+    if args.planner is not None:
+        from vinebench.commands.trial import load_planner
+
+        options["planner"] = load_planner(args.planner).to_dict()
     if args.approach is not None:
         from vinebench.approach import ApproachParams
 
