@@ -413,6 +413,63 @@ def trial_scene(vine: VineSpec, seed: int, robot: str = "panda", views: int | st
     return TrialScene(world, renderer, camera, view, cams, pviews, x_centre, rng_plan)
 
 
+@dataclasses.dataclass
+class Segmentation:
+    """The perception stage's output: per pruning view its frame and instance masks, plus the whole-vine
+    frame of ``before.png`` (for the overlay) and the segmenter of the first view (calibrates the policy)."""
+
+    frames: list  # perception.base.Frame per pruning view
+    instances: list[list]  # perception.base.Instance per view
+    segmenter: Any
+    whole_frame: Any  # perception.base.Frame of the whole-vine view
+
+
+@dataclasses.dataclass
+class PruningStage:
+    """The pruning stage's output: the pruning result (fused over views or one view), its plant models per
+    view, the cuts to make (pruning's, the exact ones with ``targets_from="ground_truth"``, plus extras),
+    the exact ground truth, and the ``vinebench.pruning/1`` document merged into results.json."""
+
+    result: Any  # pruning.pipeline.PruningResult or pruning.multiview.MultiViewResult
+    models: list
+    cuts: list[dict[str, Any]]
+    gt: list[dict[str, Any]]
+    metrics: dict[str, Any]
+    document: dict[str, Any]
+
+
+@dataclasses.dataclass
+class PlanningStage:
+    """The planning stage's output: the planner targets, the targets refused before planning (on the
+    cordon), the moves made to clear a jaw, the arm's :class:`control.planner.Plan` and its planner
+    (kept for the second pass)."""
+
+    targets: list
+    refused: list[dict[str, Any]]
+    moved: dict[str, float]
+    plan: Any
+    planner: Any
+    requested: dict[str, np.ndarray]
+
+
+@dataclasses.dataclass
+class Execution:
+    """The execution stage's output: one attempt record per target (``results.json["execution"]``), the
+    second pass's plan (None when there was none) and the simulated time [s] of both passes."""
+
+    attempts: list[dict[str, Any]]
+    retry_plan: Any
+    sim_time_s: float
+
+
+def _check_trial_args(perception: str, robot: str, views, targets_from: str) -> None:
+    check_options({"perception": perception, "robot": robot})
+    if not (views == "auto" or (isinstance(views, int) and not isinstance(views, bool) and views >= 1)):
+        raise UsageError(f"views {views!r}: a positive number of views or 'auto'")
+    if targets_from not in ("pipeline", "ground_truth"):
+        raise UsageError(f"targets {targets_from!r}: choose pipeline or ground_truth")
+
+
 def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle", robot: str = "panda",
               video: bool = False, extra_targets: list[dict] | None = None, motion=None,
               targets_from: str = "pipeline", planner: PlannerParams = PlannerParams(),
@@ -432,212 +489,276 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     (:func:`sim.camera.row_views`, fused by :mod:`pruning.multiview`), an int for that many row views,
     or 1 for the single whole-vine view. ``before.png``/``after.png`` are always the whole-vine view.
     """
+    from vinebench.scoring import score_trial
+
+    _check_trial_args(perception, robot, views, targets_from)
+    out, wall0, clock = Path(out), time.perf_counter(), StageClock()
+    ts = trial_scene(vine, seed, robot, views, clock)
+    with clock("render"):
+        write_before(ts, out)
+    with clock("perception"):
+        seg = perceive(ts, perception)
+    with clock("pruning"):
+        pruning = prune_stage(vine, seed, seg, perception, multi=views != 1, targets_from=targets_from,
+                              extra_targets=extra_targets)
+    with clock("planning"):
+        planning = plan_stage(ts, pruning, seg, planner, approach)
+    recorder = VideoRecorder(ts.world, vine, out) if video else None
+    execution = execute_stage(ts.world, planning, planner, approach, motion, recorder, clock)
+    if recorder is not None:
+        recorder.close()
+    with clock("scoring"):
+        scoring = score_trial(vine, pruning.gt, execution.attempts)
+    with clock("images"):
+        write_after(ts, vine, seg, pruning, execution, scoring, multi=views != 1, out=out)
+    metrics = trial_metrics(scoring, planning, execution, pruning, wall0, clock)
+    results = trial_results(pruning, ts, planning, execution, scoring, metrics, seed=seed, robot=robot,
+                            targets_from=targets_from, approach=approach)
+    from vinebench.report import render_report
+
+    (out / "report.html").write_text(render_report(results, out))
+    return results
+
+
+def write_before(ts: TrialScene, out: Path) -> None:
+    """``before.png`` (the whole-vine view the controller is calibrated on) and ``camera.json``."""
     import cv2
 
-    from control.planner import Planner
+    from vinebench.io import write_json
+
+    cv2.imwrite(str(out / "before.png"), cv2.cvtColor(ts.view.rgb, cv2.COLOR_RGB2BGR))
+    write_json(out / "camera.json", ts.camera.to_json())
+
+
+def perceive(ts: TrialScene, perception: str) -> Segmentation:
+    """Instance masks of every pruning view: the renderer's (oracle) or the learned segmenter's. One network
+    serves every view (its weights load once); the oracle serves each view's own annotations."""
     from perception.base import Frame
-    from vinebench.evaluation.ground_truth import gt_cuts_and_regions, multiview_ground_truth
-    from pruning.overlay import draw_overlay
+
+    frames = [Frame(v.rgb, v.depth_m, c.K, c.world_from_camera) for v, c in zip(ts.pviews, ts.cams)]
+    learned = _segmenter("learned", {}) if perception == "learned" else None
+    segmenters = [learned if learned is not None else _segmenter(perception, v.coco) for v in ts.pviews]
+    whole = Frame(ts.view.rgb, ts.view.depth_m, ts.camera.K, ts.camera.world_from_camera)
+    return Segmentation(frames, [s.segment(f) for s, f in zip(segmenters, frames)], segmenters[0], whole)
+
+
+def prune_stage(vine: VineSpec, seed: int, seg: Segmentation, perception: str, *, multi: bool,
+                targets_from: str = "pipeline", extra_targets: list[dict] | None = None) -> PruningStage:
+    """Pruning points of the views (fused when ``multi``), the exact ground truth, and their comparison.
+
+    Simulation-side labels (nearest spec organ) go on the pipeline's cuts: the scoring and the collision
+    check's "the shear may touch its own organ" use them; the controller itself does not. Ground-truth
+    targets keep their own organ (a parent cut lies within mm of its child)."""
     from pruning.multiview import multiview_document, run_multiview
     from pruning.pipeline import pruning_document, run_pruning
     from pruning.policy import Policy
+    from vinebench.evaluation.ground_truth import gt_cuts_and_regions, multiview_ground_truth
     from vinebench.evaluation.pruning_score import label_cuts, score as score_pruning
-    from sim.cutting import prune_spec
-    from sim.render import SceneRenderer
+
+    frames, instances = seg.frames, seg.instances
+    policy = Policy().for_segmenter(seg.segmenter)
+    if multi:
+        pr = run_multiview(list(zip(frames, instances)), policy)
+        gt, gt_regions = multiview_ground_truth(vine, policy, pr)
+        models = [v.model for v in pr.views]
+    else:
+        pr = run_pruning(frames[0], instances[0], policy)
+        gt, gt_regions = gt_cuts_and_regions(vine, policy, frames[0])
+        models = [pr.model]
+    if targets_from == "ground_truth":
+        pr.cuts[:] = ground_truth_targets(vine, gt)
+    for c in extra_targets or []:
+        k = _view_of(c["position"], frames)
+        (uv,), _ = frames[k].project(np.asarray(c["position"], float)[None])
+        pr.cuts.append({"organ": None, "item": None, "view": k, "image_xy": [round(float(uv[0]), 1), round(float(uv[1]), 1)], **c})
+    if targets_from == "pipeline":
+        label_cuts(pr.cuts, vine)
+    metrics = score_pruning(pr.cuts, gt)
+    source = {"seed": seed, "name": vine.name, "perception": perception, "depth_noise": True}
+    doc = (multiview_document(pr, policy, source, gt, gt_regions, metrics) if multi
+           else pruning_document(pr, policy, source, gt, gt_regions, metrics))
+    doc.pop("timings_s")
+    return PruningStage(pr, models, pr.cuts, gt, metrics, doc)
+
+
+def plan_stage(ts: TrialScene, pruning: PruningStage, seg: Segmentation, params: PlannerParams,
+               approach=None) -> PlanningStage:
+    """Planner targets for the cuts (those on the cordon refused as damaging, jaws cleared), then the arm's
+    plan: platform stops, poses, order; side approaches only in the last pass."""
+    from control.planner import Planner
     from sim.robot import clearance_meter, collision_checker, tool_checker
-    from vinebench.approach import ApproachParams
-    from vinebench.sim_execution import (CLOSE_SWEEP, MotionParams, execute_in_sim, hidden_robot, jaw_clear_check,
-                                         tool_pose_blocked, tool_pose_check)
-    from vinebench.io import write_json
-    from vinebench.report import draw_outcomes, render_report
-    from vinebench.scoring import ScoringParams, score_trial
+    from vinebench.sim_execution import CLOSE_SWEEP, jaw_clear_check, tool_pose_blocked, tool_pose_check
 
-    check_options({"perception": perception, "robot": robot})
-    if not (views == "auto" or (isinstance(views, int) and not isinstance(views, bool) and views >= 1)):
-        raise UsageError(f"views {views!r}: a positive number of views or 'auto'")
-    multi = views != 1
-    if targets_from not in ("pipeline", "ground_truth"):
-        raise UsageError(f"targets {targets_from!r}: choose pipeline or ground_truth")
-    out = Path(out)
-    wall0 = time.perf_counter()
-    clock = StageClock()
-    ts = trial_scene(vine, seed, robot, views, clock)
-    world, renderer, camera, view, cams, pviews = ts.world, ts.renderer, ts.camera, ts.view, ts.cams, ts.pviews
-    x_centre, rng_plan = ts.x_centre, ts.rng_plan
+    world, cuts = ts.world, pruning.cuts
+    targets, refused, moved = _targets(cuts, pruning.models, seg.frames, seg.instances, world, params)
+    if approach is not None:
+        targets = [approach.tilt(t) for t in targets]
+    contacts = collision_checker(world.sim, scene=world.scene)
+    checker = jaw_clear_check(world, contacts, params.soft_depth_m, close_sweep=params.close_sweep)
+    # the same contacts with only the target's own organ excused: the wood the plan removes counts
+    plough = ((lambda q, x, t: contacts(q, x, dataclasses.replace(t, touch_ok=(), touch_beyond=())))
+              if params.prefer_clean_approach else None)
+    # the closing blade's gap to kept wood counts in a cut pose's room, as its contacts count in the check
+    sweep = (tuple(f * world.robot.shear.close_angle for f in CLOSE_SWEEP)
+             if params.close_sweep and params.sweep_room else ())
+    arm_planner = Planner(
+        world.robot, collision_check=checker, rng=ts.rng_plan, tilt_deg=params.tilt_deg,
+        steep_tilt_deg=params.steep_tilt_deg, plough_check=plough, tool_blocked=tool_pose_blocked,
+        order_key=removal_order(world.scene.vine, cuts) if params.removed_first else None,
+        clearance=clearance_meter(world.sim, scene=world.scene, sweep=sweep),
+        side_deg=params.side_deg, refine_steps=params.refine_steps, shallow_m=params.shallow_m,
+        tool_check=tool_pose_check(world, tool_checker(world.sim, scene=world.scene), params.soft_depth_m,
+                                   close_sweep=params.close_sweep),
+        **(approach.planner_kwargs() if approach is not None else {}))
+    # side approaches (side_deg) in the last pass: once wood is cut away a cut refused now may have a way in
+    plan = arm_planner.plan(targets, ts.x_centre, sides=not params.replan)
+    requested = {t.id: np.asarray(t.position, float) for t in targets}
+    return PlanningStage(targets, refused, moved, plan, arm_planner, requested)
 
-    with clock("render"):
-        frame = Frame(view.rgb, view.depth_m, camera.K, camera.world_from_camera)
-        frames = [Frame(v.rgb, v.depth_m, c.K, c.world_from_camera) for v, c in zip(pviews, cams)]
-        cv2.imwrite(str(out / "before.png"), cv2.cvtColor(view.rgb, cv2.COLOR_RGB2BGR))
-        write_json(out / "camera.json", camera.to_json())
 
-    with clock("perception"):
-        # one network for every view (its weights load once); the oracle serves each view's own annotations
-        learned = _segmenter("learned", {}) if perception == "learned" else None
-        segmenters = [learned if learned is not None else _segmenter(perception, v.coco) for v in pviews]
-        instances = [s.segment(f) for s, f in zip(segmenters, frames)]
+class VideoRecorder:
+    """``video.mp4``: from the robot's side, behind and above its right shoulder (arm, shear and vine in one
+    view), one frame every :data:`VIDEO_EVERY` control steps."""
 
-    with clock("pruning"):
-        policy = Policy().for_segmenter(segmenters[0])
-        if multi:
-            pr = run_multiview(list(zip(frames, instances)), policy)
-            gt, gt_regions = multiview_ground_truth(vine, policy, pr)
-            models = [v.model for v in pr.views]
-        else:
-            pr = run_pruning(frames[0], instances[0], policy)
-            gt, gt_regions = gt_cuts_and_regions(vine, policy, frames[0])
-            models = [pr.model]
-        if targets_from == "ground_truth":
-            pr.cuts[:] = ground_truth_targets(vine, gt)
-        for c in extra_targets or []:
-            k = _view_of(c["position"], frames)
-            (uv,), _ = frames[k].project(np.asarray(c["position"], float)[None])
-            pr.cuts.append({"organ": None, "item": None, "view": k, "image_xy": [round(float(uv[0]), 1), round(float(uv[1]), 1)], **c})
-        cuts = pr.cuts
-        # Simulation-side labels (nearest spec organ): the scoring and the collision check's
-        # "the shear may touch its own organ" use them; the controller itself does not.
-        # Ground-truth targets keep their own organ (a parent cut lies within mm of its child).
-        if targets_from == "pipeline":
-            label_cuts(cuts, vine)
-        pruning_metrics = score_pruning(cuts, gt)
-        source = {"seed": seed, "name": vine.name, "perception": perception, "depth_noise": True}
-        doc = (multiview_document(pr, policy, source, gt, gt_regions, pruning_metrics) if multi
-               else pruning_document(pr, policy, source, gt, gt_regions, pruning_metrics))
-        doc.pop("timings_s")
-
-    pp = planner
-    with clock("planning"):
-        targets, damaging_refusals, moved = _targets(cuts, models, frames, instances, world, pp)
-        if approach is not None:
-            targets = [approach.tilt(t) for t in targets]
-        contacts = collision_checker(world.sim, scene=world.scene)
-        checker = jaw_clear_check(world, contacts, pp.soft_depth_m, close_sweep=pp.close_sweep)
-        # the same contacts with only the target's own organ excused: the wood the plan removes counts
-        plough = ((lambda q, x, t: contacts(q, x, dataclasses.replace(t, touch_ok=(), touch_beyond=())))
-                  if pp.prefer_clean_approach else None)
-        # the closing blade's gap to kept wood counts in a cut pose's room, as its contacts count in the check
-        sweep = tuple(f * world.robot.shear.close_angle for f in CLOSE_SWEEP) if pp.close_sweep and pp.sweep_room else ()
-        arm_planner = Planner(
-            world.robot, collision_check=checker, rng=rng_plan, tilt_deg=pp.tilt_deg, steep_tilt_deg=pp.steep_tilt_deg,
-            plough_check=plough, tool_blocked=tool_pose_blocked,
-            order_key=removal_order(vine, cuts) if pp.removed_first else None,
-            clearance=clearance_meter(world.sim, scene=world.scene, sweep=sweep),
-            side_deg=pp.side_deg, refine_steps=pp.refine_steps, shallow_m=pp.shallow_m,
-            tool_check=tool_pose_check(world, tool_checker(world.sim, scene=world.scene), pp.soft_depth_m,
-                                       close_sweep=pp.close_sweep),
-            **(approach.planner_kwargs() if approach is not None else {}))
-        # side approaches (side_deg) in the last pass: once wood is cut away a cut refused now may
-        # have a way in from the front
-        plan = arm_planner.plan(targets, x_centre, sides=not pp.replan)
-        requested = {t.id: np.asarray(t.position, float) for t in targets}
-
-    writer = None
-    on_frame = None
-    if video:
-        from sim.camera import look_at, CameraModel
+    def __init__(self, world, vine: VineSpec, out: Path) -> None:
+        from sim.camera import CameraModel, look_at
+        from sim.render import SceneRenderer
         from vinebench.video import VideoWriter
 
         lo, hi = vine.bounds()
         c = 0.5 * (lo + hi)
-        # from the robot's side, behind and above its right shoulder: arm, shear and vine in one view
-        vcam = CameraModel.d435(look_at(np.array([c[0] + 1.3, -1.3, c[2] + 0.4]), np.array([c[0], 0.0, c[2] - 0.1])),
-                                *VIDEO_SIZE)
-        vrenderer = SceneRenderer(world.model, *VIDEO_SIZE)
-        writer = VideoWriter(out / "video.mp4", fps=1.0 / (VIDEO_EVERY * world.sim.control_dt))
-        steps = [0]
+        self.camera = CameraModel.d435(look_at(np.array([c[0] + 1.3, -1.3, c[2] + 0.4]),
+                                               np.array([c[0], 0.0, c[2] - 0.1])), *VIDEO_SIZE)
+        self.renderer = SceneRenderer(world.model, *VIDEO_SIZE)
+        self.writer = VideoWriter(out / "video.mp4", fps=1.0 / (VIDEO_EVERY * world.sim.control_dt))
+        self.steps = 0
 
-        def on_frame(data) -> None:
-            if steps[0] % VIDEO_EVERY == 0:
-                writer.add(vrenderer.render_raw(data, vcam)[0])
-            steps[0] += 1
+    def __call__(self, data) -> None:
+        if self.steps % VIDEO_EVERY == 0:
+            self.writer.add(self.renderer.render_raw(data, self.camera)[0])
+        self.steps += 1
+
+    def close(self) -> None:
+        self.writer.close()
+        self.renderer.close()
+
+
+def execute_stage(world, planning: PlanningStage, params: PlannerParams, approach, motion, on_frame,
+                  clock: StageClock) -> Execution:
+    """Every planned cut in MuJoCo; then, with ``params.replan``, a second pass on the vine as the first left
+    it: the removed wood is inert now (sim.cutting), so cuts it blocked (jaw, shear body) may be clear, and a
+    withheld cut comes in another way. Attempt records in target order, with the moves each target made."""
+    from vinebench.scoring import ScoringParams
+    from vinebench.sim_execution import MotionParams, execute_in_sim
 
     if motion is None:
         motion = approach.to_motion_params() if approach is not None else MotionParams()
+    plan, targets = planning.plan, planning.targets
     t_sim0 = world.sim.time()
     index_of = {t.id: int(t.id[3:]) for t in targets}
     with clock("execution"):
         attempts = execute_in_sim(world, plan, params=motion, on_frame=on_frame, index_of=index_of)
-    retry = replan_targets(plan) + withheld_targets(targets, plan, attempts, ScoringParams().force_limit_n) if pp.replan else []
+    retry = (replan_targets(plan) + withheld_targets(targets, plan, attempts, ScoringParams().force_limit_n)
+             if params.replan else [])
     retry_plan = None
     if retry:
-        # Second pass on the vine as the first left it: the removed wood is inert now (sim.cutting),
-        # so cuts it blocked (jaw, shear body) may be clear; a withheld cut comes in another way.
         with clock("planning"):
-            retry_plan = arm_planner.plan(retry, world.sim.base_x())
+            retry_plan = planning.planner.plan(retry, world.sim.base_x())
         with clock("execution"):
             again = {a["target"]["id"]: a for a in execute_in_sim(world, retry_plan, params=motion, on_frame=on_frame,
-                                                                index_of=index_of)}
+                                                                  index_of=index_of)}
         firsts = {a["target"]["id"]: a for a in attempts}
         attempts = [a for a in attempts if a["target"]["id"] not in again]
         attempts += [merge_retry(firsts[i], a) if firsts[i]["status"] == "executed" else a for i, a in again.items()]
     with clock("execution"):
-        attempts = sorted(attempts + damaging_refusals, key=lambda a: a["index"])
+        attempts = sorted(attempts + planning.refused, key=lambda a: a["index"])
+        moved = dict(planning.moved)
         final = {c.target.id: c for c in plan.cuts + (retry_plan.cuts if retry_plan is not None else [])}
         for c in final.values():
             # a fallback point (CutTarget.alternatives) counts as a move, in either pass (the last one made)
-            d = float(np.linalg.norm(np.asarray(c.target.position) - requested[c.target.id]))
+            d = float(np.linalg.norm(np.asarray(c.target.position) - planning.requested[c.target.id]))
             if d > 1e-9:
                 moved[c.target.id] = round(moved.get(c.target.id, 0.0) + d, 4)
         for a in attempts:
             a["target"]["moved_m"] = moved.get(a["target"]["id"], 0.0)
         sim_time = world.sim.time() - t_sim0
-    if writer is not None:
-        writer.close()
-        vrenderer.close()
+    return Execution(attempts, retry_plan, sim_time)
 
-    with clock("scoring"):
-        scoring = score_trial(vine, gt, attempts)
 
-    with clock("images"):
-        with hidden_robot(world):
-            after = renderer.render(world.data, camera, vine, np.random.default_rng(0), noise=False)
-        renderer.close()
-        cv2.imwrite(str(out / "after.png"), cv2.cvtColor(after.rgb, cv2.COLOR_RGB2BGR))
-        made = [(c["organ"], c["s"]) for a in attempts for c in a.get("cuts", [])]
-        write_json(out / "pruned_vine.json", prune_spec(vine, made).to_dict())
-        if multi:
-            # The plant models live in the row views' pixels: on the whole-vine image draw the cuts,
-            # projected into it, without the per-view models.
-            def here(c: dict) -> dict:
-                (uv,), _ = frame.project(np.asarray(c["position"], float)[None])
-                return {**c, "image_xy": [float(uv[0]), float(uv[1])]}
+def write_after(ts: TrialScene, vine: VineSpec, seg: Segmentation, pruning: PruningStage, execution: Execution,
+                scoring: dict[str, Any], *, multi: bool, out: Path) -> None:
+    """``after.png`` (the same camera after the trial, robot hidden), ``pruned_vine.json`` and ``overlay.png``."""
+    import cv2
 
-            base = draw_overlay(view.rgb, None, [here(c) for c in cuts], [here(g) for g in gt])
-        else:
-            base = draw_overlay(view.rgb, pr.model, cuts, gt)
-        overlay = draw_outcomes(base, frame, attempts, scoring)
-        cv2.imwrite(str(out / "overlay.png"), cv2.cvtColor(overlay, cv2.COLOR_RGB2BGR))
+    from pruning.overlay import draw_overlay
+    from sim.cutting import prune_spec
+    from vinebench.io import write_json
+    from vinebench.report import draw_outcomes
+    from vinebench.sim_execution import hidden_robot
 
+    world, frame, cuts, gt = ts.world, seg.whole_frame, pruning.cuts, pruning.gt
+    with hidden_robot(world):
+        after = ts.renderer.render(world.data, ts.camera, vine, np.random.default_rng(0), noise=False)
+    ts.renderer.close()
+    cv2.imwrite(str(out / "after.png"), cv2.cvtColor(after.rgb, cv2.COLOR_RGB2BGR))
+    made = [(c["organ"], c["s"]) for a in execution.attempts for c in a.get("cuts", [])]
+    write_json(out / "pruned_vine.json", prune_spec(vine, made).to_dict())
+    if multi:
+        # The plant models live in the row views' pixels: on the whole-vine image draw the cuts,
+        # projected into it, without the per-view models.
+        def here(c: dict) -> dict:
+            (uv,), _ = frame.project(np.asarray(c["position"], float)[None])
+            return {**c, "image_xy": [float(uv[0]), float(uv[1])]}
+
+        base = draw_overlay(ts.view.rgb, None, [here(c) for c in cuts], [here(g) for g in gt])
+    else:
+        base = draw_overlay(ts.view.rgb, pruning.result.model, cuts, gt)
+    overlay = draw_outcomes(base, frame, execution.attempts, scoring)
+    cv2.imwrite(str(out / "overlay.png"), cv2.cvtColor(overlay, cv2.COLOR_RGB2BGR))
+
+
+def trial_metrics(scoring: dict[str, Any], planning: PlanningStage, execution: Execution, pruning: PruningStage,
+                  wall0: float, clock: StageClock) -> dict[str, Any]:
+    """``results.json["metrics"]``: the scoring's, simulated time, base travel, tracking error, wall times."""
     m = scoring["metrics"]
     executed = m["cuts_attempted"]
-    metrics = {
+    retry = execution.retry_plan
+    return {
         **m,
-        "sim_time_s": round(sim_time, 4),
-        "time_per_cut_s": round(sim_time / executed, 4) if executed else None,
-        "base_travel_m": round(plan.base_travel + (retry_plan.base_travel if retry_plan else 0.0), 4),
-        "pruning_cuts": len(cuts),
-        "max_tracking_error_m": max((a.get("tracking_error_m", 0.0) for a in attempts), default=0.0),
+        "sim_time_s": round(execution.sim_time_s, 4),
+        "time_per_cut_s": round(execution.sim_time_s / executed, 4) if executed else None,
+        "base_travel_m": round(planning.plan.base_travel + (retry.base_travel if retry else 0.0), 4),
+        "pruning_cuts": len(pruning.cuts),
+        "max_tracking_error_m": max((a.get("tracking_error_m", 0.0) for a in execution.attempts), default=0.0),
         "wall_time_s": round(time.perf_counter() - wall0, 3),
         "stage_wall_time_s": clock.times,
+        "pruning": pruning.metrics,
     }
+
+
+def trial_results(pruning: PruningStage, ts: TrialScene, planning: PlanningStage, execution: Execution,
+                  scoring: dict[str, Any], metrics: dict[str, Any], *, seed: int, robot: str, targets_from: str,
+                  approach=None) -> dict[str, Any]:
+    """The ``vinebench.trial/1`` document (results.json): the pruning document, then the trial's keys."""
+    from vinebench.approach import ApproachParams
+
+    retry = execution.retry_plan
     results = {
-        **doc,
+        **pruning.document,
         "format": FORMAT,
-        "pruning_format": doc["format"],
+        "pruning_format": pruning.document["format"],
         "seed": seed,
         "robot": robot,
         "targets_from": targets_from,
         "approach": (approach if approach is not None else ApproachParams()).to_dict(),
-        "camera": camera.to_json(),
-        "camera_in_base": _camera_in_base(world.robot, x_centre, camera.world_from_camera),
-        "plan": {**plan.summary(), "retry": retry_plan.summary() if retry_plan else None},
-        "execution": attempts,
+        "camera": ts.camera.to_json(),
+        "camera_in_base": _camera_in_base(ts.world.robot, ts.x_centre, ts.camera.world_from_camera),
+        "plan": {**planning.plan.summary(), "retry": retry.summary() if retry else None},
+        "execution": execution.attempts,
         "scoring": {"gt": scoring["gt"], "damaging": scoring["damaging"]},
-        "metrics": {**metrics, "pruning": pruning_metrics},
+        "metrics": metrics,
     }
-    results = json.loads(json.dumps(results, default=_plain))
-    (out / "report.html").write_text(render_report(results, out))
-    return results
+    return json.loads(json.dumps(results, default=_plain))
 
 
 def _camera_in_base(robot, base_x: float, world_from_camera: np.ndarray) -> list[list[float]]:
