@@ -55,6 +55,10 @@ def test_import_contracts_catch_pruning_importing_the_simulator(tmp_path):
         (tmp_path / package / "__init__.py").write_text("")
     (tmp_path / "pruning" / "model.py").write_text("from sim import spec  # the violation\n")
     (tmp_path / "sim" / "spec.py").write_text("")
+    for module in ("cut_targets", "sim_targets", "sim_execution"):  # modules the contracts name
+        (tmp_path / "vinebench" / f"{module}.py").write_text("")
+    (tmp_path / "vinebench" / "evaluation").mkdir()
+    (tmp_path / "vinebench" / "evaluation" / "__init__.py").write_text("")
     (tmp_path / "pyproject.toml").write_text((ROOT / "pyproject.toml").read_text())
     out = _lint_imports(tmp_path, pythonpath=str(tmp_path))
     assert out.returncode != 0, out.stdout

@@ -160,7 +160,7 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, needle):
 def test_plan_removal_names_the_wood_the_planned_cuts_take_off():
     """A cut on spur 2 at 1 cm takes its cane 3 whole; a cut on cane 4 at 0.1 m takes its part beyond 0.1 m;
     a cut without an organ label removes nothing."""
-    from vinebench.trial import plan_removal
+    from vinebench.sim_targets import plan_removal
 
     vine = load_spec(VINE)
     cuts = [{"organ": 2, "position": vine.organ(2).point_at(0.01).tolist()},
@@ -178,7 +178,7 @@ def test_removed_wood_starts_at_each_cuts_farthest_fallback_point():
     0.1-0.12 m for the cut on cane 7 (vine 9215: a kept bud pressed at 45 N). A spur cut at 1 cm takes
     cane 3 whole, and a cut without an organ label is passed on as it is."""
     from control.planner import CutTarget
-    from vinebench.trial import farthest_removal
+    from vinebench.sim_targets import farthest_removal
 
     vine = load_spec(VINE)
     q = np.array([1.0, 0.0, 0.0, 0.0])
@@ -214,7 +214,7 @@ def test_the_shears_own_blocks_are_told_from_the_arms():
 
 def test_second_pass_replans_only_collision_refusals_of_a_plan_that_cut():
     from control.planner import COLLISION, TOO_THICK, UNREACHABLE, BaseStop, Plan, Refusal, target_from_axes
-    from vinebench.trial import replan_targets
+    from vinebench.cut_targets import replan_targets
 
     t = [target_from_axes(f"cut{i}", [0.0, 0.0, 1.0], [1, 0, 0], [0, 1, 0], 0.01) for i in range(3)]
     refusals = [Refusal(t[0], COLLISION, "jaw"), Refusal(t[1], UNREACHABLE, "far"), Refusal(t[2], TOO_THICK, "thick"),
@@ -232,7 +232,8 @@ def test_a_withheld_cut_comes_back_from_another_angle_and_both_approaches_are_sc
     import dataclasses
 
     from control.planner import BaseStop, Plan, PlannedCut, target_from_axes
-    from vinebench.trial import merge_retry, withheld_targets
+    from vinebench.cut_targets import merge_retry
+    from vinebench.sim_targets import withheld_targets
 
     asked = [dataclasses.replace(target_from_axes(f"cut{i}", [0.0, 0.0, 1.0], [1, 0, 0], [0, 1, 0], 0.01),
                                  alternatives=((0.004, 0.0, 1.0),)) for i in range(4)]
@@ -268,7 +269,7 @@ def test_a_withheld_cut_that_pressed_only_wood_the_plan_removes_comes_back():
     import dataclasses
 
     from control.planner import BaseStop, Plan, PlannedCut, target_from_axes
-    from vinebench.trial import withheld_targets
+    from vinebench.sim_targets import withheld_targets
 
     base = dataclasses.replace(target_from_axes("t", [0.0, 0.0, 1.0], [1, 0, 0], [0, 1, 0], 0.01), organ_id=9,
                                touch_ok=(7,), touch_beyond=((8, 0.05), (6, -1.0)))
@@ -288,7 +289,7 @@ def test_a_withheld_cut_that_pressed_only_wood_the_plan_removes_comes_back():
 
 def test_fallback_moves_spread_over_the_estimated_room_and_stay_inside_it():
     from control.planner_params import PlannerParams
-    from vinebench.trial import jaw_shifts, slides
+    from vinebench.cut_targets import jaw_shifts, slides
 
     ROOM_MARGIN_M, SLIDES_M, JAW_SHIFTS_M = PlannerParams().room_margin_m, PlannerParams().slides_m, PlannerParams().jaw_shifts_m
 
@@ -312,7 +313,8 @@ def test_fallback_moves_spread_over_the_estimated_room_and_stay_inside_it():
 def test_ground_truth_targets_carry_their_exact_window_as_room():
     """``--targets ground_truth``: each exact cut's room is its window, so its fallback points stay in it."""
     from vinebench.evaluation.ground_truth import gt_cuts
-    from vinebench.trial import ground_truth_targets, slides
+    from vinebench.cut_targets import slides
+    from vinebench.sim_targets import ground_truth_targets
 
     vine = load_spec(VINE)
     gt = gt_cuts(vine)
