@@ -219,6 +219,10 @@ def test_range_messages_match_the_help():
     from sim.camera import MAX_SIDE_PX
 
     assert f"16 to {MAX_SIDE_PX}" in render
+    flat = {name: re.sub(r"\s+", " ", p.format_help()) for name, p in SUBPARSERS.items()}
+    assert "1 to 99" in flat["dataset"] and "[0, 1)" in flat["dataset"]  # dataset's two range messages
+    assert "0.005 to 0.5" in flat["export-mjcf"] and "0.05 to 50" in flat["export-mjcf"]
+    assert "(0, 1]" in flat["train"]
     from perception.learned.model import STRIDE
 
     from vinebench.commands import train as train_cmd

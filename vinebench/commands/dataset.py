@@ -77,11 +77,11 @@ def add_parser(sub) -> None:
     p.add_argument("--out", type=Path, required=True,
                    help="output folder, written atomically; an existing one is replaced only if vinebench wrote it")
     add_force(p)
-    p.add_argument("--views-per-vine", type=int, default=1, metavar="K", help="views per vine (default 1)")
+    p.add_argument("--views-per-vine", type=int, default=1, metavar="K", help="views per vine, 1 to 99 (default 1)")
     add_size_args(p)
     p.add_argument("--framing", choices=FRAMINGS, default=DEFAULT_FRAMING,
                    help="close row views as pruning takes them (default), whole-vine views, or both alternating")
-    p.add_argument("--val-fraction", type=float, default=0.2, help="share of vines in val (default 0.2)")
+    p.add_argument("--val-fraction", type=float, default=0.2, help="share of vines in val, in [0, 1) (default 0.2)")
     p.add_argument("--no-noise", action="store_true", help="exact depth rounded to mm")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted run of the same command (kept in .DIR.partial beside --out)")

@@ -17,9 +17,9 @@ def add_parser(sub) -> None:
     add_vine_source(p)
     p.add_argument("--out", type=Path, required=True, help="output .xml file")
     p.add_argument("--segment-length", type=float, default=None,
-                   help="target capsule length along the organs [m] (default 0.05)")
+                   help="target capsule length along the organs [m], 0.005 to 0.5 (default 0.05)")
     p.add_argument("--youngs-modulus", type=float, default=None,
-                   help="Young's modulus of dormant wood [GPa] (default 3.0)")
+                   help="Young's modulus of dormant wood [GPa], 0.05 to 50 (default 3.0)")
     p.set_defaults(func=run)
 
 

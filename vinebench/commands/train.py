@@ -23,7 +23,7 @@ def add_parser(sub) -> None:
     p.add_argument("--batch", type=int, default=8, help="crops per step (default 8)")
     p.add_argument("--crop", type=int, default=256,
                    help=f"square crop side in px, a positive multiple of {CROP_MULTIPLE_PX} (the network's stride; default 256)")
-    p.add_argument("--lr", type=float, default=3e-3, help="peak learning rate (default 3e-3)")
+    p.add_argument("--lr", type=float, default=3e-3, help="peak learning rate, in (0, 1] (default 3e-3)")
     p.add_argument("--seed", type=int, default=0, help="seed of initialization and data sampling (default 0)")
     p.add_argument("--checkpoint-every", type=int, default=100, help="steps between checkpoints (default 100)")
     p.add_argument("--no-resume", action="store_true", help="ignore an existing checkpoint and start afresh")
