@@ -67,3 +67,30 @@ def test_unknown_framing_exits_2(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["dataset", *ARGS, "--framing", "far", "--out", str(tmp_path / "x")])
     assert exc.value.code == 2 and not (tmp_path / "x").exists()
+
+
+def test_dataset_defaults_to_the_row_views_pruning_uses():
+    from vinebench.cli import build_parser
+
+    args = build_parser().parse_args(["dataset", "--seeds", "0:1", "--out", "x"])
+    assert args.framing == "row"
+    args = build_parser().parse_args(["eval-seg", "--data", "d", "--out", "x.json"])
+    assert args.framing == "row"
+
+
+def test_eval_seg_scores_the_row_views_unless_told_and_says_why_when_there_are_none(tmp_path):
+    from vinebench.commands.eval_seg import select_framing
+    from vinebench.errors import UsageError
+
+    coco = {"images": [{"id": 1, "view": 0, "framing": "whole"}, {"id": 2, "view": 1, "framing": "row"},
+                       {"id": 3, "view": 0}],
+            "annotations": [{"id": 1, "image_id": 1}, {"id": 2, "image_id": 2}, {"id": 3, "image_id": 3}],
+            "categories": []}
+    (tmp_path / "dataset.json").write_text(json.dumps({"framing": "mixed"}))  # image 3: view 0 of mixed = whole
+    row = select_framing(coco, tmp_path, "row")
+    assert [im["id"] for im in row["images"]] == [2] and [a["image_id"] for a in row["annotations"]] == [2]
+    assert [im["id"] for im in select_framing(coco, tmp_path, "whole")["images"]] == [1, 3]
+    assert select_framing(coco, tmp_path, "all") is coco
+    whole_only = {**coco, "images": [coco["images"][0]], "annotations": [coco["annotations"][0]]}
+    with pytest.raises(UsageError, match=r"no row views \(the folder has: whole\); pass --framing whole or all"):
+        select_framing(whole_only, tmp_path, "row")
