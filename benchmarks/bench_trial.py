@@ -48,7 +48,7 @@ def main() -> int:
     ap.add_argument("--robot", default="panda")
     ap.add_argument("--targets", choices=("pipeline", "ground_truth"), default="pipeline",
                     help="cut the pruning points (default) or the exact ground-truth cuts (the robot's share alone)")
-    ap.add_argument("--soft-depth", type=float, default=0.0,
+    ap.add_argument("--soft-depth", type=float, default=None,
                     help="m the planner lets the shear press into canes near the target (default 0: any contact collides)")
     ap.add_argument("--no-replan", action="store_true",
                     help="one plan only (no second pass for the targets refused as collision)")
@@ -64,9 +64,10 @@ def main() -> int:
     args = ap.parse_args()
     seeds = parse_seed_range(args.seeds)
     out = args.keep or Path(tempfile.mkdtemp(prefix="bench_trial_"))
-    planner = dataclasses.replace(load_planner_params(args.planner) if args.planner else PlannerParams(),
-                                  soft_depth_m=args.soft_depth, replan=not args.no_replan,
-                                  removed_first=args.removed_first, close_sweep=not args.no_close_sweep)
+    planner = load_planner_params(args.planner) if args.planner else PlannerParams()
+    flags = {"soft_depth_m": args.soft_depth, "replan": False if args.no_replan else None,
+             "removed_first": True if args.removed_first else None, "close_sweep": False if args.no_close_sweep else None}
+    planner = dataclasses.replace(planner, **{k: v for k, v in flags.items() if v is not None})  # flags given win
     options = {"perception": args.perception, "robot": args.robot, "targets": args.targets,
                "views": args.views if args.views == "auto" else int(args.views)}
     if planner != PlannerParams():

@@ -121,12 +121,12 @@ def test_policy_files_toml_and_json(tmp_path):
 
 
 def test_the_documented_policy_file_loads_as_the_defaults_and_names_every_key(tmp_path):
-    """docs/pruning.md, "Policy file": "any of these keys (defaults shown)". Copied as it stands it must
+    """docs/pruning.md, "Policy file": "any of these keys; the defaults are shown". Copied as it stands it must
     load, give Policy(), and name each key (unset ones commented out)."""
     import re
 
     doc = (Path(__file__).resolve().parents[1] / "docs" / "pruning.md").read_text()
-    section = doc[doc.index("### Policy file"):]
+    section = doc[doc.index("## Policy file"):]
     block = section[section.index("```toml") + len("```toml"):section.index("```", section.index("```toml") + 3)]
     (tmp_path / "policy.toml").write_text(block)
     assert load_policy(tmp_path / "policy.toml") == Policy()
