@@ -13,17 +13,17 @@ from __future__ import annotations
 import numpy as np
 
 from perception.base import Frame
+from perception.sensor import DEPTH_SIGMA_M_PER_M2
 
-#: Axial noise model sigma(z) = SIGMA_M_PER_M2 * z² [m] (D435-class stereo at 640 x 480),
+#: The axial noise model sigma(z) = DEPTH_SIGMA_M_PER_M2 * z² [m] (:mod:`perception.sensor`) is
 #: floored at SIGMA_MIN_M where outliers are told from noise (:func:`robust_depth`).
-SIGMA_M_PER_M2 = 0.002
 SIGMA_MIN_M = 0.004
 MIN_PIXELS = 30
 
 
 def axial_sigma_m(z_m: float) -> float:
-    """[m] the depth noise's standard deviation at depth ``z_m`` [m]: SIGMA_M_PER_M2 z²."""
-    return SIGMA_M_PER_M2 * z_m * z_m
+    """[m] the depth noise's standard deviation at depth ``z_m`` [m]: DEPTH_SIGMA_M_PER_M2 z²."""
+    return DEPTH_SIGMA_M_PER_M2 * z_m * z_m
 
 
 def robust_depth(frame: Frame, mask: np.ndarray | None, u: float, v: float, window: int = 3, max_window: int = 24) -> float | None:

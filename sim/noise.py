@@ -28,12 +28,14 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from perception.sensor import DEPTH_SIGMA_M_PER_M2
+
 
 @dataclass(frozen=True)
 class DepthNoise:
     """Parameters of the depth noise model; units in the names."""
 
-    sigma_axial_m_per_m2: float = 0.002
+    sigma_axial_m_per_m2: float = DEPTH_SIGMA_M_PER_M2
     quantization_m: float = 0.001
     min_range_m: float = 0.28
     max_range_m: float = 10.0

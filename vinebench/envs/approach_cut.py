@@ -48,13 +48,13 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
+from sim.scene import TIMESTEP_S
 from sim.spec import VineSpec
 from vinebench.envs.cut_world import CutWorld, cut_targets, resolve_vine, vine_key
 from vinebench.envs.replay import episode_state, restore_episode, start_episode
 
 OBS_MODES = ("state", "rgbd")
 ACTION_TYPES = ("twist", "joint")
-PHYSICS_DT_S = 0.002  # sim.scene.TIMESTEP_S: the torque law runs at every physics step
 #: Observation bounds: poses [m] (quaternion parts lie in [-1, 1]), depth [m]; joint speeds are
 #: bounded by twice the URDF limits. Values beyond are clipped (a collision can spike a speed).
 POSE_BOUND_M = 10.0
@@ -126,9 +126,9 @@ class ApproachCutEnv(gym.Env):
             raise ValueError(f"action_type {action_type!r}: choose one of {', '.join(ACTION_TYPES)}")
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode {render_mode!r}: choose None or one of {self.metadata['render_modes']}")
-        n_sub = int(round(control_dt / PHYSICS_DT_S))
-        if n_sub < 1 or abs(n_sub * PHYSICS_DT_S - control_dt) > 1e-9:
-            raise ValueError(f"control_dt {control_dt} s: must be a positive multiple of the {PHYSICS_DT_S} s physics step")
+        n_sub = int(round(control_dt / TIMESTEP_S))
+        if n_sub < 1 or abs(n_sub * TIMESTEP_S - control_dt) > 1e-9:
+            raise ValueError(f"control_dt {control_dt} s: must be a positive multiple of the {TIMESTEP_S} s physics step")
         if time_limit_s <= 0:
             raise ValueError(f"time_limit_s {time_limit_s}: must be positive")
         weights = RewardWeights(**weights) if isinstance(weights, dict) else (weights or RewardWeights())
@@ -239,7 +239,7 @@ class ApproachCutEnv(gym.Env):
         lo, hi = self.robot.q_lower, self.robot.q_upper
         zero = np.zeros(self.robot.nq)
         for _ in range(self.n_sub):
-            q_next = self.q_ref + dq_ref * PHYSICS_DT_S
+            q_next = self.q_ref + dq_ref * TIMESTEP_S
             dq = np.where((q_next < lo) | (q_next > hi), 0.0, dq_ref)
             self.q_ref = np.clip(q_next, lo, hi)
             self._physics_step(dq, zero, "approach")
@@ -358,7 +358,7 @@ class ApproachCutEnv(gym.Env):
         w.trigger.arm(w.model)
         w.sim.command_shear(True)
         zero = np.zeros(self.robot.nq)
-        for _ in range(int(round(0.5 / PHYSICS_DT_S))):
+        for _ in range(int(round(0.5 / TIMESTEP_S))):
             self._physics_step(zero, zero, "close")
             if w.trigger.fired:
                 break
