@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from vbcommon.files import InputError, parse_json, parse_toml, read_text_file
+from vbcommon.files import InputError, read_config_file
 
 FORMAT = "vinebench.planner/1"
 #: Kinds of cut a fallback move applies to: a cut above a basal cane on its parent, between two
@@ -177,10 +177,8 @@ def _check(p: PlannerParams) -> None:
 def load_planner_params(path: str | Path) -> PlannerParams:
     """A planner file: TOML (``.toml``) or JSON; :class:`PlannerParamsError` names what is wrong."""
     path = Path(path)
-    kind = "TOML" if path.suffix.lower() == ".toml" else "JSON"
     try:
-        text = read_text_file(path, kind)
-        data = parse_json(text) if kind == "JSON" else parse_toml(text)
+        data = read_config_file(path)
     except InputError as exc:
         raise PlannerParamsError(f"--planner {path}: {exc}") from None
     try:

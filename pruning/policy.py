@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from vbcommon.files import InputError, parse_json, parse_toml, read_text_file
+from vbcommon.files import InputError, read_config_file
 
 
 class PolicyError(ValueError):
@@ -327,10 +327,8 @@ def load_policy(path: str | Path) -> Policy:
     """Read a ``.toml`` or ``.json`` policy file; :class:`PolicyError` (one line naming the file) for
     anything that is not a usable policy."""
     path = Path(path)
-    kind = "TOML" if path.suffix.lower() == ".toml" else "JSON"
     try:
-        text = read_text_file(path, kind)
-        data = parse_json(text) if kind == "JSON" else parse_toml(text)
+        data = read_config_file(path)
     except InputError as exc:
         raise PolicyError(f"--policy {path}: {exc}") from None
     try:

@@ -89,3 +89,10 @@ def parse_toml(text: str) -> Any:
 def read_json_file(path: str | os.PathLike) -> Any:
     """:func:`read_text_file` then :func:`parse_json`."""
     return parse_json(read_text_file(path, "JSON"))
+
+
+def read_config_file(path: str | os.PathLike) -> Any:
+    """A settings file: TOML when its name ends in ``.toml`` (any case), JSON otherwise."""
+    if Path(path).suffix.lower() == ".toml":
+        return parse_toml(read_text_file(path, "TOML"))
+    return read_json_file(path)
