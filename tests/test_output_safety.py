@@ -218,3 +218,17 @@ def test_mujoco_writes_no_log_file_into_the_working_folder(tmp_path):
     assert res.returncode == 0, res.stderr
     assert "Nan" in res.stdout + res.stderr  # the warning was given
     assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+
+
+def test_a_write_error_names_the_output_and_a_missing_input_keeps_its_own_error(tmp_path):
+    from vinebench.errors import UsageError
+    from vinebench.io import output_dir
+
+    with pytest.raises(UsageError, match=r"--out .*/o/a: cannot write: is a directory"):
+        with output_dir(tmp_path / "o", command="test") as tmp:
+            (tmp / "a").mkdir()
+            (tmp / "a").write_text("x")  # writing a file where the output has a folder
+    with pytest.raises(FileNotFoundError):
+        with output_dir(tmp_path / "o", command="test"):
+            (tmp_path / "missing-input.json").read_text()  # an input the command reads, not the output
+    assert list(tmp_path.iterdir()) == []  # nothing left either way

@@ -19,6 +19,7 @@ replaced by a later run without ``--force``.
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import shutil
@@ -44,9 +45,23 @@ def _why(exc: OSError) -> str:
     return exc.strerror or type(exc).__name__
 
 
-def os_error_line(exc: OSError, option: str = "--out") -> str:
-    """One line for an OSError raised while writing an output (permission, full disk, busy, ...)."""
+#: Errors of writing itself, wherever the file: a full disk or quota, a read-only file system.
+_WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS})
+
+
+def _writing_error(exc: OSError, tmp: Path) -> bool:
+    """Whether ``exc`` came from writing the output (a file under ``tmp``, or a full or read-only disk),
+    not from something the command read (a missing input keeps its own message)."""
+    inside = exc.filename is not None and Path(str(exc.filename)).is_relative_to(tmp)
+    return inside or exc.errno in _WRITE_ERRNOS
+
+
+def os_error_line(exc: OSError, option: str = "--out", tmp: Path | None = None, out: Path | None = None) -> str:
+    """One line for an OSError raised while writing an output (permission, full disk, busy, ...); a file
+    under the temporary ``tmp`` is named by where it was to go, under ``out``."""
     where = exc.filename if exc.filename is not None else "the output"
+    if tmp is not None and out is not None and Path(str(where)).is_relative_to(tmp):
+        where = out / Path(str(where)).relative_to(tmp)
     return f"{option} {where}: cannot write: {_why(exc).lower()}"
 
 
@@ -180,7 +195,9 @@ def output_dir(out: str | os.PathLike, *, command: str, force: bool = False, opt
             raise
     except OSError as exc:
         shutil.rmtree(tmp, ignore_errors=True)
-        raise UsageError(os_error_line(exc, option)) from None
+        if not _writing_error(exc, tmp) and exc.filename not in (str(out), str(tmp)):
+            raise
+        raise UsageError(os_error_line(exc, option, tmp, out)) from None
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -206,7 +223,9 @@ def output_file(path: str | os.PathLike, *, option: str = "--out") -> Iterator[P
         os.replace(tmp, path)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
-        raise UsageError(os_error_line(exc, option)) from None
+        if not _writing_error(exc, tmp) and exc.filename not in (str(path), str(tmp)):
+            raise
+        raise UsageError(os_error_line(exc, option, tmp, path)) from None
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
