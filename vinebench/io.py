@@ -111,9 +111,7 @@ def check_output_dir(out: str | os.PathLike, *, force: bool = False, option: str
     cannot be made or written; a non-empty folder without :data:`MARKER` (unless ``force``). ``accept``
     names files whose presence also marks a folder as vinebench's (e.g. a trials run's ``options.json``).
     """
-    out = Path(out)
-    if str(out) == "":
-        raise UsageError(f"{option}: empty path")
+    out = Path(out)  # Path("") is ".": the current folder, refused below
     if out.exists() or out.is_symlink():
         if not out.is_dir():
             raise UsageError(f"{option} {out}: exists and is not a folder")
@@ -126,9 +124,7 @@ def check_output_dir(out: str | os.PathLike, *, force: bool = False, option: str
             shown = ", ".join(repr(e) for e in entries[:3]) + (", ..." if len(entries) > 3 else "")
             raise UsageError(f"{option} {out}: folder holds {len(entries)} file{'s' if len(entries) != 1 else ''} "
                              f"vinebench did not write ({shown}); choose another folder, or pass --force to replace it")
-        _check_parent(out, option)
-    else:
-        _check_parent(out, option)
+    _check_parent(out, option)
     return out
 
 
