@@ -184,6 +184,8 @@ def test_any_arguments_are_refused_in_one_line_or_reach_the_work(sentinels, argv
     ["eval-seg", "--data", "view", "--device", "cuda:7", "--out", "x.json"],
     ["generate", "--check", "bad.json"],
     ["prune", "--vine", "bad.json", "--out", "x"],
+    ["eval-seg", "--data", "ds", "--out", "new", "--predictions", "bad.json"],  # once a UnicodeDecodeError
+    ["eval-seg", "--data", "ds", "--out", "new", "--predictions", "view/annotations.json"],  # not a results list
 ])
 def test_known_bad_arguments_are_one_line(sentinels, argv):
     _check(argv)

@@ -31,6 +31,7 @@ from typing import Any, Callable, Iterable
 
 from tqdm import tqdm
 
+from vbcommon.files import InputError, read_json_file
 from vinebench.errors import UsageError
 from vinebench.io import check_output_dir, mark_dir, output_dir, write_json
 
@@ -94,10 +95,10 @@ def prepare_out(out: Path, options: dict, resume: bool, force: bool = False) -> 
     wanted = json.loads(json.dumps(options))  # as stored: tuples become lists
     if done and path.is_file():
         try:
-            stored = json.loads(path.read_text())
-        except json.JSONDecodeError as exc:
-            raise UsageError(f"--resume: {path} is not valid JSON ({exc.msg}, line {exc.lineno}); "
-                             f"delete it to resume with this run's options") from None
+            stored = read_json_file(path)
+        except InputError as exc:
+            sep = " is " if str(exc).startswith("not ") else ": "
+            raise UsageError(f"--resume: {path}{sep}{exc}; delete it to resume with this run's options") from None
         if stored != wanted:
             diff = ", ".join(f"{k} {stored.get(k)!r} (now {wanted.get(k)!r})"
                              for k in sorted(set(stored) | set(wanted)) if stored.get(k) != wanted.get(k))

@@ -26,6 +26,7 @@ from torch.nn import functional as F
 
 from perception.learned.data import load_samples, make_batch, read_split
 from perception.learned.model import NUM_CLASSES, STRIDE, ModelConfig, OrganNet, count_parameters, load_weights, save_weights
+from vbcommon.files import InputError, read_json_file
 
 #: Cross-entropy weights: background, main_cordon, arm, spur, cane, node.
 CLASS_WEIGHTS = (0.5, 1.0, 1.5, 2.0, 2.0, 3.0)
@@ -77,8 +78,10 @@ def losses(y: torch.Tensor, sem: torch.Tensor, off_t: torch.Tensor, cfg: TrainCo
 
 def _dataset_meta(data_dir: Path) -> dict:
     try:
-        d = json.loads((data_dir / "dataset.json").read_text())
-    except (FileNotFoundError, json.JSONDecodeError):
+        d = read_json_file(data_dir / "dataset.json")
+    except InputError:
+        return {}
+    if not isinstance(d, dict):
         return {}
     return {k: d[k] for k in ("format", "seeds", "views_per_vine", "split", "counts") if k in d}
 

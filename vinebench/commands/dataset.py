@@ -24,6 +24,7 @@ import numpy as np
 
 from perception.base import CATEGORIES
 from vinebench.commands.render import add_size_args, check_size_args
+from vbcommon.files import InputError, read_json_file
 from vinebench.errors import UsageError
 from vinebench.io import add_force, check_output_dir, output_dir, parse_seed_range, write_json
 
@@ -98,8 +99,8 @@ def _staging(args: argparse.Namespace, params: dict[str, Any]) -> Path:
     staging = args.out.parent / f".{args.out.name}.partial"
     if staging.exists() and args.resume:
         try:
-            old = json.loads((staging / "params.json").read_text())
-        except (OSError, json.JSONDecodeError):
+            old = read_json_file(staging / "params.json")
+        except InputError:
             old = None
         if old != params:
             raise UsageError(f"--resume: {staging} was started with other options ({old}); rerun without --resume")

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from vinebench.errors import UsageError
@@ -47,10 +46,13 @@ def select_framing(coco: dict, data: Path, framing: str) -> dict:
     kept. A selection that leaves no image is refused with the framings the folder has."""
     if framing == "all":
         return coco
+    from vbcommon.files import InputError, read_json_file
+
     try:
-        dataset_framing = json.loads((data / "dataset.json").read_text()).get("framing")
-    except (OSError, ValueError, AttributeError):
-        dataset_framing = None
+        meta = read_json_file(data / "dataset.json")
+    except InputError:
+        meta = None
+    dataset_framing = meta.get("framing") if isinstance(meta, dict) else None
     kinds = {im["id"]: image_framing(im, dataset_framing) for im in coco["images"]}
     keep = {i for i, k in kinds.items() if k in (framing, None)}
     if not keep:
@@ -69,6 +71,7 @@ def run(args) -> int:
     from perception.io import FrameError
     from perception.learned.data import read_split
     from perception.learned.evaluate import RESULT_FORMAT, evaluate_results, predict_dataset
+    from vbcommon.files import InputError, read_json_file
     from vinebench.io import check_output_file, write_json
 
     if not args.data.is_dir():
@@ -93,11 +96,9 @@ def run(args) -> int:
                         "framing": args.framing}
         if args.predictions is not None:
             try:
-                results = json.loads(args.predictions.read_text())
-            except FileNotFoundError:
-                raise UsageError(f"--predictions {args.predictions}: no such file") from None
-            except json.JSONDecodeError as exc:
-                raise UsageError(f"--predictions {args.predictions}: not valid JSON ({exc.msg})") from None
+                results = read_json_file(args.predictions)
+            except InputError as exc:
+                raise UsageError(f"--predictions {args.predictions}: {exc}") from None
             if not isinstance(results, list) or not all(isinstance(r, dict) for r in results):
                 raise UsageError(f"--predictions {args.predictions}: expected a COCO results list (JSON objects)")
             results = [r for r in results if r.get("image_id") not in unselected]
