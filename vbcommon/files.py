@@ -76,7 +76,10 @@ def parse_json(text: str) -> Any:
 
 def parse_toml(text: str) -> Any:
     """``tomllib.loads`` whose every failure is one :class:`InputError` line."""
-    import tomllib
+    try:
+        import tomllib
+    except ImportError:  # Python 3.10: the same parser as the tomli package
+        import tomli as tomllib
 
     try:
         return tomllib.loads(text)
