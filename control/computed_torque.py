@@ -20,11 +20,6 @@ class Gains:
     kp: float = 2500.0  # [1/s^2]
     kd: float = 100.0  # [1/s]
 
-    @classmethod
-    def critically_damped(cls, omega: float) -> "Gains":
-        """Gains with natural frequency ``omega`` [rad/s] (keep omega * dt well below 1)."""
-        return cls(kp=omega * omega, kd=2.0 * omega)
-
 
 class ComputedTorque:
     """The torque law for one robot model; torques saturate at the URDF effort limits [N m]."""

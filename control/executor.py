@@ -44,12 +44,6 @@ class TrackingLog:
     tau: list[np.ndarray] = field(default_factory=list)
     aborted: bool = False
 
-    def max_joint_error(self) -> float:
-        """[rad] largest |q - q_ref| over the motion (0 for an empty log)."""
-        if not self.q:
-            return 0.0
-        return float(np.max(np.abs(np.asarray(self.q) - np.asarray(self.q_ref))))
-
 
 class Executor:
     """Computed-torque execution of trajectories, shear commands and platform moves."""

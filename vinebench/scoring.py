@@ -114,10 +114,6 @@ def window_side(g: dict, below: bool) -> tuple[str, str]:
     return ("extra_bud_left" if "bud" in text else "stub_too_long"), text or "extra bud left"
 
 
-def _window_point(vine: VineSpec, w: dict) -> np.ndarray:
-    return vine.organ(int(w["organ"])).point_at(0.5 * (float(w["s_min"]) + float(w["s_max"])))
-
-
 def _aims_at(vine: VineSpec, attempt: dict, w: dict, params: ScoringParams) -> bool:
     target = attempt.get("target") or {}
     if target.get("organ") is not None and int(target["organ"]) == int(w["organ"]):
