@@ -42,7 +42,7 @@ WORK = (
     ("sim.scene", "build_world_spec"),
     ("vinebench.commands.dataset", "_render_vine"),
     ("vinebench.api", "render_views"),
-    ("vinebench.commands.prune", "_learned"),
+    ("vinebench.api", "learned_segmenter"),
     ("pruning.pipeline", "run_pruning"),
     ("pruning.multiview", "run_multiview"),
     ("vinebench.trial", "run_trial"),

@@ -67,6 +67,26 @@ def render_views(vine, seed: int = 0, views: int | None = None, *, noise: bool =
         return [renderer.render(data, cam, vine, rng, noise) for cam in cameras]
 
 
+def learned_segmenter(weights: str | os.PathLike | None = None):
+    """The learned organ segmenter (:class:`perception.learned.LearnedSegmenter`) with ``weights`` (None:
+    the shipped ones); :class:`vinebench.errors.UsageError` in one line when it cannot be had."""
+    from vinebench.errors import UsageError
+
+    try:
+        from perception.learned import LearnedSegmenter
+    except ImportError as exc:
+        raise UsageError(f"--perception learned: the learned model is not available ({exc}); "
+                         f"use --perception oracle") from None
+    try:
+        return LearnedSegmenter(weights)
+    except (OSError, ValueError, RuntimeError) as exc:
+        if weights is None:
+            raise UsageError(f"--perception learned: cannot load the shipped weights ({exc}); "
+                             f"use --perception oracle") from None
+        raise UsageError(f"--perception learned: cannot load the weights {weights} ({exc}); "
+                         f"pass another --weights FILE") from None
+
+
 def segment(rendered: Sequence, segmenter=None) -> list[tuple]:
     """(:class:`perception.base.Frame`, instances) per rendered view: the renderer's exact masks
     (``segmenter`` None: :class:`perception.oracle.OracleSegmenter`), or any object with

@@ -75,21 +75,6 @@ class StageClock:
             self.times[name] = round(self.times.get(name, 0.0) + time.perf_counter() - t0, 4)
 
 
-def _segmenter(kind: str, coco: dict):
-    if kind == "oracle":
-        from perception.oracle import OracleSegmenter
-
-        return OracleSegmenter(coco)
-    try:
-        from perception.learned import LearnedSegmenter
-    except ImportError as exc:
-        raise UsageError(f"--perception learned: not available ({exc}); use --perception oracle") from None
-    try:
-        return LearnedSegmenter()
-    except (OSError, ValueError, RuntimeError) as exc:
-        raise UsageError(f"--perception learned: cannot load the shipped weights ({exc}); use --perception oracle") from None
-
-
 @dataclasses.dataclass
 class TrialScene:
     """What a trial has before perception: the simulated world, its renderer, the whole-vine camera
@@ -136,11 +121,11 @@ def trial_scene(vine: VineSpec, seed: int, robot: str = "panda", views: int | st
 @dataclasses.dataclass
 class Segmentation:
     """The perception stage's output: per pruning view its frame and instance masks, plus the whole-vine
-    frame of ``before.png`` (for the overlay) and the segmenter of the first view (calibrates the policy)."""
+    frame of ``before.png`` (for the overlay) and the learned segmenter, which calibrates the policy."""
 
     frames: list  # perception.base.Frame per pruning view
     instances: list[list]  # perception.base.Instance per view
-    segmenter: Any
+    segmenter: Any  # the learned segmenter, or None: the renderer's exact masks
     whole_frame: Any  # perception.base.Frame of the whole-vine view
 
 
@@ -251,15 +236,15 @@ def write_before(ts: TrialScene, out: Path) -> None:
 
 
 def perceive(ts: TrialScene, perception: str) -> Segmentation:
-    """Instance masks of every pruning view: the renderer's (oracle) or the learned segmenter's. One network
-    serves every view (its weights load once); the oracle serves each view's own annotations."""
+    """Instance masks of every pruning view (:func:`vinebench.api.segment`): the renderer's (oracle) or the
+    learned segmenter's, one network for every view (its weights load once)."""
     from perception.base import Frame
+    from vinebench.api import learned_segmenter, segment
 
-    frames = [Frame(v.rgb, v.depth_m, c.K, c.world_from_camera) for v, c in zip(ts.pviews, ts.cams)]
-    learned = _segmenter("learned", {}) if perception == "learned" else None
-    segmenters = [learned if learned is not None else _segmenter(perception, v.coco) for v in ts.pviews]
+    learned = learned_segmenter() if perception == "learned" else None
+    pairs = segment(ts.pviews, learned)
     whole = Frame(ts.view.rgb, ts.view.depth_m, ts.camera.K, ts.camera.world_from_camera)
-    return Segmentation(frames, [s.segment(f) for s, f in zip(segmenters, frames)], segmenters[0], whole)
+    return Segmentation([f for f, _ in pairs], [i for _, i in pairs], learned, whole)
 
 
 def prune_stage(vine: VineSpec, seed: int, seg: Segmentation, perception: str, *, multi: bool,

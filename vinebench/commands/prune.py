@@ -54,17 +54,6 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _learned(weights: Path | None):
-    try:
-        from perception.learned import LearnedSegmenter
-    except ImportError as exc:
-        raise UsageError(f"--perception learned: the learned model is not available ({exc}); use --perception oracle") from None
-    try:
-        return LearnedSegmenter(weights)
-    except (OSError, ValueError, RuntimeError) as exc:
-        raise UsageError(f"--perception learned: cannot load the weights ({exc}); pass --weights FILE") from None
-
-
 def _policy(path: Path | None):
     from pruning.policy import Policy, PolicyError, load_policy
 
@@ -127,7 +116,9 @@ def _captures(args: argparse.Namespace):
     perception = args.perception or ("oracle" if args.masks is not None or folders else None)
     if perception is None:
         raise UsageError("--images needs --masks FILE (COCO instance masks) or --perception learned")
-    learned = _learned(args.weights) if perception == "learned" else None
+    from vinebench.api import learned_segmenter
+
+    learned = learned_segmenter(args.weights) if perception == "learned" else None
     if not folders:
         frame, instances, name = _capture(args, args.images, args.masks, learned)
         return [(frame, instances)], name, learned
@@ -171,7 +162,9 @@ def run(args: argparse.Namespace) -> int:
         views = parse_views(args.views or "auto")
         vine, seed = load_vine_source(args)
         perception = args.perception or "oracle"
-        learned = _learned(args.weights) if perception == "learned" else None  # fail before rendering
+        from vinebench.api import learned_segmenter
+
+        learned = learned_segmenter(args.weights) if perception == "learned" else None  # fail before rendering
         from vinebench.api import render_views, segment
 
         rendered = render_views(vine, seed, views, noise=not args.no_noise)
