@@ -284,8 +284,7 @@ def load_vine_source(args) -> tuple["VineSpec", int]:  # noqa: F821
 
     if args.vine is not None:
         vine = load_spec(args.vine)
-        seed = vine.extra.get("seed", 0)
-        return vine, seed if isinstance(seed, int) and not isinstance(seed, bool) and 0 <= seed < 2**63 else 0
+        return vine, vine.extra.get("seed", 0)  # load_spec refuses a seed outside 0..2**63-1
     check_seed(args.seed)
     from sim.generator import generate
 
