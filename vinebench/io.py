@@ -27,6 +27,7 @@ import tempfile
 from pathlib import Path
 from typing import Any, Iterator
 
+from sim.spec_limits import MAX_SEED
 from vbcommon.files import atomic_write_text
 from vinebench.errors import UsageError
 
@@ -249,14 +250,14 @@ def parse_seed_range(text: str, option: str = "--seeds") -> range:
         raise UsageError(f"{option} {text}: seeds are non-negative (A:B means seeds A to B-1, e.g. 0:10)")
     if b <= a:
         raise UsageError(f"{option} {text}: empty or reversed range (A:B means seeds A to B-1, so B must exceed A)")
-    if b > 2**63:
+    if b > MAX_SEED + 1:
         raise UsageError(f"{option} {text}: seeds are below 2**63")
     return range(a, b)
 
 
 def check_seed(seed: int, option: str = "--seed") -> int:
-    """A seed is a whole number in [0, 2**63)."""
-    if not 0 <= seed < 2**63:
+    """A seed is a whole number in [0, 2**63) (:data:`sim.spec_limits.MAX_SEED`, the same as a spec's)."""
+    if not 0 <= seed <= MAX_SEED:
         raise UsageError(f"{option} {seed}: seeds are non-negative whole numbers below 2**63")
     return seed
 
