@@ -63,31 +63,31 @@ def segmented_views(vine, seed: int, learned=None, trial_views: bool = False, vi
     return segment(rendered, learned)
 
 
-def damaging_estimates(vine, cuts: list[dict], gt: list[dict]) -> list[int]:
+def damaging_estimates(vine, cuts: list, gt: list[dict]) -> list[int]:
     """Indices of the labelled estimated cuts that, made at their estimated point, cut the main cordon or
     remove a bud that the exact cuts ``gt`` keep (a trial's damaging cut, ``vinebench.scoring``)."""
     _, kept_buds, _ = kept_parts(vine, gt)
     # each labelled cut as an attempt that made it, for the trials' own judgement
-    made = [{"index": i, "cuts": [{"organ": c["organ"], "s": c["s"]}]} for i, c in enumerate(cuts)
-            if c.get("organ") is not None and c.get("s") is not None]
+    made = [{"index": i, "cuts": [{"organ": c.organ, "s": c.s_m}]} for i, c in enumerate(cuts)
+            if c.organ is not None and c.s_m is not None]
     return sorted({d["attempt"] for d in damaging_cuts(vine, made, kept_buds)})
 
 
-def room_errors(vine, cuts: list[dict], gt: list[dict]) -> dict[str, list[tuple[float, float]]]:
+def room_errors(vine, cuts: list, gt: list[dict]) -> dict[str, list[tuple[float, float]]]:
     """(estimated room start - window s_min, room end - window s_max) [m] of each labelled estimated cut
     with a ground-truth cut of the same organ and rule, keyed by rule (parent rules by what ends the window)."""
     exact = {(g["organ"], g["rule"]): g for g in gt}
     out: dict[str, list[tuple[float, float]]] = collections.defaultdict(list)
     for c in cuts:
-        g = exact.get((c.get("organ"), c["rule"]))
-        if g is None or c.get("room_m") is None or c.get("s") is None:
+        g = exact.get((c.organ, c.rule))
+        if g is None or c.room_m is None or c.s_m is None:
             continue
-        w, key = g["window"], c["rule"]
+        w, key = g["window"], c.rule
         if key.endswith(":parent"):
-            organ = vine.organ(int(c["organ"]))
+            organ = vine.organ(int(c.organ))
             key += (" (parent's end)" if abs(w["s_max"] - organ.length) < 1e-4
                     else " (4 cm)" if abs(w["s_max"] - w["s_min"] - PARENT_WINDOW_M) < 1e-4 else " (next organ)")
-        out[key].append((c["s"] + c["room_m"][0] - w["s_min"], c["s"] + c["room_m"][1] - w["s_max"]))
+        out[key].append((c.s_m + c.room_m[0] - w["s_min"], c.s_m + c.room_m[1] - w["s_max"]))
     return out
 
 
@@ -144,11 +144,11 @@ def main() -> int:
                 rooms[key] += ends
         errors += [d * 1000 for _, _, d in m]
         for i in damaging_estimates(vine, res.cuts, gt):
-            damaging[res.cuts[i]["rule"]] += 1
+            damaging[res.cuts[i].rule] += 1
             if args.verbose:
                 c = res.cuts[i]
-                print(f"seed {seed} damaging est organ {c['organ']} {c['rule']} s={c['s']} region {c['region']} "
-                      f"view {c['view']} px {c['image_xy']}", file=sys.stderr)
+                print(f"seed {seed} damaging est organ {c.organ} {c.rule} s={c.s_m} region {c.region} "
+                      f"view {c.view} px {c.image_xy_px}", file=sys.stderr)
         got_e, got_g = {i for i, _, _ in m}, {j for _, j, _ in m}
         for j, g in enumerate(gt):
             if j not in got_g:
@@ -157,10 +157,10 @@ def main() -> int:
                     print(f"seed {seed} missed gt organ {g['organ']} {g['rule']} s={g['s']} region {g['region']} view {g['view']} px {g['image_xy']}", file=sys.stderr)
         for i, c in enumerate(res.cuts):
             if i not in got_e:
-                spurious[c["rule"]] += 1
+                spurious[c.rule] += 1
                 if args.verbose:
-                    print(f"seed {seed} spurious est organ {c['organ']} {c['rule']} s={c.get('s')} d={c.get('label_distance_m')} "
-                          f"region {c['region']} view {c['view']} px {c['image_xy']}", file=sys.stderr)
+                    print(f"seed {seed} spurious est organ {c.organ} {c.rule} s={c.s_m} d={c.label_distance_m} "
+                          f"region {c.region} view {c.view} px {c.image_xy_px}", file=sys.stderr)
     print(f"vines: {len(n_views)} (seeds {args.seeds}), views {args.views}: {statistics.mean(n_views):.2f} per vine "
           f"({min(n_views)}-{max(n_views)}), {args.perception} perception, depth noise {'off' if args.no_noise else 'on'}, {width}x{height}"
           f"{', the trials views' if args.trial_views else ''}")

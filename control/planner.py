@@ -144,13 +144,51 @@ class Plan:
         xs = [self.base_start] + [s.x for s in self.stops]
         return float(sum(abs(b - a) for a, b in zip(xs, xs[1:])))
 
-    def summary(self) -> dict:
-        """JSON-friendly account: stops with cut ids, refusals with reasons."""
+    def summary(self) -> "PlanSummary":
+        """What a plan decided, without its joint paths: stops with cut ids, refusals with reasons."""
+        return PlanSummary(tuple(StopSummary(s.x, tuple(c.target.id for c in s.cuts)) for s in self.stops),
+                           tuple(RefusalSummary(r.target.id, r.reason, r.detail) for r in self.refusals),
+                           self.base_travel)
+
+
+@dataclass(frozen=True)
+class StopSummary:
+    """A platform stop [m] and the ids of the cuts made from it, in order."""
+
+    x_m: float
+    cut_ids: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class RefusalSummary:
+    """A refused target's id, its reason (:data:`REFUSAL_REASONS`) and the one-line detail."""
+
+    id: str
+    reason: str
+    detail: str
+
+
+@dataclass(frozen=True)
+class PlanSummary:
+    """A :class:`Plan` as results.json's ``plan`` records it (``to_json`` / ``from_json``): the stops with
+    their cut ids, the refusals, and the platform travel [m]."""
+
+    stops: tuple[StopSummary, ...]
+    refusals: tuple[RefusalSummary, ...]
+    base_travel_m: float
+
+    def to_json(self) -> dict:
         return {
-            "stops": [{"x": s.x, "cuts": [c.target.id for c in s.cuts]} for s in self.stops],
-            "refusals": [{"id": r.target.id, "reason": r.reason, "detail": r.detail} for r in self.refusals],
-            "base_travel_m": self.base_travel,
+            "stops": [{"x": s.x_m, "cuts": list(s.cut_ids)} for s in self.stops],
+            "refusals": [{"id": r.id, "reason": r.reason, "detail": r.detail} for r in self.refusals],
+            "base_travel_m": self.base_travel_m,
         }
+
+    @classmethod
+    def from_json(cls, d: dict) -> "PlanSummary":
+        return cls(tuple(StopSummary(float(s["x"]), tuple(str(i) for i in s["cuts"])) for s in d["stops"]),
+                   tuple(RefusalSummary(str(r["id"]), str(r["reason"]), str(r["detail"])) for r in d["refusals"]),
+                   float(d["base_travel_m"]))
 
 
 CollisionCheck = Callable[[np.ndarray, float, CutTarget], "str | None"]

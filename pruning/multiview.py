@@ -26,14 +26,15 @@ Nothing here needs a simulator.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Sequence
 
 import numpy as np
 
 from perception.base import Frame, Instance
 from pruning.assessments import canes_number
-from pruning.pipeline import PruningResult, pruning_document, run_pruning
+from pruning.cut_request import CutRequest
+from pruning.pipeline import PruningOutput, pruning_document, run_pruning
 from pruning.policy import Policy
 from pruning.rules import RegionReport
 
@@ -51,15 +52,15 @@ FAR_FROM_BORDER_PX = 80
 
 @dataclass
 class MultiViewResult:
-    """Fused cuts and region reports; ``views[k]`` is view k's own :class:`PruningResult`.
+    """Fused cuts and region reports; ``views[k]`` is view k's own :class:`PruningOutput`.
 
     ``region_views[i]`` is the view ``regions[i]`` comes from, ``region_origins[i]`` its
     origin (world, m). Every cut carries ``view``. Timings in seconds.
     """
 
     frames: list[Frame]
-    views: list[PruningResult]
-    cuts: list[dict[str, Any]]
+    views: list[PruningOutput]
+    cuts: list[CutRequest]
     regions: list[RegionReport]
     region_views: list[int]
     region_origins: list[np.ndarray]
@@ -82,7 +83,7 @@ def _touches_side(frame: Frame, bbox: tuple[int, int, int, int]) -> bool:
     return u0 == 0 or u1 == frame.width - 1
 
 
-def view_quality(frame: Frame, result: PruningResult, region_item: int) -> tuple[bool, bool, int, float, int]:
+def view_quality(frame: Frame, result: PruningOutput, region_item: int) -> tuple[bool, bool, int, float, int]:
     """How well a view sees a region (larger is better): (origin at least BORDER_MARGIN_PX
     from the border, any cane found on the region, -organs touching the side borders, origin's
     distance from the border capped at FAR_FROM_BORDER_PX (px), organ pixels).
@@ -103,7 +104,7 @@ def view_quality(frame: Frame, result: PruningResult, region_item: int) -> tuple
     return border >= BORDER_MARGIN_PX, has_canes, -touching, min(border, float(FAR_FROM_BORDER_PX)), pixels
 
 
-def fuse(frames: Sequence[Frame], results: Sequence[PruningResult], distance_m: float = FUSE_DISTANCE_M,
+def fuse(frames: Sequence[Frame], results: Sequence[PruningOutput], distance_m: float = FUSE_DISTANCE_M,
          border_margin_px: float = BORDER_MARGIN_PX) -> MultiViewResult:
     """One decision per region over all views (module docstring); cuts in cordon (x) order.
 
@@ -138,7 +139,7 @@ def fuse(frames: Sequence[Frame], results: Sequence[PruningResult], distance_m: 
             groups.append({"view": k, "report": rep, "origin": origin, "quality": quality, "views": {k}})
         else:
             best["views"].add(k)
-    cuts: list[dict[str, Any]] = []
+    cuts: list[CutRequest] = []
     regions: list[RegionReport] = []
     region_views: list[int] = []
     region_origins: list[np.ndarray] = []
@@ -153,7 +154,7 @@ def fuse(frames: Sequence[Frame], results: Sequence[PruningResult], distance_m: 
         regions.append(rep)
         region_views.append(k)
         region_origins.append(g["origin"])
-        cuts += [{**c, "view": k} for c in results[k].cuts if c["region_item"] == rep.region]
+        cuts += [replace(c, view=k) for c in results[k].cuts if c.region_item == rep.region]
     timings = {}
     for k, res in enumerate(results):
         for name, v in res.timings_s.items():
@@ -178,7 +179,7 @@ def multiview_document(result: MultiViewResult, policy: Policy, source: dict[str
                        metrics: dict[str, Any] | None = None, timings_s: dict[str, float] | None = None) -> dict[str, Any]:
     """The ``vinebench.pruning/1`` document of the fused result (:func:`pruning.pipeline.pruning_document`)
     plus ``view`` on each region and a ``views`` list (each view's camera, OpenCV frame, and counts)."""
-    fused = PruningResult(result.views[0].model, result.cuts, result.regions, result.issues, result.timings_s)
+    fused = PruningOutput(result.views[0].model, result.cuts, result.regions, result.issues, result.timings_s)
     doc = pruning_document(fused, policy, source, gt_cuts, gt_regions, metrics, timings_s)
     for r, k in zip(doc["regions"], result.region_views):
         r["view"] = k
@@ -187,6 +188,6 @@ def multiview_document(result: MultiViewResult, policy: Policy, source: dict[str
         "K": [[round(float(v), 6) for v in row] for row in f.K],
         "world_from_camera": [[round(float(v), 9) for v in row] for row in f.world_from_camera],
         "regions_seen": len(res.regions), "regions_kept": result.region_views.count(k),
-        "cuts_kept": sum(c["view"] == k for c in result.cuts),
+        "cuts_kept": sum(c.view == k for c in result.cuts),
     } for k, (f, res) in enumerate(zip(result.frames, result.views))]
     return doc

@@ -7,11 +7,12 @@ pruning points red with a tick along the paper's orientation angle α.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Sequence
 
 import cv2
 import numpy as np
 
+from pruning.cut_request import CutRequest
 from pruning.model import PlantModel
 
 #: RGB colours by organ type.
@@ -26,12 +27,14 @@ CUT_COLOUR = (255, 0, 0)
 GT_COLOUR = (255, 255, 255)
 
 
-def draw_overlay(rgb: np.ndarray, model: PlantModel | None, cuts: list[dict[str, Any]], gt_cuts: list[dict[str, Any]] | None = None) -> np.ndarray:
+def draw_overlay(rgb: np.ndarray, model: PlantModel | None, cuts: Sequence[CutRequest],
+                 rings_px: Sequence[Sequence[float] | None] = ()) -> np.ndarray:
     """RGB uint8 image: masks tinted by type, origin->endpoint lines, links to parents, cuts.
 
     ``model`` None draws the cuts alone (e.g. cuts from other views projected into this one).
 
-    Ground-truth cuts (when given) are white rings, so misses show at a glance.
+    ``rings_px`` (image points, e.g. the ground-truth cuts' ``image_xy``; None or non-finite ones are
+    skipped) are white rings, so misses show at a glance.
     """
     items = list(model.items.values()) if model is not None else []
     out = rgb.copy()
@@ -50,12 +53,12 @@ def draw_overlay(rgb: np.ndarray, model: PlantModel | None, cuts: list[dict[str,
         e = tuple(int(round(x)) for x in it.endpoint_px)
         cv2.line(out, o, e, COLOURS[it.organ_type], 1, cv2.LINE_AA)
         cv2.circle(out, o, 2, COLOURS[it.organ_type], -1, cv2.LINE_AA)
-    for g in gt_cuts or []:
-        if g.get("image_xy") is not None and all(math.isfinite(x) for x in g["image_xy"]):
-            cv2.circle(out, tuple(int(round(x)) for x in g["image_xy"]), 5, GT_COLOUR, 1, cv2.LINE_AA)
+    for uv in rings_px:
+        if uv is not None and all(math.isfinite(x) for x in uv):
+            cv2.circle(out, tuple(int(round(x)) for x in uv), 5, GT_COLOUR, 1, cv2.LINE_AA)
     for c in cuts:
-        u, v = c["image_xy"]
-        a = c.get("alpha_rad", 0.0)
+        u, v = c.image_xy_px
+        a = c.alpha_rad if c.alpha_rad is not None else 0.0
         d = np.array([math.cos(a), math.sin(a)]) * 6
         p, q = (int(round(u - d[0])), int(round(v - d[1]))), (int(round(u + d[0])), int(round(v + d[1])))
         cv2.line(out, p, q, CUT_COLOUR, 2, cv2.LINE_AA)

@@ -22,6 +22,7 @@ from pruning.connections import connect_model, connect_one, label_image
 from pruning.depth import axial_sigma_m, point_3d
 from pruning.model import PARENT_TYPES, GrapevineItem, PlantModel, mask_bbox
 from pruning.points import move_onto_mask, orientation_angle, pruning_point
+from pruning.cut_request import CutRequest, cuts_to_json
 from pruning.policy import Policy
 from pruning.pose import cut_pose
 from pruning.rules import RuleCut, RegionReport, plan_cuts
@@ -31,9 +32,12 @@ TOOL_AXES = {"x": "organ axis (blade-plane normal)", "y": "z cross x", "z": "app
 
 
 @dataclass
-class PruningResult:
+class PruningOutput:
+    """One view's pruning stage: its plant model, the cuts it requests, the region reports (the rules'
+    decisions, with the reasons for cuts not placed), the model's issues and wall times [s] per stage."""
+
     model: PlantModel
-    cuts: list[dict[str, Any]]
+    cuts: list[CutRequest]
     regions: list[RegionReport]
     issues: list[str] = field(default_factory=list)
     timings_s: dict[str, float] = field(default_factory=dict)
@@ -505,7 +509,7 @@ def _occluders(model: PlantModel, it: GrapevineItem) -> np.ndarray:
     return occ
 
 
-def place_cut(frame: Frame, model: PlantModel, plan: RuleCut, policy: Policy) -> tuple[dict[str, Any] | None, str | None]:
+def place_cut(frame: Frame, model: PlantModel, plan: RuleCut, policy: Policy) -> tuple[CutRequest | None, str | None]:
     """Place one planned cut: pruning point, move onto the mask, 3D pose. (cut, None) or (None, reason)."""
     it = model.item(plan.item)
     if plan.p1_px is not None and plan.p2_px is not None and it.m_per_px:
@@ -540,26 +544,22 @@ def place_cut(frame: Frame, model: PlantModel, plan: RuleCut, policy: Policy) ->
     if pose is None:
         return None, f"cut on {it.organ_type} {it.id}: no valid depth near the pruning point"
     pos, q = pose
-    cut = {
-        "organ": None, "cut_type": plan.cut_type,
-        "position": [round(float(x), 5) for x in pos],
-        "orientation": [round(float(x), 6) for x in q],
-        "image_xy": [round(float(uv_m[0]), 1), round(float(uv_m[1]), 1)],
-        "region": model.item(plan.region).organ_id, "rule": plan.rule,
-        "item": it.id, "item_type": it.organ_type, "region_item": plan.region,
-        "alpha_rad": round(orientation_angle(uv1, uv2), 5), "moved_px": int(n_moved),
-        # unit world direction of the organ at the cut, towards p2 (the way room_m is measured): for an
-        # origin or node cut the image axis its blade is squared to, given the chord's depth slope, else
-        # the chord p1 -> p2
-        "along": [round(float(x), 5) for x in along],
-    }
+    room = None
     if plan.room is not None:
-        # [m] how far the cut may move back (negative) or on along p1 -> p2 and stay in its estimated window
-        cut["room_m"] = [round(plan.room[0] - plan.d_placed, 4), round(plan.room[1] - plan.d_placed, 4)]
+        room = (round(plan.room[0] - plan.d_placed, 4), round(plan.room[1] - plan.d_placed, 4))
+    # ``along``: for an origin or node cut the image axis its blade is squared to, given the chord's depth
+    # slope, else the chord p1 -> p2
+    cut = CutRequest(
+        cut_type=plan.cut_type, position_m=tuple(round(float(x), 5) for x in pos),
+        orientation_wxyz=tuple(round(float(x), 6) for x in q), rule=plan.rule,
+        image_xy_px=(round(float(uv_m[0]), 1), round(float(uv_m[1]), 1)),
+        region=model.item(plan.region).organ_id, item=it.id, item_type=it.organ_type, region_item=plan.region,
+        alpha_rad=round(orientation_angle(uv1, uv2), 5), moved_px=int(n_moved),
+        along=tuple(round(float(x), 5) for x in along), room_m=room)
     return cut, None
 
 
-def run_pruning(frame: Frame, instances: list[Instance], policy: Policy | None = None) -> PruningResult:
+def run_pruning(frame: Frame, instances: list[Instance], policy: Policy | None = None) -> PruningOutput:
     """Model, rules and placed cuts for one view; timings per stage in seconds."""
     policy = policy or Policy()
     t0 = time.perf_counter()
@@ -575,11 +575,11 @@ def run_pruning(frame: Frame, instances: list[Instance], policy: Policy | None =
         else:
             cuts.append(cut)
     t2 = time.perf_counter()
-    return PruningResult(model, cuts, reports, issues, {"model_s": t1 - t0, "cuts_s": t2 - t1})
+    return PruningOutput(model, cuts, reports, issues, {"model_s": t1 - t0, "cuts_s": t2 - t1})
 
 
 def pruning_document(
-    result: PruningResult,
+    result: PruningOutput,
     policy: Policy,
     source: dict[str, Any],
     gt_cuts: list[dict[str, Any]] | None = None,
@@ -600,7 +600,7 @@ def pruning_document(
         "tool_axes": TOOL_AXES,
         "cut_types": ["clean", "base_bud", "spur", "replacement"],
         "policy": policy.to_dict(),
-        "cuts": result.cuts,
+        "cuts": cuts_to_json(result.cuts),
         "regions": [r.to_dict() for r in result.regions],
         "issues": result.issues,
     }

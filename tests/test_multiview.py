@@ -80,7 +80,7 @@ def test_fusion_keeps_a_region_seen_twice_once_from_its_best_view():
     assert sorted(fused) == sorted(set(seen[0]) | set(seen[1]))  # each region once
     # Region 3 (x = -0.2 m) is near view 1's left border (50 px), mid-image in view 0.
     assert res.region_views[fused.index(3)] == 0
-    assert all(c["view"] == res.region_views[fused.index(c["region"])] for c in res.cuts)
+    assert all(c.view == res.region_views[fused.index(c.region)] for c in res.cuts)
     gt, _ = multiview_ground_truth(vine, Policy(), res)
     label_cuts(res.cuts, vine)
     m = score(res.cuts, gt)
@@ -108,7 +108,7 @@ def test_a_view_that_lost_a_regions_canes_gives_way_to_one_that_sees_them():
     fused = {res.views[j].model.item(r.region).organ_id: (r, j) for r, j in zip(res.regions, res.region_views)}
     rep, j = fused[2]
     assert j == 1 and rep.canes_number > 0
-    assert any(c["view"] == 1 and c["region_item"] == rep.region for c in res.cuts)
+    assert any(c.view == 1 and c.region_item == rep.region for c in res.cuts)
 
 
 def test_only_the_side_borders_count_against_a_view():
@@ -128,11 +128,11 @@ def test_a_region_at_the_border_of_every_view_is_not_pruned():
     # Region 3's origin (x = -0.2 m) is ~12 px from view 0's left border and outside view 1.
     res = run_multiview(_views(vine, (0.2, 0.5)))
     fused = [res.views[k].model.item(r.region).organ_id for r, k in zip(res.regions, res.region_views)]
-    assert 3 not in fused and all(c["region"] != 3 for c in res.cuts)
+    assert 3 not in fused and all(c.region != 3 for c in res.cuts)
     assert any("fragment" in msg for msg in res.issues)
     # The same view alone is today's single-view pipeline: nothing is dropped.
     single = run_multiview(_views(vine, (0.2,)))
-    assert len(single.cuts) == len(single.views[0].cuts) and {c["view"] for c in single.cuts} == {0}
+    assert len(single.cuts) == len(single.views[0].cuts) and {c.view for c in single.cuts} == {0}
 
 
 def test_vigor_errors_pair_regions_with_the_exact_ones_and_read_a_known_mask_edge():

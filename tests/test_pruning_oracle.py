@@ -51,12 +51,12 @@ def test_room_of_each_cut_lies_in_its_ground_truth_window():
     score(res.cuts, gt)
     errors = []
     for c in res.cuts:
-        if c.get("match") is None or c["rule"].endswith(":fallback"):
+        if c.match is None or c.match.gt_index is None or c.rule.endswith(":fallback"):
             continue
-        w = gt[c["match"]]["window"]
-        back, on = c["room_m"]
+        w = gt[c.match.gt_index]["window"]
+        back, on = c.room_m
         assert back <= 0.0 <= on, c
-        errors += [abs(c["s"] + back - w["s_min"]), abs(c["s"] + on - w["s_max"])]
+        errors += [abs(c.s_m + back - w["s_min"]), abs(c.s_m + on - w["s_max"])]
     assert len(errors) >= 10
     assert np.median(errors) <= 0.008 and np.percentile(errors, 90) <= 0.02
 
@@ -75,12 +75,12 @@ def test_along_of_each_cut_follows_its_organ_where_it_is_cut():
     label_cuts(res.cuts, vine)
     angles = []
     for c in res.cuts:
-        a = np.asarray(c["along"], float)
+        a = np.asarray(c.along, float)
         assert abs(np.linalg.norm(a) - 1.0) < 1e-3, c
-        if c.get("organ") is None:
+        if c.organ is None:
             continue
-        organ = vine.organ(c["organ"])
-        t = organ.tangent_at(float(organ.project(np.asarray(c["position"], float))[0]))
+        organ = vine.organ(c.organ)
+        t = organ.tangent_at(float(organ.project(c.position)[0]))
         angles.append(np.degrees(np.arccos(min(1.0, abs(float(a @ t))))))
     assert len(angles) >= 10
     assert np.median(angles) <= 6 and max(angles) <= 20, sorted(angles)

@@ -48,8 +48,8 @@ def test_empty_masks_and_no_instances(view):
 def test_no_nodes_falls_back_on_the_user_distance(view):
     frame, inst = view
     res = run_pruning(frame, [i for i in inst if i.category != "node"])
-    cut = next(c for c in res.cuts if c["rule"] == "spur:fallback")
-    assert cut["cut_type"] == "spur" and "nodes detected" in reasons(res)
+    cut = next(c for c in res.cuts if c.rule == "spur:fallback")
+    assert cut.cut_type == "spur" and "nodes detected" in reasons(res)
 
 
 def test_unsure_nodes_are_not_used(view):
@@ -60,12 +60,12 @@ def test_unsure_nodes_are_not_used(view):
     unsure = [dataclasses.replace(i, score=0.5) if i.category == "node" else i for i in inst]
     res = run_pruning(frame, unsure)
     without = run_pruning(frame, [i for i in inst if i.category != "node"])
-    assert [c["rule"] for c in res.cuts] == [c["rule"] for c in without.cuts]
-    assert any(c["rule"].endswith(":fallback") for c in res.cuts)
+    assert [c.rule for c in res.cuts] == [c.rule for c in without.cuts]
+    assert any(c.rule.endswith(":fallback") for c in res.cuts)
     n = sum(1 for i in inst if i.category == "node")
     assert f"{n} detected node(s) scored below min_node_score 0.8: not used" in reasons(res)
     sure = run_pruning(frame, unsure, dataclasses.replace(Policy(), min_node_score=0.5))
-    assert [c["rule"] for c in sure.cuts] == [c["rule"] for c in run_pruning(frame, inst).cuts]
+    assert [c.rule for c in sure.cuts] == [c.rule for c in run_pruning(frame, inst).cuts]
 
 
 def test_zero_depth_drops_regions_with_reasons(view):
@@ -93,7 +93,7 @@ def test_orphans_are_reported_and_not_pruned(view):
         lifted.append(i)
     res = run_pruning(frame, lifted)
     assert "orphan" in reasons(res)
-    assert all(c["region"] != 2 for c in res.cuts)
+    assert all(c.region != 2 for c in res.cuts)
 
 
 def test_masks_of_the_wrong_size_are_ignored(view):
@@ -149,7 +149,7 @@ def test_origin_and_node_cuts_take_the_blade_normal_from_the_organs_centreline(v
         return pca[-1]
 
     def blade_normal(cut):
-        w, x, y, z = cut["orientation"]
+        w, x, y, z = cut.orientation_wxyz
         return pin.Quaternion(w, x, y, z).normalized().toRotationMatrix()[:, 0]
 
     chord = run_pruning(frame, inst, dataclasses.replace(Policy(), local_axis_m=None)).cuts
@@ -157,9 +157,9 @@ def test_origin_and_node_cuts_take_the_blade_normal_from_the_organs_centreline(v
     monkeypatch.setattr(pipeline, "local_axis", recorded_local_axis)
     monkeypatch.setattr(pipeline, "centreline_axis", turned)
     cuts = run_pruning(frame, inst).cuts
-    assert [k["rule"] for k in cuts] == [k["rule"] for k in chord]
-    node = [k["rule"].endswith(":node") for k in cuts]
-    origin = [not k["rule"].endswith((":node", ":fallback", ":parent")) for k in cuts]
+    assert [k.rule for k in cuts] == [k.rule for k in chord]
+    node = [k.rule.endswith(":node") for k in cuts]
+    origin = [not k.rule.endswith((":node", ":fallback", ":parent")) for k in cuts]
     assert any(origin) and any(node)
     assert len(given) == len(pca) == sum(origin) + sum(node)
     masked = iter(zip(given, pca))
@@ -168,9 +168,9 @@ def test_origin_and_node_cuts_take_the_blade_normal_from_the_organs_centreline(v
         if at_mask:  # the principal axis (or the chord) given to follow, turned: the normal moved
             g, p = next(masked)
             assert p is None or np.allclose(g, p)
-            assert angle > 10.0, (b["rule"], angle)
+            assert angle > 10.0, (b.rule, angle)
         else:
-            assert angle < 1e-3, (b["rule"], angle)
+            assert angle < 1e-3, (b.rule, angle)
 
 
 def test_centreline_axis_skips_the_sections_a_bud_cuts_short():
@@ -302,7 +302,7 @@ def _pushed(frame, organ: Instance, dz_m: float):
 
 def _cut_list(res):
     """Rule, image point and position of each cut (to compare two runs)."""
-    return [(c["rule"], c["image_xy"], np.round(c["position"], 4).tolist()) for c in res.cuts]
+    return [(c.rule, list(c.image_xy_px), np.round(c.position_m, 4).tolist()) for c in res.cuts]
 
 
 def test_a_bud_far_behind_its_cane_is_not_counted(view):
@@ -330,7 +330,6 @@ def test_a_bud_far_in_front_of_its_cane_is_not_counted_with_exact_masks(view):
     """A bud reading 3 cm in front of the cane around it belongs to a cane crossing in front: with
     exact masks (no segmenter, or the oracle) it is not counted and the issue says so. Within the
     tolerance, or with the learned segmenter's setting (0, off), it counts as before."""
-    import dataclasses
 
     from perception.oracle import OracleSegmenter
 

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
 from sim.cutting import prune_spec, removed_by_cut
 from sim.spec import VineSpec
-from vinebench.scoring import ScoringParams, score_trial
+from vinebench.scoring import ScoringParams, TrialScore, score_trial
 
 
 def small_vine() -> VineSpec:
@@ -41,28 +43,29 @@ def attempt(index: int, organ: int | None, cuts: list[dict], contacts: list[dict
 
 def test_cuts_inside_windows_succeed():
     r = score_trial(small_vine(), GT, [attempt(0, 2, [cut(2, 0.095)]), attempt(1, 3, [cut(3, 0.01)])])
-    assert [g["success"] for g in r["gt"]] == [True, True]
-    m = r["metrics"]
-    assert m["cut_success_rate"] == 1.0 and m["cuts_attempted"] == 2 and m["damaging_cuts"] == 0
+    assert [g["success"] for g in r.gt] == [True, True]
+    m = r.metrics
+    assert m.cut_success_rate == 1.0 and m.cuts_attempted == 2 and m.damaging_cuts == 0
+    assert TrialScore.from_json(json.loads(json.dumps(r.to_json()))) == r
 
 
 @pytest.mark.parametrize("s, side", [(0.075, "bud_damaged"), (0.13, "extra_bud_left")])
 def test_outside_window_names_the_side(s, side):
     r = score_trial(small_vine(), GT[:1], [attempt(0, 2, [cut(2, s)])])
-    assert r["gt"][0]["reason"] == "outside_window" and r["gt"][0]["side"] == side
+    assert r.gt[0]["reason"] == "outside_window" and r.gt[0]["side"] == side
 
 
 def test_long_stub_is_outside_window_stub_too_long():
     r = score_trial(small_vine(), GT[1:], [attempt(0, 3, [cut(3, 0.04)])])
-    assert r["gt"][0]["side"] == "stub_too_long" and "long stub" in r["gt"][0]["detail"]
+    assert r.gt[0]["side"] == "stub_too_long" and "long stub" in r.gt[0]["detail"]
     r = score_trial(small_vine(), GT[1:], [attempt(0, 3, [cut(3, 0.002)])])
-    assert r["gt"][0]["side"] == "parent_wounded"
+    assert r.gt[0]["side"] == "parent_wounded"
 
 
 def test_oblique_blade_fails_beyond_30_degrees():
     ok = score_trial(small_vine(), GT[:1], [attempt(0, 2, [cut(2, 0.09, angle=29.0)])])
     bad = score_trial(small_vine(), GT[:1], [attempt(0, 2, [cut(2, 0.09, angle=31.0)])])
-    assert ok["gt"][0]["success"] and bad["gt"][0]["reason"] == "blade_angle"
+    assert ok.gt[0]["success"] and bad.gt[0]["reason"] == "blade_angle"
 
 
 @pytest.mark.parametrize("contact, label", [
@@ -73,9 +76,9 @@ def test_oblique_blade_fails_beyond_30_degrees():
 ])
 def test_protected_contact_above_the_force_limit_is_a_collision(contact, label):
     r = score_trial(small_vine(), GT[1:], [attempt(0, 3, [cut(3, 0.01)], [contact])])
-    assert r["gt"][0]["reason"] == "collision"
-    assert r["gt"][0]["collided_with"][0]["with"] == label
-    assert r["metrics"]["collisions"] == 1
+    assert r.gt[0]["reason"] == "collision"
+    assert r.gt[0]["collided_with"][0]["with"] == label
+    assert r.metrics.collisions == 1
 
 
 def test_light_or_unprotected_contacts_are_allowed():
@@ -86,40 +89,40 @@ def test_light_or_unprotected_contacts_are_allowed():
         {"with": "ground", "organ": None, "peak_force_n": 30.0},
     ]
     r = score_trial(small_vine(), GT, [attempt(0, 3, [cut(3, 0.01)], contacts)])
-    assert r["gt"][1]["success"] and r["metrics"]["collisions"] == 0
+    assert r.gt[1]["success"] and r.metrics.collisions == 0
 
 
 def test_wrong_organ_missed_and_refusals():
     vine = small_vine()
     wrong = score_trial(vine, GT[:1], [attempt(0, 2, [cut(1, 0.03)])])
-    assert wrong["gt"][0]["reason"] == "wrong_organ"
+    assert wrong.gt[0]["reason"] == "wrong_organ"
     missed = score_trial(vine, GT[:1], [attempt(0, 2, [])])
-    assert missed["gt"][0]["reason"] == "missed" and missed["gt"][0]["detail"] == "the shear closed without cutting"
+    assert missed.gt[0]["reason"] == "missed" and missed.gt[0]["detail"] == "the shear closed without cutting"
     withheld = score_trial(vine, GT[:1], [{**attempt(0, 2, []), "withheld": "not closed: organ(s) [3] pushed into the jaw"}])
-    assert withheld["gt"][0]["reason"] == "missed" and "pushed into the jaw" in withheld["gt"][0]["detail"]
+    assert withheld.gt[0]["reason"] == "missed" and "pushed into the jaw" in withheld.gt[0]["detail"]
     note = "stalled on organ 2 (22.4 mm): over the shear's 20 mm capacity"
     stalled = score_trial(vine, GT[:1], [{**attempt(0, 2, []), "stalled": note}])
-    assert stalled["gt"][0]["reason"] == "too_thick" and stalled["gt"][0]["detail"] == f"the shear {note}"
+    assert stalled.gt[0]["reason"] == "too_thick" and stalled.gt[0]["detail"] == f"the shear {note}"
     unplanned = score_trial(vine, GT[:1], [])
-    assert unplanned["gt"][0]["reason"] == "missed" and unplanned["metrics"]["cut_success_rate"] == 0.0
+    assert unplanned.gt[0]["reason"] == "missed" and unplanned.metrics.cut_success_rate == 0.0
     for reason in ("unreachable", "too_thick"):
         r = score_trial(vine, GT[:1], [attempt(0, 2, [], status="refused", reason=reason)])
-        assert r["gt"][0]["reason"] == reason and r["metrics"]["cuts_attempted"] == 0
-    assert score_trial(vine, GT[:1], [attempt(0, 2, [], status="refused", reason="unreachable")])["metrics"]["unreachable"] == 1
+        assert r.gt[0]["reason"] == reason and r.metrics.cuts_attempted == 0
+    assert score_trial(vine, GT[:1], [attempt(0, 2, [], status="refused", reason="unreachable")]).metrics.unreachable == 1
 
 
 def test_damaging_cuts_cordon_and_kept_buds():
     vine = small_vine()
     on_cordon = score_trial(vine, GT, [attempt(0, 0, [cut(0, 0.5)])])
-    assert on_cordon["metrics"]["damaging_cuts"] == 1
+    assert on_cordon.metrics.damaging_cuts == 1
     # cutting the spur below its cane removes the two buds the spur cut keeps
     through_spur = score_trial(vine, GT, [attempt(0, 1, [cut(1, 0.02)])])
-    assert through_spur["metrics"]["damaging_cuts"] == 1
-    assert through_spur["damaging"][0]["buds"] == [[2, 0], [2, 1]]
+    assert through_spur.metrics.damaging_cuts == 1
+    assert through_spur.damaging[0]["buds"] == [[2, 0], [2, 1]]
     # cutting cane 2 between its first and second bud loses one kept bud
-    assert score_trial(vine, GT, [attempt(0, 2, [cut(2, 0.05)])])["metrics"]["damaging_cuts"] == 1
+    assert score_trial(vine, GT, [attempt(0, 2, [cut(2, 0.05)])]).metrics.damaging_cuts == 1
     # removing buds the ground truth removes anyway is not damaging
-    assert score_trial(vine, GT, [attempt(0, 2, [cut(2, 0.2)])])["metrics"]["damaging_cuts"] == 0
+    assert score_trial(vine, GT, [attempt(0, 2, [cut(2, 0.2)])]).metrics.damaging_cuts == 0
 
 
 def test_removed_by_cut_and_prune_spec_agree():
@@ -139,4 +142,4 @@ def test_refusal_of_the_organs_own_attempt_wins_over_a_neighbours_cut():
     # the attempt aimed at cane 2 was refused; a neighbour's attempt nearby cut the spur
     attempts = [attempt(0, 2, [], status="refused", reason="collision"), attempt(1, 1, [cut(1, 0.03)])]
     r = score_trial(small_vine(), GT[:1], attempts)
-    assert r["gt"][0]["reason"] == "collision" and r["gt"][0]["attempt"] == 0
+    assert r.gt[0]["reason"] == "collision" and r.gt[0]["attempt"] == 0

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from sim.spec import load_spec
+from vinebench.attempts import CutAttempt, TargetRecord
 from vinebench.cli import main
 from vinebench.trial import run_trial, trial_scene
 from vinebench.video import VideoWriter
@@ -160,12 +161,12 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, needle):
 def test_plan_removal_names_the_wood_the_planned_cuts_take_off():
     """A cut on spur 2 at 1 cm takes its cane 3 whole; a cut on cane 4 at 0.1 m takes its part beyond 0.1 m;
     a cut without an organ label removes nothing."""
+    from pruning.cut_request import CutRequest
     from vinebench.sim_targets import plan_removal
 
     vine = load_spec(VINE)
-    cuts = [{"organ": 2, "position": vine.organ(2).point_at(0.01).tolist()},
-            {"organ": 4, "position": vine.organ(4).point_at(0.1).tolist()},
-            {"organ": None, "position": vine.organ(7).point_at(0.1).tolist()}]
+    cuts = [CutRequest("clean", tuple(vine.organ(o).point_at(s).tolist()), (1.0, 0.0, 0.0, 0.0), organ=label)
+            for o, s, label in ((2, 0.01, 2), (4, 0.1, 4), (7, 0.1, None))]
     whole, beyond = plan_removal(vine, cuts)
     assert whole == {3}
     assert set(beyond) == {2, 4}
@@ -175,18 +176,17 @@ def test_plan_removal_names_the_wood_the_planned_cuts_take_off():
 def test_removed_wood_starts_at_each_cuts_farthest_fallback_point():
     """A cut may be made at any of its fallback points, so the wood it removes for the other cuts' plans
     (``touch_beyond``) starts at the farthest of them: cane 4 cut at 0.1 m with a fallback at 0.12 m keeps
-    0.1-0.12 m for the cut on cane 7 (vine 9215: a kept bud pressed at 45 N). A spur cut at 1 cm takes
-    cane 3 whole, and a cut without an organ label is passed on as it is."""
+    0.1-0.12 m for the cut on cane 7 (else its approach may press a bud that stays). A spur cut at 1 cm
+    takes cane 3 whole, and a cut without an organ label is passed on as it is."""
     from control.planner import CutTarget
+    from pruning.cut_request import CutRequest
     from vinebench.sim_targets import farthest_removal
 
     vine = load_spec(VINE)
     q = np.array([1.0, 0.0, 0.0, 0.0])
-    cuts = [{"organ": 2, "position": vine.organ(2).point_at(0.01).tolist()},
-            {"organ": 4, "position": vine.organ(4).point_at(0.1).tolist()},
-            {"organ": 7, "position": vine.organ(7).point_at(0.1).tolist()},
-            {"organ": None, "position": vine.organ(7).point_at(0.2).tolist()}]
-    targets = [CutTarget(f"cut{i}", np.asarray(c["position"]), q, 0.01, organ_id=c["organ"],
+    cuts = [CutRequest("clean", tuple(vine.organ(o).point_at(s).tolist()), tuple(q), organ=label)
+            for o, s, label in ((2, 0.01, 2), (4, 0.1, 4), (7, 0.1, 7), (7, 0.2, None))]
+    targets = [CutTarget(f"cut{i}", c.position, q, 0.01, organ_id=c.organ,
                          touch_beyond=((4, 0.1),)) for i, c in enumerate(cuts)]
     targets[1] = CutTarget("cut1", targets[1].position, q, 0.01, organ_id=4,
                            alternatives=(tuple(vine.organ(4).point_at(0.12)), tuple(vine.organ(4).point_at(0.09))))
@@ -241,26 +241,36 @@ def test_a_withheld_cut_comes_back_from_another_angle_and_both_approaches_are_sc
             for i, t in enumerate(asked)]
     plan = Plan([BaseStop(0.0, cuts=cuts)], [], 0.0)
     soft = [{"peak_force_n": 2.5}]
+
+    def att(i: int, **kw) -> CutAttempt:
+        return CutAttempt(i, TargetRecord(f"cut{i}", None, (0.0, 0.0, 1.0), 0.01), kw.pop("status", "executed"), **kw)
+
     attempts = [
-        {"target": {"id": "cut0"}, "status": "executed", "contacts": soft, "withheld": "not closed: organ(s) [19] pushed into the jaw",
-         "phase_time_s": {"approach": 1.1}, "sim_time_s": 3.0},
-        {"target": {"id": "cut1"}, "status": "executed", "contacts": [{"peak_force_n": 30.0}], "withheld": "not closed: ..."},
-        {"target": {"id": "cut2"}, "status": "executed", "contacts": soft, "cuts": [{"organ": 5}]},
-        {"target": {"id": "cut3"}, "status": "executed", "contacts": soft, "cuts": [], "sim_time_s": 3.0},
+        att(0, contacts=soft, withheld="not closed: organ(s) [19] pushed into the jaw", phase_time_s={"approach": 1.1},
+            sim_time_s=3.0),
+        att(1, contacts=[{"peak_force_n": 30.0}], withheld="not closed: ..."),
+        att(2, contacts=soft, cuts=[{"organ": 5}]),
+        att(3, contacts=soft, sim_time_s=3.0),
     ]
     retry = withheld_targets(asked, plan, attempts, 5.0)
     assert [t.id for t in retry] == ["cut0", "cut3"]
     assert retry[0].avoid_angles == (0.7,) and retry[0].alternatives == asked[0].alternatives
     assert retry[1].avoid_angles == (3.7,)
-    assert merge_retry(attempts[3], {**attempts[3], "cuts": [{"organ": 8}]})["retry"] == "first approach closed without cutting"
-    again = {"target": {"id": "cut0"}, "status": "executed", "contacts": [{"peak_force_n": 0.4}],
-             "phase_time_s": {"approach": 1.1, "close": 0.05}, "sim_time_s": 2.5, "cuts": [{"organ": 21}]}
+    assert merge_retry(attempts[3], dataclasses.replace(attempts[3], cuts=[{"organ": 8}])).retry == \
+        "first approach closed without cutting"
+    again = att(0, contacts=[{"peak_force_n": 0.4}], phase_time_s={"approach": 1.1, "close": 0.05}, sim_time_s=2.5,
+                cuts=[{"organ": 21}])
     merged = merge_retry(attempts[0], again)
-    assert merged["cuts"] == again["cuts"] and merged["contacts"] == soft + again["contacts"]
-    assert merged["sim_time_s"] == 5.5 and merged["phase_time_s"] == {"approach": 2.2, "close": 0.05}
-    assert "withheld" not in merged and "pushed into the jaw" in merged["retry"]
-    refused = merge_retry(attempts[0], {"status": "refused", "reason": "collision", "detail": "every pose"})
-    assert refused["withheld"] == attempts[0]["withheld"] and refused["retry"].startswith("refused: collision")
+    assert merged.cuts == again.cuts and merged.contacts == soft + again.contacts
+    assert merged.sim_time_s == 5.5 and merged.phase_time_s == {"approach": 2.2, "close": 0.05}
+    assert merged.withheld is None and "pushed into the jaw" in merged.retry
+    refused = merge_retry(attempts[0], CutAttempt.refused(0, again.target, "collision", "every pose"))
+    assert refused.withheld == attempts[0].withheld and refused.retry.startswith("refused: collision")
+    # the JSON form is results.json's execution item, and reads back as it was
+    assert CutAttempt.from_json(json.loads(json.dumps(merged.to_json()))) == merged
+    assert list(refused.to_json())[:5] == ["index", "target", "status", "reason", "base_x"]
+    assert list(CutAttempt.refused(0, again.target, "collision", "x").to_json()) == \
+        ["index", "target", "status", "reason", "detail", "cuts", "contacts", "sim_time_s"]
 
 
 def test_a_withheld_cut_that_pressed_only_wood_the_plan_removes_comes_back():
@@ -282,8 +292,8 @@ def test_a_withheld_cut_that_pressed_only_wood_the_plan_removes_comes_back():
             ("wire", {"with": "wire", "organ": None}, False)]
     asked = [dataclasses.replace(base, id=name) for name, _, _ in hard]
     plan = Plan([BaseStop(0.0, cuts=[PlannedCut(t, 0.0, np.eye(4), 0.3, None, None, None) for t in asked])], [], 0.0)
-    attempts = [{"target": {"id": name}, "status": "executed", "withheld": "not closed: ...",
-                 "contacts": [{**c, "peak_force_n": 30.0}]} for name, c, _ in hard]
+    attempts = [CutAttempt(0, TargetRecord(name, 9, (0.0, 0.0, 1.0), 0.01), "executed", withheld="not closed: ...",
+                           contacts=[{**c, "peak_force_n": 30.0}]) for name, c, _ in hard]
     assert [t.id for t in withheld_targets(asked, plan, attempts, 5.0)] == [name for name, _, ok in hard if ok]
 
 
@@ -322,12 +332,13 @@ def test_ground_truth_targets_carry_their_exact_window_as_room():
     assert len(cuts) == len(gt) >= 3
     moved = 0
     for g, c in zip(gt, cuts):
-        back, on = c["room_m"]
+        back, on = c.room_m
         assert g["s"] + back == pytest.approx(g["window"]["s_min"], abs=1e-5)
         assert g["s"] + on == pytest.approx(g["window"]["s_max"], abs=1e-5)
-        assert c["diameter_m"] == pytest.approx(2 * vine.organ(g["organ"]).radius_at(g["s"]))
-        kind = "parent" if c["rule"].endswith(":parent") else "node" if c["rule"].endswith(":node") else "origin"
-        for d in slides(kind, c["room_m"]):
+        assert c.diameter_m == pytest.approx(2 * vine.organ(g["organ"]).radius_at(g["s"]))
+        assert c.organ == g["organ"] and c.window == g["window"] and c.s_m == g["s"]
+        kind = "parent" if c.rule.endswith(":parent") else "node" if c.rule.endswith(":node") else "origin"
+        for d in slides(kind, c.room_m):
             assert g["window"]["s_min"] < g["s"] + d < g["window"]["s_max"]
             moved += 1
     assert moved >= len(cuts)

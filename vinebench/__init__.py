@@ -12,7 +12,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 __version__ = "0.1.0"
 
-API = ("generate", "load_vine", "render_views", "segment", "prune", "prune_views", "run_trial", "PruneOutput")
+API = ("generate", "load_vine", "render_views", "segment", "prune", "prune_views", "run_trial", "PruneFiles")
 __all__ = ["__version__", *API]
 
 

@@ -16,6 +16,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from pruning.cut_request import CutRequest
+
 
 def generate(seed: int, style: str = "cordon-spur", **overrides: Any):
     """A procedural vine (:class:`sim.spec.VineSpec`) for ``seed``; ``overrides`` are style keys
@@ -102,7 +104,7 @@ def segment(rendered: Sequence, segmenter=None) -> list[tuple]:
 
 
 @dataclass
-class PruneOutput:
+class PruneFiles:
     """What ``vinebench prune`` writes: ``document`` (pruning.json, ``vinebench.pruning/1``), the plant
     model files (name -> JSON) and the overlays (name -> RGB image)."""
 
@@ -110,11 +112,11 @@ class PruneOutput:
     files: dict[str, Any]
     images: dict[str, np.ndarray]
     views: int
-    cuts: list[dict[str, Any]] = field(default_factory=list)
+    cuts: list[CutRequest] = field(default_factory=list)  # pruning.cut_request.CutRequest
 
 
 def prune_views(pairs: Sequence[tuple], policy=None, *, segmenter=None, vine=None,
-                source: dict[str, Any] | None = None, timings: dict[str, float] | None = None) -> PruneOutput:
+                source: dict[str, Any] | None = None, timings: dict[str, float] | None = None) -> PruneFiles:
     """The pruning stage on (frame, instances) pairs: one view's plant model, or the views fused
     (:mod:`pruning.multiview`). With the simulated ``vine``, the exact ground truth and the scores are added.
 
@@ -136,8 +138,8 @@ def prune_views(pairs: Sequence[tuple], policy=None, *, segmenter=None, vine=Non
         gt, gt_regions, metrics = _scored(vine, result.cuts, lambda: gt_cuts_and_regions(vine, policy, frame), timings)
         doc = pruning_document(result, policy, source, gt, gt_regions, metrics, timings)
         files = {"model.json": result.model.to_dict()}
-        images = {"overlay.png": draw_overlay(frame.rgb, result.model, result.cuts, gt)}
-        return PruneOutput(doc, files, images, 1, result.cuts)
+        images = {"overlay.png": draw_overlay(frame.rgb, result.model, result.cuts, _rings(gt))}
+        return PruneFiles(doc, files, images, 1, result.cuts)
     from pruning.multiview import multiview_document, run_multiview
     from vinebench.evaluation.ground_truth import multiview_ground_truth
 
@@ -147,11 +149,16 @@ def prune_views(pairs: Sequence[tuple], policy=None, *, segmenter=None, vine=Non
     doc = multiview_document(result, policy, source, gt, gt_regions, metrics, timings)
     files = {f"model_{k}.json": v.model.to_dict() for k, v in enumerate(result.views)}
     files["model.json"] = {"format": "vinebench.plant_model_views/1", "views": [f"model_{k}.json" for k in range(len(pairs))]}
-    images = {f"overlay_{k}.png": draw_overlay(f.rgb, v.model, [c for c in result.cuts if c["view"] == k],
-                                               None if gt is None else [g for g in gt if g["view"] == k])
+    images = {f"overlay_{k}.png": draw_overlay(f.rgb, v.model, [c for c in result.cuts if c.view == k],
+                                               _rings([g for g in gt or [] if g["view"] == k]))
               for k, (f, v) in enumerate(zip(result.frames, result.views))}
     images["overlay.png"] = mosaic([images[f"overlay_{k}.png"] for k in range(len(pairs))])
-    return PruneOutput(doc, files, images, len(pairs), result.cuts)
+    return PruneFiles(doc, files, images, len(pairs), result.cuts)
+
+
+def _rings(gt: list[dict[str, Any]] | None) -> list:
+    """The ground-truth cuts' image points, drawn as rings on an overlay (none without ground truth)."""
+    return [g.get("image_xy") for g in gt or []]
 
 
 def _scored(vine, cuts: list, ground_truth, timings: dict[str, float]):
@@ -171,7 +178,7 @@ def _scored(vine, cuts: list, ground_truth, timings: dict[str, float]):
 
 
 def prune(vine, seed: int = 0, *, views: int | None = None, segmenter=None, policy=None,
-          noise: bool = True) -> PruneOutput:
+          noise: bool = True) -> PruneFiles:
     """``vinebench prune --seed S`` / ``--vine FILE`` without the files: render the views, segment them
     (exact masks unless ``segmenter``), run the pruning stage and score it against the vine's truth.
     ``document["metrics"]`` holds the scores (``pp_precision``, ``pp_recall``, ...)."""

@@ -8,9 +8,12 @@ merging of a second approach. What needs the simulator is :mod:`vinebench.sim_ta
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from control.planner_params import PlannerParams
+from vinebench.attempts import CutAttempt
 
 
 def cut_kind(rule: str) -> str:
@@ -93,14 +96,15 @@ def replan_targets(plan) -> list:
     return [r.target for r in plan.refusals if r.reason == COLLISION and "arena/" not in r.detail] if plan.cuts else []
 
 
-def merge_retry(first: dict, again: dict) -> dict:
+def merge_retry(first: CutAttempt, again: CutAttempt) -> CutAttempt:
     """One attempt record for a target tried twice: the second approach's record with the first one's
     contacts and time added (the scoring judges both approaches), or the first one with the reason the
     second was refused."""
-    if again["status"] != "executed":
-        return {**first, "retry": f"refused: {again['reason']}: {again.get('detail', '')}"}
-    phases = dict(first.get("phase_time_s", {}))
-    for k, v in again.get("phase_time_s", {}).items():
+    if not again.executed:
+        return dataclasses.replace(first, retry=f"refused: {again.reason}: {again.detail or ''}")
+    phases = dict(first.phase_time_s or {})
+    for k, v in (again.phase_time_s or {}).items():
         phases[k] = round(phases.get(k, 0.0) + v, 3)
-    return {**again, "contacts": first["contacts"] + again["contacts"], "phase_time_s": dict(sorted(phases.items())),
-            "sim_time_s": round(first["sim_time_s"] + again["sim_time_s"], 4), "retry": f"first approach {first.get('withheld', 'closed without cutting')}"}
+    return dataclasses.replace(again, contacts=first.contacts + again.contacts, phase_time_s=dict(sorted(phases.items())),
+                               sim_time_s=round(first.sim_time_s + again.sim_time_s, 4),
+                               retry=f"first approach {first.withheld or 'closed without cutting'}")

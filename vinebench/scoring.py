@@ -1,6 +1,6 @@
-"""Score a cut trial per ground-truth cut (issue 4, part 6).
+"""Score a cut trial per ground-truth cut; the output is a :class:`TrialScore`.
 
-Inputs, all plain JSON-style dicts:
+Inputs, all in their JSON form (as results.json holds them, so a file can be scored again):
 
 * ground-truth cuts (:func:`vinebench.evaluation.ground_truth.gt_cuts`), each with
   ``window: {organ, s_min, s_max, below, above}`` (arc length on that organ, m;
@@ -206,27 +206,74 @@ def score_gt_cut(vine: VineSpec, g: dict, attempts: list[dict], kept: set[int], 
     return {**result, "success": False, "reason": "missed", "attempt": None, "detail": "no cut was planned here"}
 
 
+@dataclass(frozen=True)
+class ScoreMetrics:
+    """The trial's cut metrics (``results.json["metrics"]``'s scoring part): counts of ground-truth cuts,
+    attempts and outcomes; ``cut_success_rate`` is over all ground-truth cuts (1.0 with none);
+    ``failures`` counts each reason of :data:`FAILURE_REASONS` that occurred."""
+
+    gt_cuts: int
+    cut_success_rate: float
+    cuts_attempted: int
+    cuts_succeeded: int
+    damaging_cuts: int
+    collisions: int
+    unreachable: int
+    refused: int
+    failures: dict[str, int]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"gt_cuts": self.gt_cuts, "cut_success_rate": self.cut_success_rate,
+                "cuts_attempted": self.cuts_attempted, "cuts_succeeded": self.cuts_succeeded,
+                "damaging_cuts": self.damaging_cuts, "collisions": self.collisions, "unreachable": self.unreachable,
+                "refused": self.refused, "failures": dict(self.failures)}
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> "ScoreMetrics":
+        return cls(int(d["gt_cuts"]), float(d["cut_success_rate"]), int(d["cuts_attempted"]),
+                   int(d["cuts_succeeded"]), int(d["damaging_cuts"]), int(d["collisions"]), int(d["unreachable"]),
+                   int(d["refused"]), {str(k): int(v) for k, v in d.get("failures", {}).items()})
+
+
+@dataclass(frozen=True)
+class TrialScore:
+    """The scoring stage's output: per ground-truth cut its outcome (``success``, ``reason``, ``attempt``,
+    the ``cut`` that decided it, ``detail``; in ground-truth order), the damaging cuts, and the metrics.
+
+    JSON: ``results.json["scoring"]`` holds ``gt`` and ``damaging``; the metrics are merged into
+    ``results.json["metrics"]``. :meth:`to_json` gives all three keys, :meth:`from_json` reads them back."""
+
+    gt: list[dict[str, Any]]
+    damaging: list[dict[str, Any]]
+    metrics: ScoreMetrics
+
+    def to_json(self) -> dict[str, Any]:
+        return {"gt": self.gt, "damaging": self.damaging, "metrics": self.metrics.to_json()}
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> "TrialScore":
+        return cls(list(d["gt"]), list(d["damaging"]), ScoreMetrics.from_json(d["metrics"]))
+
+
 def score_trial(vine: VineSpec, gt_cuts: list[dict], attempts: list[dict],
-                params: ScoringParams = ScoringParams()) -> dict[str, Any]:
-    """Per ground-truth cut results, damaging cuts, and the trial's cut metrics."""
+                params: ScoringParams = ScoringParams()) -> TrialScore:
+    """Per ground-truth cut results, damaging cuts, and the trial's cut metrics. ``attempts`` in their JSON
+    form (:meth:`vinebench.attempts.CutAttempt.to_json`, results.json's ``execution``), so a trial's file
+    can be scored again."""
     kept, kept_buds, kept_to = kept_parts(vine, gt_cuts)
     per_gt = [score_gt_cut(vine, g, attempts, kept, kept_to, params) for g in gt_cuts]
     damaging = damaging_cuts(vine, attempts, kept_buds)
     succeeded = sum(1 for r in per_gt if r["success"])
     reasons = {r: sum(1 for x in per_gt if x["reason"] == r) for r in FAILURE_REASONS}
     collisions = sum(1 for a in attempts if _collisions(vine, a, (a.get("target") or {}).get("organ"), kept, kept_to, params))
-    return {
-        "gt": per_gt,
-        "damaging": damaging,
-        "metrics": {
-            "gt_cuts": len(gt_cuts),
-            "cut_success_rate": succeeded / len(gt_cuts) if gt_cuts else 1.0,
-            "cuts_attempted": sum(1 for a in attempts if a.get("status") == "executed"),
-            "cuts_succeeded": succeeded,
-            "damaging_cuts": len(damaging),
-            "collisions": collisions,
-            "unreachable": sum(1 for a in attempts if a.get("status") == "refused" and a.get("reason") == "unreachable"),
-            "refused": sum(1 for a in attempts if a.get("status") == "refused"),
-            "failures": {k: v for k, v in reasons.items() if v},
-        },
-    }
+    return TrialScore(per_gt, damaging, ScoreMetrics(
+        gt_cuts=len(gt_cuts),
+        cut_success_rate=succeeded / len(gt_cuts) if gt_cuts else 1.0,
+        cuts_attempted=sum(1 for a in attempts if a.get("status") == "executed"),
+        cuts_succeeded=succeeded,
+        damaging_cuts=len(damaging),
+        collisions=collisions,
+        unreachable=sum(1 for a in attempts if a.get("status") == "refused" and a.get("reason") == "unreachable"),
+        refused=sum(1 for a in attempts if a.get("status") == "refused"),
+        failures={k: v for k, v in reasons.items() if v},
+    ))

@@ -25,6 +25,7 @@ import mujoco
 import numpy as np
 
 from sim.cutting import CutEvent, ShearCutter
+from vinebench.attempts import CutAttempt, TargetRecord
 
 #: Structure names of static world geoms, from their ``arena/<kind>/...`` names (sim.arena).
 ARENA_KINDS = ("post", "wire", "trunk", "ground")
@@ -400,11 +401,6 @@ class MotionParams:
     retreat_speed: float | None = 0.20
 
 
-def _target_record(target) -> dict[str, Any]:
-    return {"id": target.id, "organ": target.organ_id, "point": [round(float(v), 5) for v in target.position],
-            "diameter": round(float(target.diameter), 5)}
-
-
 class _AttemptLog:
     """Splits what the robot touched, cut and spent per cut attempt, from the control steps' phases.
 
@@ -457,7 +453,7 @@ class _AttemptLog:
 
 
 def execute_in_sim(world: SimWorld, plan, *, params: MotionParams = MotionParams(),
-                 on_frame=None, index_of: dict[str, int] | None = None, verify_jaw: bool = True) -> list[dict[str, Any]]:
+                 on_frame=None, index_of: dict[str, int] | None = None, verify_jaw: bool = True) -> list[CutAttempt]:
     """Run ``plan`` (a :class:`control.planner.Plan`) with :func:`control.executor.execute_plan`
     in the simulation, watching contacts and cutting when the shear closes.
 
@@ -498,22 +494,18 @@ def execute_in_sim(world: SimWorld, plan, *, params: MotionParams = MotionParams
     log.finish()
     index_of = index_of or {}
     planned = {c.target.id: c for c in plan.cuts}
-    attempts: list[dict[str, Any]] = []
+    attempts: list[CutAttempt] = []
     for rec, part in zip(report.cuts, log.attempts):
         cut = planned[rec.id]
-        attempts.append({
-            "index": index_of.get(rec.id, len(attempts)), "target": _target_record(cut.target),
-            "status": "executed", "reason": None, "base_x": round(float(rec.base_x), 5),
-            "angle_about_axis_rad": round(float(cut.angle), 5),
-            "tracking_error_m": round(float(rec.position_error), 6),
-            "cuts": part["cuts"], "contacts": part["contacts"],
-            "phase_time_s": {k: round(v, 3) for k, v in sorted(part["phase_time"].items())},
-            "sim_time_s": round(sum(part["phase_time"].values()), 4),
-            **({"withheld": f"not closed: organ(s) {withheld[rec.id]} pushed into the jaw"} if rec.id in withheld else {}),
-            **({"stalled": part["stalled"]} if part.get("stalled") else {}),
-        })
+        attempts.append(CutAttempt(
+            index_of.get(rec.id, len(attempts)), TargetRecord.of(cut.target), "executed",
+            base_x_m=round(float(rec.base_x), 5), angle_about_axis_rad=round(float(cut.angle), 5),
+            tracking_error_m=round(float(rec.position_error), 6), cuts=part["cuts"], contacts=part["contacts"],
+            phase_time_s={k: round(v, 3) for k, v in sorted(part["phase_time"].items())},
+            sim_time_s=round(sum(part["phase_time"].values()), 4),
+            withheld=f"not closed: organ(s) {withheld[rec.id]} pushed into the jaw" if rec.id in withheld else None,
+            stalled=part.get("stalled") or None))
     for r in plan.refusals:
-        attempts.append({"index": index_of.get(r.target.id, len(attempts)), "target": _target_record(r.target),
-                         "status": "refused", "reason": r.reason, "detail": r.detail, "cuts": [], "contacts": [],
-                         "sim_time_s": 0.0})
+        attempts.append(CutAttempt.refused(index_of.get(r.target.id, len(attempts)), TargetRecord.of(r.target),
+                                           r.reason, r.detail))
     return attempts

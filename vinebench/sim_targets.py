@@ -13,11 +13,13 @@ import dataclasses
 import numpy as np
 
 from control.planner_params import PlannerParams
+from pruning.cut_request import CutRequest
+from vinebench.attempts import CutAttempt, TargetRecord
 from sim.spec import VineSpec
 from vinebench.cut_targets import cut_kind, jaw_shifts, on_cordon, slides, view_of
 
 
-def ground_truth_targets(vine: VineSpec, gt: list[dict]) -> list[dict]:
+def ground_truth_targets(vine: VineSpec, gt: list[dict]) -> list[CutRequest]:
     """The ground-truth cuts as pruning cuts for ``--targets ground_truth``: the exact point, pose,
     diameter and organ direction, and as the cut's room (``room_m``, [back, on] [m] along the organ
     from the point) its exact window, so the fallback points spread over the window as a pipeline
@@ -28,12 +30,13 @@ def ground_truth_targets(vine: VineSpec, gt: list[dict]) -> list[dict]:
         w, s = g.get("window"), float(g["s"])
         room = ([round(float(w["s_min"]) - s, 5), round(float(w["s_max"]) - s, 5)]
                 if w is not None and w.get("organ", g["organ"]) == g["organ"] else None)
-        out.append({**g, "item": None, "diameter_m": 2 * organ.radius_at(s), "along": organ.tangent_at(s).tolist(),
-                    "room_m": room})
+        out.append(dataclasses.replace(CutRequest.from_json(g), item=None, diameter_m=2 * organ.radius_at(s),
+                                       along=tuple(organ.tangent_at(s).tolist()),
+                                       room_m=None if room is None else tuple(room)))
     return out
 
 
-def plan_removal(vine: VineSpec, cuts: list[dict]) -> tuple[set[int], dict[int, float]]:
+def plan_removal(vine: VineSpec, cuts: list[CutRequest]) -> tuple[set[int], dict[int, float]]:
     """What the planned cuts remove: (organs removed whole, organ id -> arc length [m] beyond which it goes).
 
     Wood the plan removes anyway is no obstacle: the shear may touch and push it, and closing on it
@@ -45,10 +48,10 @@ def plan_removal(vine: VineSpec, cuts: list[dict]) -> tuple[set[int], dict[int, 
     whole: set[int] = set()
     beyond: dict[int, float] = {}
     for c in cuts:
-        if c.get("organ") is None:
+        if c.organ is None:
             continue
-        organ_id = int(c["organ"])
-        s = float(vine.organ(organ_id).project(np.asarray(c["position"], float))[0])
+        organ_id = int(c.organ)
+        s = float(vine.organ(organ_id).project(c.position)[0])
         organs, _ = removed_by_cut(vine, organ_id, s)
         whole |= organs
         if organ_id not in organs:
@@ -56,21 +59,21 @@ def plan_removal(vine: VineSpec, cuts: list[dict]) -> tuple[set[int], dict[int, 
     return whole, {o: s for o, s in beyond.items() if o not in whole}
 
 
-def removal_order(vine: VineSpec, cuts: list[dict]):
+def removal_order(vine: VineSpec, cuts: list[CutRequest]):
     """A planner ``order_key``: cuts that take off more buds first (whole canes before spur cuts in
     their region), so later approaches do not push wood that is to go anyway. Target ids are ``cut{i}``."""
     from sim.cutting import removed_by_cut
 
     size: dict[str, int] = {}
     for i, c in enumerate(cuts):
-        if c.get("organ") is not None:
-            organ = vine.organ(int(c["organ"]))
-            size[f"cut{i}"] = len(removed_by_cut(vine, organ.id, float(organ.project(np.asarray(c["position"], float))[0]))[1])
+        if c.organ is not None:
+            organ = vine.organ(int(c.organ))
+            size[f"cut{i}"] = len(removed_by_cut(vine, organ.id, float(organ.project(c.position)[0]))[1])
     return lambda target: -size.get(target.id, 0)
 
 
-def plan_targets(cuts: list[dict], models: list, frames: list, instances: list[list], world,
-             params: PlannerParams = PlannerParams()) -> tuple[list, list[dict], dict[str, float]]:
+def plan_targets(cuts: list[CutRequest], models: list, frames: list, instances: list[list], world,
+             params: PlannerParams = PlannerParams()) -> tuple[list, list[CutAttempt], dict[str, float]]:
     """Planner targets for the pruning cuts: (targets, refusals as attempt records, moves [m] by target id).
 
     ``models``, ``frames``, ``instances``: per pruning view; a cut's ``view`` says which one it came from.
@@ -84,36 +87,32 @@ def plan_targets(cuts: list[dict], models: list, frames: list, instances: list[l
     from control.planner import CutTarget
     from vinebench.sim_execution import jaw_clear_target
 
-    view = [int(c["view"]) if c.get("view") is not None else view_of(c["position"], frames) for c in cuts]
-    on_main = [(c.get("item") is not None and models[k].item(c["item"]).organ_type == "main_cordon")
-               or on_cordon(frames[k], instances[k], np.asarray(c["position"], float)) for c, k in zip(cuts, view)]
+    view = [int(c.view) if c.view is not None else view_of(c.position, frames) for c in cuts]
+    on_main = [(c.item is not None and models[k].item(c.item).organ_type == "main_cordon")
+               or on_cordon(frames[k], instances[k], c.position) for c, k in zip(cuts, view)]
     near, clean = _removed_wood_of(world.scene.vine, [c for c, bad in zip(cuts, on_main) if not bad])
     targets, refused, moved = [], [], {}
     for i, c in enumerate(cuts):
-        item = models[view[i]].item(c["item"]) if c.get("item") is not None else None
-        diameter = float(item.thickness_m) if item is not None and item.thickness_m else float(c.get("diameter_m", 0.0))
-        pos = np.asarray(c["position"], float)
+        item = models[view[i]].item(c.item) if c.item is not None else None
+        diameter = float(item.thickness_m) if item is not None and item.thickness_m else float(c.diameter_m or 0.0)
+        pos = c.position
         tid = f"cut{i}"
-        own = c.get("organ")
-        rule = str(c.get("rule", ""))
-        kind = cut_kind(rule)
+        own = c.organ
+        kind = cut_kind(c.rule or "")
         touch_ok, touch_beyond = _touch_sets(world.scene.vine, c, pos, near, clean)
-        target = CutTarget(tid, pos, np.asarray(c["orientation"], float), diameter, organ_id=own,
+        target = CutTarget(tid, pos, np.asarray(c.orientation_wxyz, float), diameter, organ_id=own,
                            touch_ok=touch_ok, touch_beyond=touch_beyond)
         if on_main[i]:
-            refused.append({"index": i, "target": {"id": tid, "organ": c.get("organ"), "point": [round(float(v), 5) for v in pos],
-                                                   "diameter": round(diameter, 5)},
-                            "status": "refused", "reason": "damaging", "detail": "the target lies on the main cordon",
-                            "cuts": [], "contacts": [], "sim_time_s": 0.0})
+            refused.append(CutAttempt.refused(i, TargetRecord.of(target), "damaging", "the target lies on the main cordon"))
             continue
         # the organ's direction at the cut (pruning's "along"); a cut without one: its item's chord, which
         # on a curving cane can miss the direction at its base by as much as 40 deg
-        along = np.asarray(c.get("along", (0.0, 0.0, 0.0)), float)
-        if "along" not in c and item is not None and item.origin_3d is not None and item.endpoint_3d is not None:
+        along = np.asarray(c.along if c.along is not None else (0.0, 0.0, 0.0), float)
+        if c.along is None and item is not None and item.origin_3d is not None and item.endpoint_3d is not None:
             along = np.asarray(item.endpoint_3d, float) - np.asarray(item.origin_3d, float)
         if np.linalg.norm(along) > 1e-6:
             unit = along / np.linalg.norm(along)
-            room = c.get("room_m")
+            room = c.room_m
             clear = jaw_clear_target(world, target, unit, jaw_shifts(kind, room, params))
             shift = 0.0
             if clear is not None and clear is not target:
@@ -127,32 +126,32 @@ def plan_targets(cuts: list[dict], models: list, frames: list, instances: list[l
     return farthest_removal(world.scene.vine, cuts, targets), refused, moved
 
 
-def _removed_wood_of(vine: VineSpec, cuts: list[dict]) -> tuple[list[tuple[int, float]], set[int]]:
+def _removed_wood_of(vine: VineSpec, cuts: list[CutRequest]) -> tuple[list[tuple[int, float]], set[int]]:
     """What ``cuts`` (none on the cordon, each at the point to count from) remove, as ``touch_beyond``
     pairs for every target (``(organ, -1)``: the whole organ), and the organs they cut clean at their base."""
     removed, beyond = plan_removal(vine, cuts)
     # In the jaw only organs cut at their own base: an organ the plan removes by cutting its parent is
     # kept when that cut is refused, and a wrong plan must not turn into a cut of wood the vine keeps
     # (allowing all removed wood in the jaw made more damaging cuts on development vines).
-    clean = {int(c["organ"]) for c in cuts if c.get("cut_type") == "clean" and c.get("organ") is not None}
+    clean = {int(c.organ) for c in cuts if c.cut_type == "clean" and c.organ is not None}
     return sorted([(o, -1.0) for o in removed] + list(beyond.items())), clean
 
 
-def _touch_sets(vine: VineSpec, cut: dict, position: np.ndarray, near: list[tuple[int, float]],
+def _touch_sets(vine: VineSpec, cut: CutRequest, position: np.ndarray, near: list[tuple[int, float]],
                 clean: set[int]) -> tuple[tuple[int, ...], tuple[tuple[int, float], ...]]:
     """(``touch_ok``, ``touch_beyond``) of ``cut`` made at ``position`` [m, world], from :func:`_removed_wood_of`."""
     from sim.cutting import removed_by_cut
 
-    own = cut.get("organ")
+    own = cut.organ
     ok = {o for o in clean if o != own}
-    if str(cut.get("rule", "")).endswith(":parent") and own is not None:
+    if (cut.rule or "").endswith(":parent") and own is not None:
         # what this very cut takes off (the organs beyond it on the parent) may be in its jaw
         organ = vine.organ(int(own))
         ok |= removed_by_cut(vine, organ.id, float(organ.project(np.asarray(position, float))[0]))[0] - {organ.id}
     return tuple(sorted(ok)), tuple((o, s) for o, s in near if o != own)
 
 
-def farthest_removal(vine: VineSpec, cuts: list[dict], targets: list) -> list:
+def farthest_removal(vine: VineSpec, cuts: list[CutRequest], targets: list) -> list:
     """``targets`` whose ``touch_beyond`` (and a parent cut's ``touch_ok``) count as removed only the wood
     beyond the farthest point each cut may be made at: its point or a fallback point (``alternatives``).
 
@@ -160,27 +159,28 @@ def farthest_removal(vine: VineSpec, cuts: list[dict], targets: list) -> list:
     where on its window that neighbour's cut will land; wood up to the farthest fallback point may stay
     (a base-bud cut made a cm up its window keeps the first bud, and the next cut's approach, planned as
     if that bud went, presses into it at tens of N). The scoring counts all of a window as kept."""
-    far: list[dict | None] = []  # per target its cut at its farthest point (None: no organ)
+    far: list[CutRequest | None] = []  # per target its cut at its farthest point (None: no organ)
     for t in targets:
         c = cuts[int(t.id[3:])]
-        if c.get("organ") is None:
+        if c.organ is None:
             far.append(None)
             continue
-        organ = vine.organ(int(c["organ"]))
+        organ = vine.organ(int(c.organ))
         points = [np.asarray(t.position, float), *(np.asarray(a, float) for a in t.alternatives)]
-        far.append({**c, "position": max(points, key=lambda p: float(organ.project(p)[0]))})
+        farthest = max(points, key=lambda p: float(organ.project(p)[0]))
+        far.append(dataclasses.replace(c, position_m=tuple(float(v) for v in farthest)))
     near, clean = _removed_wood_of(vine, [c for c in far if c is not None])
     out = []
     for t, c in zip(targets, far):
         if c is None:
             out.append(t)
             continue
-        touch_ok, touch_beyond = _touch_sets(vine, c, c["position"], near, clean)
+        touch_ok, touch_beyond = _touch_sets(vine, c, c.position, near, clean)
         out.append(dataclasses.replace(t, touch_ok=touch_ok, touch_beyond=touch_beyond))
     return out
 
 
-def withheld_targets(targets: list, plan, attempts: list[dict], force_limit_n: float) -> list:
+def withheld_targets(targets: list, plan, attempts: list[CutAttempt], force_limit_n: float) -> list:
     """Of the requested ``targets``, those whose attempt in ``plan`` cut nothing, withheld (a neighbour
     pushed into the jaw, the shear left open) or closed on no wood (the arm pushed off its line, the
     target off its organ's axis), without pressing kept wood or the trellis harder than
@@ -192,11 +192,11 @@ def withheld_targets(targets: list, plan, attempts: list[dict], force_limit_n: f
     by_id = {t.id: t for t in targets}
     out = []
     for a in attempts:
-        cut = planned.get(a["target"]["id"])
-        if cut is None or a.get("status") != "executed" or ("withheld" not in a and a.get("cuts")):
+        cut = planned.get(a.target.id)
+        if cut is None or not a.executed or (a.withheld is None and a.cuts):
             continue
         t = by_id[cut.target.id]
-        if any(c["peak_force_n"] > force_limit_n and not _removed_wood(t, c) for c in a["contacts"]):
+        if any(c["peak_force_n"] > force_limit_n and not _removed_wood(t, c) for c in a.contacts):
             continue
         out.append(dataclasses.replace(t, avoid_angles=(*t.avoid_angles, cut.angle)))
     return out

@@ -36,9 +36,12 @@ from typing import Any, Iterator
 import numpy as np
 
 from control.planner_params import PlannerParams
+from pruning.cut_request import CutRequest
+from vinebench.attempts import CutAttempt
 from sim.spec import VineSpec
 from vinebench.cut_targets import merge_retry, replan_targets, view_of
 from vinebench.errors import UsageError
+from vinebench.scoring import TrialScore
 from vinebench.sim_targets import ground_truth_targets, plan_targets, removal_order, withheld_targets
 
 FORMAT = "vinebench.trial/1"
@@ -135,9 +138,9 @@ class PruningStage:
     view, the cuts to make (pruning's, the exact ones with ``targets_from="ground_truth"``, plus extras),
     the exact ground truth, and the ``vinebench.pruning/1`` document merged into results.json."""
 
-    result: Any  # pruning.pipeline.PruningResult or pruning.multiview.MultiViewResult
+    result: Any  # pruning.pipeline.PruningOutput or pruning.multiview.MultiViewResult
     models: list
-    cuts: list[dict[str, Any]]
+    cuts: list[CutRequest]
     gt: list[dict[str, Any]]
     metrics: dict[str, Any]
     document: dict[str, Any]
@@ -150,7 +153,7 @@ class PlanningStage:
     (kept for the second pass)."""
 
     targets: list
-    refused: list[dict[str, Any]]
+    refused: list[CutAttempt]
     moved: dict[str, float]
     plan: Any
     planner: Any
@@ -162,7 +165,7 @@ class Execution:
     """The execution stage's output: one attempt record per target (``results.json["execution"]``), the
     second pass's plan (None when there was none) and the simulated time [s] of both passes."""
 
-    attempts: list[dict[str, Any]]
+    attempts: list[CutAttempt]
     retry_plan: Any
     sim_time_s: float
 
@@ -181,8 +184,8 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
               approach=None, views: int | str = "auto") -> dict[str, Any]:
     """Run one trial and write its files into ``out`` (an existing folder); returns the results dict.
 
-    ``extra_targets`` (tests, experiments): cuts in the pruning output's format
-    (``position``, ``orientation`` wxyz) appended to the pipeline's. ``motion``:
+    ``extra_targets`` (tests, experiments): cuts in ``pruning.json``'s format (at least ``position`` and
+    ``orientation`` wxyz; :meth:`pruning.cut_request.CutRequest.from_json`) appended to the pipeline's. ``motion``:
     :class:`vinebench.sim_execution.MotionParams` (default speeds when None). ``targets_from``:
     ``"pipeline"`` (the pruning points) or ``"ground_truth"`` (the exact cuts, with the organ's
     true diameter and direction: what the robot alone gets right, perception and pruning aside).
@@ -213,7 +216,7 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     if recorder is not None:
         recorder.close()
     with clock("scoring"):
-        scoring = score_trial(vine, pruning.gt, execution.attempts)
+        scoring = score_trial(vine, pruning.gt, [a.to_json() for a in execution.attempts])
     with clock("images"):
         write_after(ts, vine, seg, pruning, execution, scoring, multi=views != 1, out=out)
     metrics = trial_metrics(scoring, planning, execution, pruning, wall0, clock)
@@ -272,10 +275,11 @@ def prune_stage(vine: VineSpec, seed: int, seg: Segmentation, perception: str, *
         models = [pr.model]
     if targets_from == "ground_truth":
         pr.cuts[:] = ground_truth_targets(vine, gt)
-    for c in extra_targets or []:
-        k = view_of(c["position"], frames)
-        (uv,), _ = frames[k].project(np.asarray(c["position"], float)[None])
-        pr.cuts.append({"organ": None, "item": None, "view": k, "image_xy": [round(float(uv[0]), 1), round(float(uv[1]), 1)], **c})
+    for extra in extra_targets or []:
+        c = CutRequest.from_json(extra)
+        k = view_of(c.position, frames)
+        (uv,), _ = frames[k].project(c.position[None])
+        pr.cuts.append(dataclasses.replace(c, view=k, image_xy_px=(round(float(uv[0]), 1), round(float(uv[1]), 1))))
     if targets_from == "pipeline":
         label_cuts(pr.cuts, vine)
     metrics = score_pruning(pr.cuts, gt)
@@ -370,13 +374,13 @@ def execute_stage(world, planning: PlanningStage, params: PlannerParams, approac
         with clock("planning"):
             retry_plan = planning.planner.plan(retry, world.sim.base_x())
         with clock("execution"):
-            again = {a["target"]["id"]: a for a in execute_in_sim(world, retry_plan, params=motion, on_frame=on_frame,
-                                                                  index_of=index_of)}
-        firsts = {a["target"]["id"]: a for a in attempts}
-        attempts = [a for a in attempts if a["target"]["id"] not in again]
-        attempts += [merge_retry(firsts[i], a) if firsts[i]["status"] == "executed" else a for i, a in again.items()]
+            again = {a.target.id: a for a in execute_in_sim(world, retry_plan, params=motion, on_frame=on_frame,
+                                                            index_of=index_of)}
+        firsts = {a.target.id: a for a in attempts}
+        attempts = [a for a in attempts if a.target.id not in again]
+        attempts += [merge_retry(firsts[i], a) if firsts[i].executed else a for i, a in again.items()]
     with clock("execution"):
-        attempts = sorted(attempts + planning.refused, key=lambda a: a["index"])
+        attempts = sorted(attempts + planning.refused, key=lambda a: a.index)
         moved = dict(planning.moved)
         final = {c.target.id: c for c in plan.cuts + (retry_plan.cuts if retry_plan is not None else [])}
         for c in final.values():
@@ -385,13 +389,13 @@ def execute_stage(world, planning: PlanningStage, params: PlannerParams, approac
             if d > 1e-9:
                 moved[c.target.id] = round(moved.get(c.target.id, 0.0) + d, 4)
         for a in attempts:
-            a["target"]["moved_m"] = moved.get(a["target"]["id"], 0.0)
+            a.target.moved_m = moved.get(a.target.id, 0.0)
         sim_time = world.sim.time() - t_sim0
     return Execution(attempts, retry_plan, sim_time)
 
 
 def write_after(ts: TrialScene, vine: VineSpec, seg: Segmentation, pruning: PruningStage, execution: Execution,
-                scoring: dict[str, Any], *, multi: bool, out: Path) -> None:
+                scoring: TrialScore, *, multi: bool, out: Path) -> None:
     """``after.png`` (the same camera after the trial, robot hidden), ``pruned_vine.json`` and ``overlay.png``."""
     import cv2
 
@@ -406,27 +410,28 @@ def write_after(ts: TrialScene, vine: VineSpec, seg: Segmentation, pruning: Prun
         after = ts.renderer.render(world.data, ts.camera, vine, np.random.default_rng(0), noise=False)
     ts.renderer.close()
     cv2.imwrite(str(out / "after.png"), cv2.cvtColor(after.rgb, cv2.COLOR_RGB2BGR))
-    made = [(c["organ"], c["s"]) for a in execution.attempts for c in a.get("cuts", [])]
+    made = [(c["organ"], c["s"]) for a in execution.attempts for c in a.cuts]
     write_json(out / "pruned_vine.json", prune_spec(vine, made).to_dict())
     if multi:
         # The plant models live in the row views' pixels: on the whole-vine image draw the cuts,
         # projected into it, without the per-view models.
-        def here(c: dict) -> dict:
-            (uv,), _ = frame.project(np.asarray(c["position"], float)[None])
-            return {**c, "image_xy": [float(uv[0]), float(uv[1])]}
+        def here(position) -> tuple[float, float]:
+            (uv,), _ = frame.project(np.asarray(position, float)[None])
+            return float(uv[0]), float(uv[1])
 
-        base = draw_overlay(ts.view.rgb, None, [here(c) for c in cuts], [here(g) for g in gt])
+        base = draw_overlay(ts.view.rgb, None, [dataclasses.replace(c, image_xy_px=here(c.position_m)) for c in cuts],
+                            [here(g["position"]) for g in gt])
     else:
-        base = draw_overlay(ts.view.rgb, pruning.result.model, cuts, gt)
-    overlay = draw_outcomes(base, frame, execution.attempts, scoring)
+        base = draw_overlay(ts.view.rgb, pruning.result.model, cuts, [g.get("image_xy") for g in gt])
+    overlay = draw_outcomes(base, frame, [a.to_json() for a in execution.attempts], scoring.to_json())
     cv2.imwrite(str(out / "overlay.png"), cv2.cvtColor(overlay, cv2.COLOR_RGB2BGR))
 
 
-def trial_metrics(scoring: dict[str, Any], planning: PlanningStage, execution: Execution, pruning: PruningStage,
+def trial_metrics(scoring: TrialScore, planning: PlanningStage, execution: Execution, pruning: PruningStage,
                   wall0: float, clock: StageClock) -> dict[str, Any]:
     """``results.json["metrics"]``: the scoring's, simulated time, base travel, tracking error, wall times."""
-    m = scoring["metrics"]
-    executed = m["cuts_attempted"]
+    m = scoring.metrics.to_json()
+    executed = scoring.metrics.cuts_attempted
     retry = execution.retry_plan
     return {
         **m,
@@ -434,7 +439,7 @@ def trial_metrics(scoring: dict[str, Any], planning: PlanningStage, execution: E
         "time_per_cut_s": round(execution.sim_time_s / executed, 4) if executed else None,
         "base_travel_m": round(planning.plan.base_travel + (retry.base_travel if retry else 0.0), 4),
         "pruning_cuts": len(pruning.cuts),
-        "max_tracking_error_m": max((a.get("tracking_error_m", 0.0) for a in execution.attempts), default=0.0),
+        "max_tracking_error_m": max((a.tracking_error_m or 0.0 for a in execution.attempts), default=0.0),
         "wall_time_s": round(time.perf_counter() - wall0, 3),
         "stage_wall_time_s": clock.times,
         "pruning": pruning.metrics,
@@ -442,7 +447,7 @@ def trial_metrics(scoring: dict[str, Any], planning: PlanningStage, execution: E
 
 
 def trial_results(pruning: PruningStage, ts: TrialScene, planning: PlanningStage, execution: Execution,
-                  scoring: dict[str, Any], metrics: dict[str, Any], *, seed: int, robot: str, targets_from: str,
+                  scoring: TrialScore, metrics: dict[str, Any], *, seed: int, robot: str, targets_from: str,
                   approach=None) -> dict[str, Any]:
     """The ``vinebench.trial/1`` document (results.json): the pruning document, then the trial's keys."""
     from vinebench.approach import ApproachParams
@@ -458,9 +463,9 @@ def trial_results(pruning: PruningStage, ts: TrialScene, planning: PlanningStage
         "approach": (approach if approach is not None else ApproachParams()).to_dict(),
         "camera": ts.camera.to_json(),
         "camera_in_base": _camera_in_base(ts.world.robot, ts.x_centre, ts.camera.world_from_camera),
-        "plan": {**planning.plan.summary(), "retry": retry.summary() if retry else None},
-        "execution": execution.attempts,
-        "scoring": {"gt": scoring["gt"], "damaging": scoring["damaging"]},
+        "plan": {**planning.plan.summary().to_json(), "retry": retry.summary().to_json() if retry else None},
+        "execution": [a.to_json() for a in execution.attempts],
+        "scoring": {"gt": scoring.gt, "damaging": scoring.damaging},
         "metrics": metrics,
     }
     return json.loads(json.dumps(results, default=_plain))

@@ -234,7 +234,7 @@ class ApproachCutEnv(gym.Env):
             raise RuntimeError("ApproachCut-v0: call reset() before step() (and again after the episode ends)")
         self._episode["actions"].append(np.array(action, copy=True))
         w = self.world.sim_world
-        sim, d = w.sim, w.data
+        d = w.data
         dq_ref = self._joint_rates(np.clip(np.asarray(action, np.float64), -1.0, 1.0))
         lo, hi = self.robot.q_lower, self.robot.q_upper
         zero = np.zeros(self.robot.nq)
@@ -369,7 +369,7 @@ class ApproachCutEnv(gym.Env):
                    "status": "executed", "reason": None, "cuts": [e.to_dict() for e in w.trigger.events],
                    "contacts": list(self.contacts.values()),
                    **({"stalled": note} if note else {})}
-        result = score_trial(self.vine, [self.g], [attempt], self.scoring)
+        result = score_trial(self.vine, [self.g], [attempt], self.scoring).to_json()
         result["cuts"] = attempt["cuts"]
         return result
 

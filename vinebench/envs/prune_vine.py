@@ -112,7 +112,8 @@ class PruneVineEnv(gym.Env):
 
     # -- one cut --------------------------------------------------------------------------
     def execute_cut(self, k: int, params: ApproachParams) -> dict[str, Any]:
-        """Plan and execute target ``k`` with ``params``; returns the attempt record (vinebench.sim_execution)."""
+        """Plan and execute target ``k`` with ``params``; returns the attempt's JSON record
+        (:meth:`vinebench.attempts.CutAttempt.to_json`, as results.json's ``execution`` holds it)."""
         from control.planner import Planner
         from vinebench.sim_execution import execute_in_sim
 
@@ -122,13 +123,13 @@ class PruneVineEnv(gym.Env):
                           rng=np.random.default_rng(int(self.np_random.integers(2**62))), **params.planner_kwargs())
         plan = planner.plan([target], w.sim_world.sim.base_x())
         attempts = execute_in_sim(w.sim_world, plan, params=params.to_motion_params(), index_of={target.id: k})
-        return attempts[0]
+        return attempts[0].to_json()
 
     def score(self, k: int, attempt: dict[str, Any]) -> dict[str, Any]:
         """The trial's score of ground-truth cut ``k`` given its attempt."""
         from vinebench.scoring import score_trial
 
-        return score_trial(self.vine, [self.gt[k]], [attempt])
+        return score_trial(self.vine, [self.gt[k]], [attempt]).to_json()
 
     def _obs(self) -> dict[str, np.ndarray]:
         k = min(self._k, len(self.targets) - 1)
