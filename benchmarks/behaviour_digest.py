@@ -1,13 +1,17 @@
 """A digest of trial results for checking that a change leaves the behaviour as it was.
 
     python benchmarks/behaviour_digest.py --seeds 0:20 [--perception oracle,learned] [--workers 2] --out before.json
-    python benchmarks/behaviour_digest.py --compare before.json after.json
+    python benchmarks/behaviour_digest.py --compare before.json after.json [--added KEY ...]
 
 The first form runs ``vinebench trials`` for every perception listed on the seeds (Panda, the pipeline's
 targets) and writes, for each trial, its ``results.json`` with every wall-clock figure removed (keys naming
 ``wall`` or ``timings``: they measure this machine, not the behaviour) and the sha256 of that document in
 canonical form. The second form compares two digests trial by trial and prints, for each trial that differs,
 the first paths where the documents part; it exits 0 when every trial is identical, 1 otherwise, 2 on bad input.
+``--added KEY`` (a top-level key of results.json, or a dotted path such as ``policy.fuse_distance_m``)
+names a key the change adds on purpose, a new record of a setting: it is dropped from the after
+document wherever the before document lacks it, and every such drop is counted and printed, so a
+new key cannot hide a changed value.
 """
 
 from __future__ import annotations
@@ -83,11 +87,31 @@ def run_digest(seeds: range, perceptions: list[str], workers: int, keep: Path | 
     return {"format": FORMAT, "seeds": [seeds.start, seeds.stop], "perceptions": perceptions, "trials": trials}
 
 
-def compare(a: dict[str, Any], b: dict[str, Any]) -> int:
+def drop_added(before: Any, after: Any, paths: list[str]) -> tuple[Any, int]:
+    """``after`` without the keys at ``paths`` (dotted, from the document's top) that ``before`` lacks;
+    and how many were dropped."""
+    dropped = 0
+    after = json.loads(json.dumps(after))
+    for path in paths:
+        *parents, last = path.split(".")
+        x, y = before, after
+        for k in parents:
+            x, y = (x.get(k) if isinstance(x, dict) else None), (y.get(k) if isinstance(y, dict) else None)
+        if isinstance(y, dict) and last in y and not (isinstance(x, dict) and last in x):
+            del y[last]
+            dropped += 1
+    return after, dropped
+
+
+def compare(a: dict[str, Any], b: dict[str, Any], added: list[str] | None = None) -> int:
     keys = sorted(set(a["trials"]) | set(b["trials"]))
-    same = 0
+    same = dropped = 0
     for key in keys:
         x, y = a["trials"].get(key), b["trials"].get(key)
+        if x is not None and y is not None and added:
+            doc, n = drop_added(x["results"], y["results"], added)
+            dropped += n
+            y = {"sha256": canonical_sha256(doc), "results": doc}
         if x is None or y is None:
             print(f"{key}: only in {'after' if x is None else 'before'}")
         elif x["sha256"] == y["sha256"]:
@@ -96,6 +120,8 @@ def compare(a: dict[str, Any], b: dict[str, Any]) -> int:
             print(f"{key}: differs")
             for line in differences(x["results"], y["results"]):
                 print(f"    {line}")
+    if added:
+        print(f"added keys dropped before comparing: {dropped} ({', '.join(added)})")
     print(f"identical: {same} of {len(keys)} trials")
     return 0 if same == len(keys) else 1
 
@@ -108,6 +134,8 @@ def main() -> int:
     ap.add_argument("--keep", type=Path, default=None, help="keep the trial folders here (resumable)")
     ap.add_argument("--out", type=Path, help="digest JSON to write")
     ap.add_argument("--compare", type=Path, nargs=2, metavar=("BEFORE", "AFTER"))
+    ap.add_argument("--added", nargs="+", default=[], metavar="KEY",
+                    help="with --compare: keys the change adds on purpose (dotted paths), dropped where BEFORE lacks them")
     args = ap.parse_args()
     if args.compare is not None:
         try:
@@ -118,7 +146,7 @@ def main() -> int:
         if a.get("format") != FORMAT or b.get("format") != FORMAT:
             print(f"behaviour_digest: error: both files must be {FORMAT} digests", file=sys.stderr)
             return 2
-        return compare(a, b)
+        return compare(a, b, args.added)
     from vinebench.errors import UsageError
     from vinebench.io import parse_seed_range, write_json
 

@@ -6,7 +6,7 @@ Runs one oracle trial (``vinebench trial --seed S``) with its IK calls counted a
 planning stage's wall time, the time inside ``control.ik.solve_from``, and the
 ``control.ik.solve_pose`` calls and iterations, split by success. ``--stall N`` runs the planner's
 cut-pose search with an IK stall test of N iterations instead of
-``control.planner.CUT_POSE_STALL_ITER``. Wall times move by 20 % or more from run to run on this
+``PlannerParams.cut_pose_stall_iter`` (the trial's ``--planner`` key). Wall times move by 20 % or more from run to run on this
 shared 2-core machine; the iteration counts are exact and the same for the same seed.
 """
 
@@ -22,6 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import control.ik as ik  # noqa: E402
 import control.planner as planner  # noqa: E402
+from control.planner_params import PlannerParams  # noqa: E402
 from vinebench.trial import trial_for_seed  # noqa: E402
 
 
@@ -34,7 +35,6 @@ def main() -> int:
         if args.stall < 1:
             print(f"--stall {args.stall}: must be at least 1", file=sys.stderr)
             return 2
-        planner.CUT_POSE_STALL_ITER = args.stall
     counts = {True: [0, 0], False: [0, 0]}  # success -> [calls, iterations]
     in_solve_from = [0.0]
     solve_pose, solve_from = ik.solve_pose, ik.solve_from
@@ -55,9 +55,11 @@ def main() -> int:
     ik.solve_pose, ik.solve_from = counted_pose, timed_from
     planner.solve_pose = counted_pose  # the planner's own pre-cut and draw-back solves
     with tempfile.TemporaryDirectory() as out:
-        doc = trial_for_seed(args.seed, Path(out), {})
+        options = {} if args.stall is None else {"planner": {"cut_pose_stall_iter": args.stall}}
+        doc = trial_for_seed(args.seed, Path(out), options)
     m = doc["metrics"]
-    print(f"seed {args.seed}, cut-pose IK stall test {planner.CUT_POSE_STALL_ITER} iterations")
+    stall = PlannerParams.cut_pose_stall_iter if args.stall is None else args.stall
+    print(f"seed {args.seed}, cut-pose IK stall test {stall} iterations")
     print(f"trial wall {m['wall_time_s']:.1f} s, planning {m['stage_wall_time_s']['planning']:.1f} s, "
           f"of which solve_from {in_solve_from[0]:.1f} s")
     for ok, name in ((True, "successful"), (False, "failed")):

@@ -37,7 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, n
 from perception.base import Frame
 from pruning.multiview import run_multiview
 from pruning.policy import Policy, load_policy
-from pruning.rules import PARENT_WINDOW_M
+from pruning.rules import WINDOWS
 from sim.camera import DEFAULT_SIZE
 from sim.generator import generate
 from vinebench.api import render_views, segment
@@ -86,7 +86,7 @@ def room_errors(vine, cuts: list, gt: list[dict]) -> dict[str, list[tuple[float,
         if key.endswith(":parent"):
             organ = vine.organ(int(c.organ))
             key += (" (parent's end)" if abs(w["s_max"] - organ.length) < 1e-4
-                    else " (4 cm)" if abs(w["s_max"] - w["s_min"] - PARENT_WINDOW_M) < 1e-4 else " (next organ)")
+                    else " (4 cm)" if abs(w["s_max"] - w["s_min"] - WINDOWS.parent_m) < 1e-4 else " (next organ)")
         out[key].append((c.s_m + c.room_m[0] - w["s_min"], c.s_m + c.room_m[1] - w["s_max"]))
     return out
 

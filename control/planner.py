@@ -21,6 +21,7 @@ import pinocchio as pin
 
 from control.ik import cut_pose_candidates, solve_cached, solve_pose
 from control.model import RobotModel
+from control.planner_params import PlannerParams
 from control.robots import BaseMount
 from control.self_collision import SelfCollision
 from control.trajectory import LinePath, TrajectoryError, line_path
@@ -29,16 +30,6 @@ UNREACHABLE = "unreachable"
 TOO_THICK = "too_thick"
 COLLISION = "collision"
 REFUSAL_REASONS = (UNREACHABLE, TOO_THICK, COLLISION)
-#: IK stall test (iterations without 1 % progress) of the cut-pose search, which tries 10-14 rotations
-#: from 5 starts for each pose and needs only some of them: its converging solves take few
-#: iterations, while the failing ones run to the test and take most of the search's iterations.
-#: 20 instead of :data:`control.ik.STALL_ITER` (40, which arbitrary targets from far starts need)
-#: gives the same results on development vines apart from wall times, with fewer iterations
-#: (``benchmarks/bench_planning.py`` counts them). 10 would save more, but from other starts it gives
-#: up on solves that converge after a plateau (tests/test_control.py).
-CUT_POSE_STALL_ITER = 20
-#: Rotations about the organ axis [rad] tried for a tilted blade plane (fewer than for the square one: a fallback).
-TILT_ANGLES = tuple(np.deg2rad([0.0, -30.0, 30.0, -60.0, 60.0]))
 
 
 @dataclass(frozen=True)
@@ -259,14 +250,6 @@ def order_cuts(robot: RobotModel, cuts: Sequence[PlannedCut], q_start: np.ndarra
     return [cuts[k - 1] for k in tour[1:]]
 
 
-#: [rad] a joint-space segment is checked every this much travel of the joint that moves most (up to
-#: 17 mm of tool travel at the Panda's 0.85 m reach) while the planner looks for poses and routes ...
-TRANSFER_STEP_RAD = 0.02
-#: [rad] ... and every this much on the routes the arm will take (its transfers between pre-cut poses
-#: and home): about 4 mm of tool travel for one joint at full reach, under the 3 mm wire's diameter plus
-#: the blade's 4 mm thickness. At 0.02 rad (17 mm) the blade can pass through a wire between two
-#: samples, and the shear then meets a trellis wire on a transfer the check had passed.
-EXECUTED_STEP_RAD = 0.005
 
 
 class Planner:
@@ -283,14 +266,18 @@ class Planner:
 
     def __init__(self, robot: RobotModel, mount: BaseMount | None = None, *, standoff: float = 0.08,
                  collision_check: CollisionCheck | None = None, rng: np.random.Generator | None = None,
-                 n_seeds: int = 4, clear_back: tuple[float, ...] = (0.12, 0.25),
+                 n_seeds: int = PlannerParams.ik_seeds, clear_back: tuple[float, ...] = PlannerParams.clear_back_m,
                  self_collision: bool = True, tilt_deg: tuple[float, ...] = (),
                  order_key: Callable[[CutTarget], float] | None = None,
                  clearance: Callable[[np.ndarray, float, CutTarget], float] | None = None,
-                 roomy_m: float = 0.006, tool_blocked: Callable[[str], bool] | None = None,
+                 roomy_m: float = PlannerParams.roomy_m, tool_blocked: Callable[[str], bool] | None = None,
                  side_deg: tuple[float, ...] = (), refine_steps: int = 0,
                  tool_check: ToolCheck | None = None, steep_tilt_deg: tuple[float, ...] = (),
-                 shallow_m: float = 0.0, plough_check: CollisionCheck | None = None) -> None:
+                 shallow_m: float = 0.0, plough_check: CollisionCheck | None = None,
+                 tilt_turns_deg: tuple[float, ...] = PlannerParams.tilt_turns_deg,
+                 cut_pose_stall_iter: int = PlannerParams.cut_pose_stall_iter,
+                 transfer_step_rad: float = PlannerParams.transfer_step_rad,
+                 executed_step_rad: float = PlannerParams.executed_step_rad) -> None:
         if standoff <= 0:
             raise ValueError(f"standoff {standoff} m: must be positive")
         self.robot = robot
@@ -314,6 +301,10 @@ class Planner:
         self.order_key = order_key
         self.clearance = clearance  # [m] distance from the robot to what it must not touch (e.g. sim.robot.clearance_meter)
         self.roomy_m = roomy_m  # [m] cut poses with less clearance are tried after the roomier ones
+        self.tilt_turns = tuple(np.deg2rad(list(tilt_turns_deg)))  # [rad] rotations tried for a tilted blade
+        self.cut_pose_stall_iter = cut_pose_stall_iter
+        self.transfer_step_rad = transfer_step_rad  # [rad] collision sampling while searching
+        self.executed_step_rad = executed_step_rad  # [rad] ... and on the routes the arm takes
         # Whether a collision message names a part rigid with the tool (the shear, its jaw): such a tool pose
         # is blocked from every platform position, so plan() tries it at one only (a static world per plan).
         self.tool_blocked = tool_blocked
@@ -443,7 +434,7 @@ class Planner:
                      tilts: tuple[float, ...] | None = None) -> PlannedCut | None:
         """The cut at ``T`` (square first when ``square``), then tilted by each of ``tilts`` [deg] (default
         :attr:`tilt_deg`) about the tool's y and z axes, both ways; the first plan found, else None."""
-        res = self._plan_pose(target, T, base_x, explain=False, angles=TILT_ANGLES) if square else None
+        res = self._plan_pose(target, T, base_x, explain=False, angles=self.tilt_turns) if square else None
         if res is not None:
             return res
         for deg in self.tilt_deg if tilts is None else tilts:
@@ -451,7 +442,7 @@ class Planner:
                 for sign in (1.0, -1.0):
                     Tt = T.copy()
                     Tt[:3, :3] = T[:3, :3] @ pin.exp3(np.asarray(axis) * np.deg2rad(sign * deg))
-                    res = self._plan_pose(target, Tt, base_x, explain=False, angles=TILT_ANGLES)
+                    res = self._plan_pose(target, Tt, base_x, explain=False, angles=self.tilt_turns)
                     if res is not None:
                         return res
         return None
@@ -490,7 +481,7 @@ class Planner:
             return self.clearance(q, base_x, target) if self.clearance is not None else 0.0
 
         cands = cut_pose_candidates(robot, T, robot.q_home, clearance=clearance, seeds=self.seeds[1:],
-                                    stall_iter=CUT_POSE_STALL_ITER, memo=self._ik_memo,
+                                    stall_iter=self.cut_pose_stall_iter, memo=self._ik_memo,
                                     skip=known_blocked if self.tool_blocked is not None or self.tool_check is not None else None,
                                     roomy_m=self.roomy_m if self.clearance is not None else None,
                                     shallow_m=self._shallow, **ik_kw)
@@ -558,7 +549,7 @@ class Planner:
         Tc, msg = refused
         if Tc is None:
             return msg
-        ik = solve_cached(self.robot, Tc, (self.robot.q_home, *self.seeds[1:]), CUT_POSE_STALL_ITER, self._ik_memo)
+        ik = solve_cached(self.robot, Tc, (self.robot.q_home, *self.seeds[1:]), self.cut_pose_stall_iter, self._ik_memo)
         if not ik.success:
             return None
         msg = self.check(ik.q, base_x, target) or msg
@@ -629,7 +620,7 @@ class Planner:
             if self.order_key is not None:  # stable: the short order stays among equal keys
                 sequence.sort(key=lambda c: self.order_key(c.target))
             for cut in sequence:
-                via = self.connect(q, q_back, cut.q_pre, cut.q_back, x, cut.target, EXECUTED_STEP_RAD)
+                via = self.connect(q, q_back, cut.q_pre, cut.q_back, x, cut.target, self.executed_step_rad)
                 if via is None:
                     refusals.append(Refusal(cut.target, COLLISION, "no collision-free transfer to the pre-cut pose"))
                     continue
@@ -638,7 +629,7 @@ class Planner:
             while stop.cuts:
                 last = stop.cuts[-1]
                 # The way out may touch what the way in to this cut may (its organ), as transfers between cuts do.
-                exit_via = self.connect(last.q_pre, last.q_back, robot.q_home, (), x, last.target, EXECUTED_STEP_RAD)
+                exit_via = self.connect(last.q_pre, last.q_back, robot.q_home, (), x, last.target, self.executed_step_rad)
                 if exit_via is not None:
                     stop.exit_via = exit_via
                     break
@@ -650,8 +641,10 @@ class Planner:
         return Plan(ordered, refusals, base_x0)
 
     def segment_collision(self, qa: np.ndarray, qb: np.ndarray, base_x: float, target: CutTarget | None,
-                          step: float = TRANSFER_STEP_RAD) -> str | None:
-        """First collision along the joint-space segment qa -> qb (checked every ``step`` [rad]), or None."""
+                          step: float | None = None) -> str | None:
+        """First collision along the joint-space segment qa -> qb (checked every ``step`` [rad], by default
+        ``transfer_step_rad``), or None."""
+        step = self.transfer_step_rad if step is None else step
         n = max(1, int(np.ceil(np.max(np.abs(qb - qa)) / step)))
         for k in range(1, n + 1):
             msg = self.check(qa + (qb - qa) * (k / n), base_x, target)
@@ -660,9 +653,10 @@ class Planner:
         return None
 
     def connect(self, qa: np.ndarray, qa_back: Sequence[np.ndarray], qb: np.ndarray, qb_back: Sequence[np.ndarray],
-                base_x: float, target: CutTarget | None, step: float = TRANSFER_STEP_RAD) -> tuple[np.ndarray, ...] | None:
+                base_x: float, target: CutTarget | None, step: float | None = None) -> tuple[np.ndarray, ...] | None:
         """Via configurations for a collision-free transfer qa -> qb made of joint-space segments (the
-        path :func:`control.trajectory.point_to_point` follows), each checked every ``step`` [rad]: direct,
+        path :func:`control.trajectory.point_to_point` follows), each checked every ``step`` [rad] (by default
+        ``transfer_step_rad``): direct,
         else out along qa's drawn-back poses, optionally through home, and in along qb's. None when every
         route collides."""
         home = self.robot.q_home
@@ -679,5 +673,6 @@ class Planner:
 
 __all__ = [
     "COLLISION", "REFUSAL_REASONS", "TOO_THICK", "UNREACHABLE", "BaseStop", "CollisionCheck", "Plan", "CutTarget",
-    "PlannedCut", "Planner", "Refusal", "ToolCheck", "joint_limits_check", "order_cuts", "target_from_axes",
+    "PlanSummary", "PlannedCut", "Planner", "Refusal", "RefusalSummary", "StopSummary", "ToolCheck",
+    "joint_limits_check", "order_cuts", "target_from_axes",
 ]

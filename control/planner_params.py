@@ -80,6 +80,30 @@ class PlannerParams:
     #: [m] kept inside each end of a cut's estimated room when the cut is moved: the room is estimated
     #: from the images, a few mm off (chosen on development vines: a wider margin found fewer clear points).
     room_margin_m: float = 0.002
+    #: [deg] rotations about the organ axis tried for a tilted blade plane (fewer than for the square one:
+    #: a fallback).
+    tilt_turns_deg: tuple[float, ...] = (0.0, -30.0, 30.0, -60.0, 60.0)
+    #: IK restart configurations drawn (from the planner's random stream) besides the home one.
+    ik_seeds: int = 4
+    #: [m] extra draw-backs of a pre-cut pose along its approach, used to route around the vine between cuts.
+    clear_back_m: tuple[float, ...] = (0.12, 0.25)
+    #: [m] cut poses whose approach passes closer than this to other wood are tried after the roomier ones.
+    roomy_m: float = 0.006
+    #: IK stall test (iterations without 1 % progress) of the cut-pose search, which tries 10-14 rotations
+    #: from 5 starts for each pose and needs only some of them: its converging solves take few iterations,
+    #: while the failing ones run to the test and take most of the search's. 20 instead of
+    #: :data:`control.ik.STALL_ITER` (40, which arbitrary targets from far starts need) gives the same
+    #: results on development vines apart from wall times (``benchmarks/bench_planning.py`` counts the
+    #: iterations); 10 gives up on solves that converge after a plateau (tests/test_control.py).
+    cut_pose_stall_iter: int = 20
+    #: [rad] a joint-space segment is checked every this much travel of the joint that moves most (up to
+    #: 17 mm of tool travel at the Panda's 0.85 m reach) while the planner looks for poses and routes ...
+    transfer_step_rad: float = 0.02
+    #: [rad] ... and every this much on the routes the arm will take (its transfers between pre-cut poses
+    #: and home): about 4 mm of tool travel for one joint at full reach, under the 3 mm wire's diameter
+    #: plus the blade's 4 mm thickness. At 0.02 rad (17 mm) the blade can pass through a wire between two
+    #: samples.
+    executed_step_rad: float = 0.005
 
     def __post_init__(self) -> None:
         _check(self)
@@ -157,8 +181,8 @@ def _coerce(key: str, v: Any, default: Any) -> Any:
 
 
 def _check(p: PlannerParams) -> None:
-    """Ranges: tilts and rotations in [-90, 90] deg, lengths within 5 cm, counts within 0..10."""
-    for key in ("tilt_deg", "steep_tilt_deg", "side_deg"):
+    """Ranges: tilts and rotations in [-90, 90] deg, lengths within 5 cm, counts and steps as named."""
+    for key in ("tilt_deg", "steep_tilt_deg", "side_deg", "tilt_turns_deg"):
         if any(not -90.0 <= a <= 90.0 for a in getattr(p, key)):
             raise PlannerParamsError(f"{key}: angles lie in [-90, 90] deg")
     if not 0 <= p.refine_steps <= 10:
@@ -166,6 +190,17 @@ def _check(p: PlannerParams) -> None:
     for key, hi in (("shallow_m", 0.02), ("soft_depth_m", 0.02), ("room_margin_m", 0.02)):
         if not 0.0 <= getattr(p, key) <= hi:
             raise PlannerParamsError(f"{key} {getattr(p, key)}: expected 0 to {hi} m")
+    if not 0 <= p.ik_seeds <= 32:
+        raise PlannerParamsError(f"ik_seeds {p.ik_seeds}: expected 0 to 32")
+    if not 1 <= p.cut_pose_stall_iter <= 1000:
+        raise PlannerParamsError(f"cut_pose_stall_iter {p.cut_pose_stall_iter}: expected 1 to 1000")
+    if any(not 0.0 < b <= 0.5 for b in p.clear_back_m):
+        raise PlannerParamsError("clear_back_m: draw-backs lie in (0, 0.5] m")
+    if not 0.0 <= p.roomy_m <= 0.05:
+        raise PlannerParamsError(f"roomy_m {p.roomy_m}: expected 0 to 0.05 m")
+    for key in ("transfer_step_rad", "executed_step_rad"):
+        if not 0.0 < getattr(p, key) <= 0.1:
+            raise PlannerParamsError(f"{key} {getattr(p, key)}: expected more than 0, at most 0.1 rad")
     for key in ("jaw_shifts_m", "slides_m"):
         moves = getattr(p, key)
         if set(moves) != set(CUT_KINDS):

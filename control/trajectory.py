@@ -39,16 +39,6 @@ class JointTrajectory:
         """The same path run backwards in time (velocities change sign)."""
         return JointTrajectory(self.t.copy(), self.q[::-1].copy(), -self.dq[::-1], self.ddq[::-1].copy())
 
-    def then(self, other: "JointTrajectory") -> "JointTrajectory":
-        """``self`` followed by ``other`` (``other``'s first sample dropped: it repeats our last)."""
-        dt = self.t[1] - self.t[0] if len(self.t) > 1 else other.t[1] - other.t[0]
-        return JointTrajectory(
-            np.concatenate([self.t, self.t[-1] + dt * np.arange(1, len(other.t))]),
-            np.vstack([self.q, other.q[1:]]),
-            np.vstack([self.dq, other.dq[1:]]),
-            np.vstack([self.ddq, other.ddq[1:]]),
-        )
-
 
 @dataclass(frozen=True)
 class Limits:

@@ -10,7 +10,9 @@ import math
 import numpy as np
 
 from perception.base import Frame
+from pruning.depth import SIGMA_MIN_M, axial_sigma_m
 from pruning.model import GrapevineItem, PlantModel
+from pruning.policy import Policy
 
 
 def region_location(origin_px: np.ndarray, cordon_mask: np.ndarray, alpha_dorsal_deg: float, alpha_ventral_deg: float) -> str | None:
@@ -155,7 +157,8 @@ def _one_run_per_row(rows: np.ndarray, cols: np.ndarray, row0: float, col0: floa
 
 
 def vigor(mask: np.ndarray, frame: Frame, origin_px: np.ndarray | None = None, at_m: float | None = None,
-          occluders: np.ndarray | None = None, others: np.ndarray | None = None, edge_px: float = 0.0) -> float | None:
+          occluders: np.ndarray | None = None, others: np.ndarray | None = None, edge_px: float = 0.0,
+          behind_m: float = Policy.occluder_behind_m) -> float | None:
     """Thickness [m] of an organ from its mask and depth (paper's row-by-row equation).
 
     For each row (columns if the bounding box is wider than tall), the mask's extreme
@@ -177,7 +180,7 @@ def vigor(mask: np.ndarray, frame: Frame, origin_px: np.ndarray | None = None, a
     buds) touches are left out: there the organ's own mask is cut short, and the organ
     plus the occluder is wider than the organ (a bud sticks out of the cane by ~0.7 r).
     Rows whose first or last pixel borders ``others`` (a mask of the other organs' pixels)
-    where that organ is not clearly behind this one (:data:`BEHIND_M`) are left out too: a
+    where that organ is not ``behind_m`` [m] behind this one (:attr:`Policy.occluder_behind_m`) are left out too: a
     cane running in front of the organ along its side hides part of its width there.
     ``edge_px`` [px]: how much wider than the organ the mask runs (both edges together, the
     segmenter's calibration, ``Policy.mask_edge_px``) is taken off every row's width.
@@ -225,12 +228,12 @@ def vigor(mask: np.ndarray, frame: Frame, origin_px: np.ndarray | None = None, a
         return None
     # Flying pixels read far behind the organ: drop readings beyond 3 sigma of the median.
     med = float(np.median(z[ok]))
-    ok &= np.abs(z - med) <= 3 * max(0.002 * med * med, 0.004)
+    ok &= np.abs(z - med) <= 3 * max(axial_sigma_m(med), SIGMA_MIN_M)
     if not ok.any():
         return None
     z = np.interp(r, r[ok], z[ok])
     if others is not None:
-        hidden = _edge_hidden(others if not horizontal else others.T, depth, r, cmin, cmax, z)
+        hidden = _edge_hidden(others if not horizontal else others.T, depth, r, cmin, cmax, z, behind_m)
         if (~hidden).sum() >= 3:
             r, cmin, cmax, cmean, z = r[~hidden], cmin[~hidden], cmax[~hidden], cmean[~hidden], z[~hidden]
     width = (cmax - cmin + 1).astype(float) - edge_px
@@ -265,16 +268,11 @@ def vigor(mask: np.ndarray, frame: Frame, origin_px: np.ndarray | None = None, a
     return float(np.clip(a + b * at, thickness[k].min(), thickness[k].max()))
 
 
-#: [m] an organ bordering a row's edge this much deeper than the row's depth is behind it and
-#: leaves the edge seen; nearer, or with no depth, it may hide part of the row (depth noise is
-#: ~2 mm at 1 m, a cane's radius 3-8 mm).
-BEHIND_M = 0.01
-
-
 def _edge_hidden(others: np.ndarray, depth: np.ndarray, r: np.ndarray, cmin: np.ndarray, cmax: np.ndarray,
-                 z: np.ndarray) -> np.ndarray:
+                 z: np.ndarray, behind_m: float) -> np.ndarray:
     """Per row: whether the pixel just outside its first or last column (up to 2 px out, for
-    antialiased edges) is another organ's, not :data:`BEHIND_M` behind the row's depth ``z`` [m]."""
+    antialiased edges) is another organ's, not ``behind_m`` behind the row's depth ``z`` [m]: an organ
+    farther behind leaves the edge seen (depth noise is about 2 mm at 1 m, a cane's radius 3-8 mm)."""
     w = others.shape[1]
     hidden = np.zeros(r.size, bool)
     for side, step in ((cmin, -1), (cmax, 1)):
@@ -283,7 +281,7 @@ def _edge_hidden(others: np.ndarray, depth: np.ndarray, r: np.ndarray, cmin: np.
             inside = (c >= 0) & (c < w)
             cc = np.clip(c, 0, w - 1)
             d = depth[r, cc].astype(float)
-            near = others[r, cc] & ((d <= 0) | (d < z + BEHIND_M))
+            near = others[r, cc] & ((d <= 0) | (d < z + behind_m))
             hidden |= inside & near
     return hidden
 

@@ -7,17 +7,17 @@ border is whole in the next. :func:`run_multiview` runs
 region once:
 
 * the regions of all views are grouped by their 3D origins (world frame): two
-  regions of different views whose origins are within ``distance_m``
-  (:data:`FUSE_DISTANCE_M`, 3 cm) are one region; two regions of one view never
+  regions of different views whose origins are within ``Policy.fuse_distance_m``
+  (3 cm) are one region; two regions of one view never
   are (regions may grow 2 cm apart);
 * each group keeps the decision (report and cuts) of the view where it is seen
-  best (:func:`view_quality`): its origin at least :data:`BORDER_MARGIN_PX` inside
+  best (:func:`view_quality`): its origin at least ``Policy.border_margin_px`` inside
   the image, then canes found on it (a learned segmenter loses a region's canes in one view
   and not in the next), then fewest of its organs touching the image's side borders, then its origin
-  farther from the border (up to :data:`FAR_FROM_BORDER_PX`), then the most organ
+  farther from the border (up to ``Policy.far_from_border_px``), then the most organ
   pixels; the other views' cuts of that region are dropped;
 * with several views, a group whose best view still has the origin within
-  :data:`BORDER_MARGIN_PX` of the border is dropped: it is a fragment of a region
+  ``Policy.border_margin_px`` of the border is dropped: it is a fragment of a region
   cut by the border (overlapping views see every region whole somewhere).
 
 Nothing here needs a simulator.
@@ -37,18 +37,6 @@ from pruning.cut_request import CutRequest
 from pruning.pipeline import PruningOutput, pruning_document, run_pruning
 from pruning.policy import Policy
 from pruning.rules import RegionReport
-
-#: Regions of different views whose 3D origins are closer than this are one region (m).
-#: Origins of one region seen from two views differ by a few mm (depth noise ~2 mm at 1 m,
-#: the origin pixel); distinct regions on the cordon are rarely closer than 3 cm.
-FUSE_DISTANCE_M = 0.03
-#: With several views, a region whose origin is this close to the border of every view
-#: that sees it is a fragment (px).
-BORDER_MARGIN_PX = 20
-#: Beyond this distance from the border (px) an origin counts as equally well placed,
-#: and the organ pixel count decides.
-FAR_FROM_BORDER_PX = 80
-
 
 @dataclass
 class MultiViewResult:
@@ -83,10 +71,11 @@ def _touches_side(frame: Frame, bbox: tuple[int, int, int, int]) -> bool:
     return u0 == 0 or u1 == frame.width - 1
 
 
-def view_quality(frame: Frame, result: PruningOutput, region_item: int) -> tuple[bool, bool, int, float, int]:
-    """How well a view sees a region (larger is better): (origin at least BORDER_MARGIN_PX
+def view_quality(frame: Frame, result: PruningOutput, region_item: int,
+                 policy: Policy | None = None) -> tuple[bool, bool, int, float, int]:
+    """How well a view sees a region (larger is better): (origin at least ``policy.border_margin_px``
     from the border, any cane found on the region, -organs touching the side borders, origin's
-    distance from the border capped at FAR_FROM_BORDER_PX (px), organ pixels).
+    distance from the border capped at ``policy.far_from_border_px`` (px), organ pixels).
 
     Organs are the region item and the arms, spurs and canes below it (nodes excluded). A region
     with no canes in a view has nothing to prune there: a learned mask can leave its canes orphans
@@ -94,6 +83,7 @@ def view_quality(frame: Frame, result: PruningOutput, region_item: int) -> tuple
     exact masks a region can show no cane in one view too: the key then takes the region's cuts (a
     ventral spur's clean cut, say) from the view whose model holds its cane.
     """
+    policy = policy or Policy()
     model = result.model
     organs = [model.item(region_item)] + [it for it in model.subtree(region_item) if it.organ_type != "node"]
     touching = sum(_touches_side(frame, it.bbox) for it in organs if it.bbox is not None)
@@ -101,15 +91,17 @@ def view_quality(frame: Frame, result: PruningOutput, region_item: int) -> tuple
     border = _border_distance_px(frame, origin) if origin is not None else -1.0
     pixels = sum(len(it.pixels()[0]) for it in organs if it.mask is not None)
     has_canes = canes_number(model, region_item) > 0
-    return border >= BORDER_MARGIN_PX, has_canes, -touching, min(border, float(FAR_FROM_BORDER_PX)), pixels
+    return (border >= policy.border_margin_px, has_canes, -touching, min(border, float(policy.far_from_border_px)),
+            pixels)
 
 
-def fuse(frames: Sequence[Frame], results: Sequence[PruningOutput], distance_m: float = FUSE_DISTANCE_M,
-         border_margin_px: float = BORDER_MARGIN_PX) -> MultiViewResult:
+def fuse(frames: Sequence[Frame], results: Sequence[PruningOutput], policy: Policy | None = None) -> MultiViewResult:
     """One decision per region over all views (module docstring); cuts in cordon (x) order.
 
     With a single view nothing is dropped: the fused cuts are that view's cuts plus ``view`` = 0.
     """
+    policy = policy or Policy()
+    distance_m, border_margin_px = policy.fuse_distance_m, policy.border_margin_px
     t0 = time.perf_counter()
     issues: list[str] = []
     candidates = []  # (quality, view, report)
@@ -123,7 +115,7 @@ def fuse(frames: Sequence[Frame], results: Sequence[PruningOutput], distance_m: 
                 else:
                     issues.append(f"view {k}: region item {rep.region} has no 3D origin (no valid depth): not fused")
                 continue
-            candidates.append((view_quality(frame, res, rep.region), k, rep, np.asarray(origin, float)))
+            candidates.append((view_quality(frame, res, rep.region, policy), k, rep, np.asarray(origin, float)))
     # Best first, so each group is founded by (and keeps) its best view; ties by view order.
     candidates.sort(key=lambda c: (tuple(-x for x in c[0]), c[1], c[2].region))
     groups: list[dict[str, Any]] = []
@@ -164,14 +156,13 @@ def fuse(frames: Sequence[Frame], results: Sequence[PruningOutput], distance_m: 
     return MultiViewResult(list(frames), list(results), cuts, regions, region_views, region_origins, issues, timings)
 
 
-def run_multiview(views: Sequence[tuple[Frame, list[Instance]]], policy: Policy | None = None,
-                  distance_m: float = FUSE_DISTANCE_M) -> MultiViewResult:
+def run_multiview(views: Sequence[tuple[Frame, list[Instance]]], policy: Policy | None = None) -> MultiViewResult:
     """The single-view pipeline on each (frame, instances) pair, then :func:`fuse`."""
     if not views:
         raise ValueError("run_multiview: no views")
     policy = policy or Policy()
     frames = [f for f, _ in views]
-    return fuse(frames, [run_pruning(f, inst, policy) for f, inst in views], distance_m)
+    return fuse(frames, [run_pruning(f, inst, policy) for f, inst in views], policy)
 
 
 def multiview_document(result: MultiViewResult, policy: Policy, source: dict[str, Any],

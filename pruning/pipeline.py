@@ -123,17 +123,13 @@ def _join_split_organs(model: PlantModel, max_gap_px: float | None) -> list[str]
     return notes
 
 
-#: [px] a bud's depth is compared with its cane's pixels within this radius of the bud's centre (about
-#: 2.4 cm at 1 m: both sides of the cane, past the bud's own few pixels).
-BUD_DEPTH_RADIUS_PX = 15
-
-
-def bud_depth_offsets(model: PlantModel, frame: Frame) -> dict[int, tuple[int, float, float]]:
+def bud_depth_offsets(model: PlantModel, frame: Frame, radius_px: int) -> dict[int, tuple[int, float, float]]:
     """{node id: (cane id, dz [m], z [m])} for every bud attached to a cane: dz is the bud's median depth
-    less z, its cane's around it (the cane's own pixels within :data:`BUD_DEPTH_RADIUS_PX` of the bud's
-    centre), medians over valid pixels (> 0); positive = behind the cane. Buds with under 3 valid pixels
-    of either are left out (too little depth to say)."""
+    less z, its cane's around it (the cane's own pixels within ``radius_px`` of the bud's centre:
+    :attr:`Policy.bud_depth_radius_px`), medians over valid pixels (> 0); positive = behind the cane.
+    Buds with under 3 valid pixels of either are left out (too little depth to say)."""
     out: dict[int, tuple[int, float, float]] = {}
+    R = int(radius_px)
     D = frame.depth_m
     for cane in list(model.items.values()):
         if cane.organ_type != "cane":
@@ -143,10 +139,10 @@ def bud_depth_offsets(model: PlantModel, frame: Frame) -> dict[int, tuple[int, f
             z_bud = D[rows, cols]
             z_bud = z_bud[z_bud > 0]
             cy, cx = float(rows.mean()), float(cols.mean())
-            r0, c0 = max(int(cy) - BUD_DEPTH_RADIUS_PX, 0), max(int(cx) - BUD_DEPTH_RADIUS_PX, 0)
-            r1, c1 = int(cy) + BUD_DEPTH_RADIUS_PX + 1, int(cx) + BUD_DEPTH_RADIUS_PX + 1
+            r0, c0 = max(int(cy) - R, 0), max(int(cx) - R, 0)
+            r1, c1 = int(cy) + R + 1, int(cx) + R + 1
             yy, xx = np.mgrid[r0 : min(r1, D.shape[0]), c0 : min(c1, D.shape[1])]
-            near = cane.mask[yy, xx] & ~b.mask[yy, xx] & ((yy - cy) ** 2 + (xx - cx) ** 2 <= BUD_DEPTH_RADIUS_PX**2)
+            near = cane.mask[yy, xx] & ~b.mask[yy, xx] & ((yy - cy) ** 2 + (xx - cx) ** 2 <= R**2)
             z_cane = D[yy[near], xx[near]]
             z_cane = z_cane[z_cane > 0]
             if z_bud.size < 3 or z_cane.size < 3:
@@ -169,7 +165,7 @@ def _drop_buds_off_depth(model: PlantModel, frame: Frame, policy: Policy) -> dic
     if behind_tol is None and front_tol is None:
         return {}
     off: dict[int, tuple[int, float]] = {}
-    for k, (cane, dz, z) in bud_depth_offsets(model, frame).items():
+    for k, (cane, dz, z) in bud_depth_offsets(model, frame, policy.bud_depth_radius_px).items():
         if (behind_tol is not None and dz > behind_tol) or (
                 front_tol is not None and -dz > max(front_tol, 3.0 * axial_sigma_m(z))):
             model.unlink(k)
@@ -177,18 +173,13 @@ def _drop_buds_off_depth(model: PlantModel, frame: Frame, policy: Policy) -> dic
     return off
 
 
-#: [px] radius around a cane's junction pixel within which its own and its parent's depths are read
-#: (:func:`_reconnect_hidden_junctions`).
-JUNCTION_DEPTH_RADIUS_PX = 6
-
-
 def _junction_depths(child: GrapevineItem, parent: GrapevineItem, overlap: np.ndarray,
-                     depth: np.ndarray) -> tuple[float, float] | None:
-    """Median depths [m] of ``child``'s and ``parent``'s pixels within :data:`JUNCTION_DEPTH_RADIUS_PX`
-    of the child's pixel nearest the overlap's centre (its image origin); None with under 3 valid
-    pixels of either."""
+                     depth: np.ndarray, radius_px: int) -> tuple[float, float] | None:
+    """Median depths [m] of ``child``'s and ``parent``'s pixels within ``radius_px``
+    (:attr:`Policy.junction_depth_radius_px`) of the child's pixel nearest the overlap's centre (its
+    image origin); None with under 3 valid pixels of either."""
     u, v = _near(child, np.array([overlap[:, 1].mean(), overlap[:, 0].mean()]))
-    R = JUNCTION_DEPTH_RADIUS_PX
+    R = int(radius_px)
     box = np.s_[max(int(v) - R, 0) : int(v) + R + 1, max(int(u) - R, 0) : int(u) + R + 1]
     win = depth[box]
     z_child = win[child.mask[box] & (win > 0)]
@@ -216,7 +207,7 @@ def _reconnect_hidden_junctions(model: PlantModel, frame: Frame, policy: Policy,
 
     def behind(child: GrapevineItem, parent: GrapevineItem, overlap: np.ndarray) -> float | None:
         """[m] how far the child's base reads behind ``parent`` when over the limit, else None."""
-        z = _junction_depths(child, parent, overlap, frame.depth_m)
+        z = _junction_depths(child, parent, overlap, frame.depth_m, policy.junction_depth_radius_px)
         if z is None:
             return None
         dz = z[0] - z[1]
@@ -358,7 +349,7 @@ def build_model(frame: Frame, instances: list[Instance], policy: Policy) -> tupl
             for c in model.children(it.id, "node") + off_by_cane.get(it.id, []):
                 buds |= c.mask
             it.thickness_m = vigor(it.mask, frame, it.origin_px, policy.vigor_length_m / 2, occluders=buds,
-                                   others=seen & ~it.mask, edge_px=edge_px)
+                                   others=seen & ~it.mask, edge_px=edge_px, behind_m=policy.occluder_behind_m)
         half = (it.thickness_m or 0.0) / 2
         it.origin_3d = point_3d(frame, it.mask, it.origin_px, half, policy.depth_window_px)
         it.endpoint_3d = point_3d(frame, it.mask, it.endpoint_px, half, policy.depth_window_px)
@@ -418,25 +409,20 @@ def local_axis(frame: Frame, it: GrapevineItem, uv: np.ndarray, radius_px: float
     return a if float(a @ chord) >= 0 else -a
 
 
-#: [px] a cross-section whose run comes this close to a bud's or another organ's pixels (or the image
-#: edge) is left out of :func:`centreline_axis`: there the organ's own mask is cut short on one side.
-CENTRELINE_PAD_PX = 2
-#: Fewest cross-sections :func:`centreline_axis` fits a line to.
-CENTRELINE_MIN_LINES = 5
-
-
 def centreline_axis(frame: Frame, mask: np.ndarray, uv: np.ndarray, half_px: float, direction: np.ndarray,
-                    occluders: np.ndarray) -> np.ndarray | None:
+                    occluders: np.ndarray, policy: Policy | None = None) -> np.ndarray | None:
     """World direction of the organ's centreline at ``uv`` [px], in the image plane, signed like
     ``direction`` (world): a straight line fitted to the midpoints of the mask's cross-sections within
     ``half_px`` [px] of ``uv`` along ``direction``. A straight band's cross-sections (image rows, or
     columns for an organ nearer horizontal) have their midpoints on its axis whatever its angle;
     a bud or another organ in front takes pixels off one side of the mask and shifts the midpoint,
-    so sections within :data:`CENTRELINE_PAD_PX` of ``occluders`` (a mask) are left out. The
+    so sections within :attr:`Policy.centreline_pad_px` of ``occluders`` (a mask) are left out. The
     principal axis of the pixels (:func:`local_axis`) keeps those notches, and the chord between two
     buds runs from one side of the cane to the other (buds alternate sides): both miss a node cut's
     axis by a few degrees, the midpoints by about one. None with fewer than
-    :data:`CENTRELINE_MIN_LINES` clear sections, or when ``direction`` lies along the optical axis."""
+    :attr:`Policy.centreline_min_lines` clear sections, or when ``direction`` lies along the optical axis."""
+    policy = policy or Policy()
+    pad, min_lines = policy.centreline_pad_px, policy.centreline_min_lines
     R = frame.world_from_camera[:3, :3]
     d_img = (R.T @ np.asarray(direction, float))[:2]  # OpenCV camera: x right (u), y down (v)
     if np.linalg.norm(d_img) < 1e-9:
@@ -459,12 +445,12 @@ def centreline_axis(frame: Frame, mask: np.ndarray, uv: np.ndarray, half_px: flo
         first, last = int(run[0]), int(run[-1])
         if abs(0.5 * (first + last) - pred) > 0.5 * (last - first + 1) + 3:  # another part of the mask
             continue
-        lo, hi = first - CENTRELINE_PAD_PX, last + CENTRELINE_PAD_PX
+        lo, hi = first - pad, last + pad
         if lo < 0 or hi > m.shape[1] - 1 or occ[max(r - 1, 0): r + 2, lo: hi + 1].any():
             continue
         rows.append(r)
         mids.append(0.5 * (first + last))
-    if len(rows) < CENTRELINE_MIN_LINES:
+    if len(rows) < min_lines:
         return None
     r_, c_ = np.asarray(rows, float), np.asarray(mids, float)
     keep = np.ones(r_.size, bool)
@@ -474,7 +460,7 @@ def centreline_axis(frame: Frame, mask: np.ndarray, uv: np.ndarray, half_px: flo
         res = c_ - (c_[keep].mean() + b * (r_ - r_[keep].mean()))
         mad = max(float(np.median(np.abs(res[keep]))), 0.5)  # half a pixel: midpoints are on a 0.5 px grid
         new = np.abs(res) <= 3 * 1.4826 * mad
-        if new.sum() < CENTRELINE_MIN_LINES:
+        if new.sum() < min_lines:
             break
         keep = new
     A = np.stack([np.ones(int(keep.sum())), r_[keep]], axis=1)
@@ -536,7 +522,7 @@ def place_cut(frame: Frame, model: PlantModel, plan: RuleCut, policy: Policy) ->
         radius = max(policy.local_axis_m, 2.0 * (it.thickness_m or 0.0)) / it.m_per_px
         local = local_axis(frame, it, uv_m, radius, chord)
         line = centreline_axis(frame, it.mask, uv_m, radius, local if local is not None else chord,
-                               _occluders(model, it))
+                               _occluders(model, it), policy)
         local = line if line is not None else local
         if local is not None:
             axis, along = local, lift_axis(frame, local, chord)

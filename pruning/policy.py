@@ -132,7 +132,7 @@ class Policy:
     #: canes merged into one mask (siblings leaving a spur side by side) interleave their buds.
     bud_path_tol_px: float | None = 3.0
     #: If set: a detected bud whose depth (median over its mask) lies more than this [m] behind its
-    #: cane's near surface around it (the cane's own pixels within ``BUD_DEPTH_RADIUS_PX`` of the bud) is
+    #: cane's near surface around it (the cane's own pixels within ``bud_depth_radius_px`` of the bud) is
     #: not counted on it: a bud of a cane passing behind, attached by the image alone. A bud on its cane
     #: reads at its near surface, within about a millimetre with the trial's depth noise; 6 mm is 3 sigma
     #: of that noise at 1 m (pruning.depth.axial_sigma_m). On development vines (trial views, oracle and
@@ -211,6 +211,38 @@ class Policy:
     #: out of its parent, or the chord between two buds, which runs across the cane (docs/pruning.md);
     #: None = the chord.
     local_axis_m: float | None = 0.02
+    # A cut's room (RuleCut.room), within the windows of pruning.rules.WINDOWS.
+    #: [m] taken off a parent cut's room where the next organ on the parent ends it: that gap, measured
+    #: in the image from the basal cane's origin to the next organ's, runs long by about this much
+    #: (benchmarks/bench_pruning.py --trial-views --rooms measures it).
+    next_organ_bias_m: float = 0.003
+    #: [m] a fallback cut (too few nodes seen) stays at least this far beyond the farthest node seen.
+    fallback_past_node_m: float = 0.015
+    # Image measurements.
+    #: [px] a bud's depth is compared with its cane's pixels within this radius of the bud's centre
+    #: (about 2.4 cm at 1 m: both sides of the cane, past the bud's own few pixels).
+    bud_depth_radius_px: int = 15
+    #: [px] radius around a cane's junction pixel within which its own and its parent's depths are read.
+    junction_depth_radius_px: int = 6
+    #: [px] a cross-section whose run comes this close to a bud's or another organ's pixels (or the image
+    #: edge) is left out of the centreline fit: there the organ's own mask is cut short on one side.
+    centreline_pad_px: int = 2
+    #: Fewest clear cross-sections a centreline is fitted to.
+    centreline_min_lines: int = 5
+    #: [m] an organ bordering a row of an organ's mask this much deeper than the row is behind it and
+    #: leaves the edge seen; nearer, or with no depth, it may hide part of the row (vigor's widths).
+    occluder_behind_m: float = 0.01
+    # Fusion of several views (pruning.multiview).
+    #: [m] regions of different views whose 3D origins are closer than this are one region: origins of
+    #: one region seen from two views differ by a few mm (depth noise about 2 mm at 1 m, the origin
+    #: pixel); distinct regions on the cordon are rarely closer than 3 cm.
+    fuse_distance_m: float = 0.03
+    #: [px] with several views, a region whose origin is this close to the border of every view that
+    #: sees it is a fragment.
+    border_margin_px: int = 20
+    #: [px] beyond this distance from the border an origin counts as equally well placed, and the
+    #: organ pixel count decides.
+    far_from_border_px: int = 80
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -313,6 +345,8 @@ def policy_from_dict(data: dict[str, Any]) -> Policy:
         raise PolicyError("policy keys 'alpha_*_deg': alpha_dorsal + alpha_ventral + 2 alpha_intermediate must be 360")
     if policy.keep_nodes < 1:
         raise PolicyError("policy key 'keep_nodes': must be at least 1")
+    if policy.centreline_min_lines < 2:
+        raise PolicyError("policy key 'centreline_min_lines': must be at least 2 (a line needs two points)")
     if policy.min_vigor_m >= policy.max_vigor_m:
         raise PolicyError("policy keys 'min_vigor_m'/'max_vigor_m': min must be below max")
     for c in ("organ_connections", "node_connections"):

@@ -34,21 +34,23 @@ from pruning.model import GrapevineItem, PlantModel
 from pruning.points import pruning_point
 from pruning.policy import Policy
 
-#: Extents of a cut's acceptable window (docs/pruning.md, "Ground truth"), shared by the
-#: ground-truth windows and the estimated room a cut leaves the robot (:attr:`RuleCut.room`):
-#: a node cut stays this far [m] from both nodes; an origin cut within this [m] of the origin;
-#: a parent cut within this [m] beyond the basal cane's surface.
-NODE_MARGIN_M = 0.005
-ORIGIN_WINDOW_M = 0.03
-PARENT_WINDOW_M = 0.04
-#: [m] taken off a parent cut's room where the next organ on the parent ends it: the gap to that
-#: organ, measured in the image from the basal cane's origin to the next organ's, runs long: on
-#: development vines (oracle trial views) the room's far end lay a median of about 3 mm beyond the
-#: exact window's where the next organ ends it, under 1 mm where the 4 cm window does
-#: (benchmarks/bench_pruning.py --trial-views --rooms measures it).
-NEXT_ORGAN_BIAS_M = 0.003
-#: [m] a fallback cut (too few nodes seen) stays at least this far beyond the farthest seen node.
-FALLBACK_PAST_NODE_M = 0.015
+@dataclass(frozen=True)
+class CutWindows:
+    """The extents [m] of a cut's acceptable window (docs/plant-model.md): a node cut stays
+    ``node_margin_m`` from both nodes; an origin cut (base bud, clean) lies within ``origin_m`` of the
+    origin; a parent cut within ``parent_m`` beyond the basal cane's surface.
+
+    The definition of a correct cut, shared by the exact cuts' windows (vinebench.evaluation) and the
+    room an estimated cut leaves the robot (:attr:`RuleCut.room`). It is not a :class:`Policy` key: a
+    policy decides the cuts; it does not move what counts as a correct one."""
+
+    node_margin_m: float = 0.005
+    origin_m: float = 0.03
+    parent_m: float = 0.04
+
+
+#: The windows every score uses.
+WINDOWS = CutWindows()
 
 
 @dataclass
@@ -131,10 +133,11 @@ def _toward(model: PlantModel, it: GrapevineItem) -> tuple[np.ndarray, np.ndarra
 
 
 def _origin_cut(model: PlantModel, it: GrapevineItem, cut_type: str, region: int, rule: str, d: float) -> RuleCut | None:
+    """A cut ``d`` [m] beyond ``it``'s origin, its room the origin's window."""
     if it.origin_3d is None or it.endpoint_3d is None:
         return None
     p2, p2_px = _toward(model, it)
-    room = (0.0, min(ORIGIN_WINDOW_M, float(np.linalg.norm(p2 - it.origin_3d))))
+    room = (0.0, min(WINDOWS.origin_m, float(np.linalg.norm(p2 - it.origin_3d))))
     return RuleCut(it.id, cut_type, region, rule, it.origin_3d, p2, d, {"kind": "origin"}, it.origin_px, p2_px, room=room)
 
 
@@ -333,20 +336,20 @@ def _node_cut(model: PlantModel, B: GrapevineItem, cut_type: str, region: int, p
         # The hidden bud lies somewhere below the midpoint: the room reaches only forwards.
         return RuleCut(B.id, cut_type, region, f"{cut_type}:node", B.origin_3d, nodes[0].origin_3d,
                        D / 2, {"kind": "node", "n": policy.keep_nodes},
-                       B.origin_px, nodes[0].origin_px, 0.5, room=(D / 2, max(D - NODE_MARGIN_M, D / 2)))
+                       B.origin_px, nodes[0].origin_px, 0.5, room=(D / 2, max(D - WINDOWS.node_margin_m, D / 2)))
     if len(nodes) >= N + 1:
         p1, p2 = nodes[N - 1].origin_3d, nodes[N].origin_3d
         mid = policy.node_cut_distance_m is None
         D = float(np.linalg.norm(p2 - p1))
         d = D / 2 if mid else policy.node_cut_distance_m
-        room = (min(NODE_MARGIN_M, D / 2), max(D - NODE_MARGIN_M, D / 2))
+        room = (min(WINDOWS.node_margin_m, D / 2), max(D - WINDOWS.node_margin_m, D / 2))
         return RuleCut(B.id, cut_type, region, f"{cut_type}:node", p1, p2, d, {"kind": "node", "n": policy.keep_nodes},
                        nodes[N - 1].origin_px, nodes[N].origin_px, 0.5 if mid else None, room=room)
     d = policy.fallback_distance_m
     if nodes:
         # Never below a bud that is seen: cutting short of it would take a bud the rule keeps,
         # one bud too many is the lesser error.
-        d = max(d, max(float(np.linalg.norm(n.origin_3d - B.origin_3d)) for n in nodes) + FALLBACK_PAST_NODE_M)
+        d = max(d, max(float(np.linalg.norm(n.origin_3d - B.origin_3d)) for n in nodes) + policy.fallback_past_node_m)
     seen = seen_length_m(B)
     if d > seen:
         # The pruning point would be clamped to the end of what is seen, short of d: on a cane
@@ -379,12 +382,12 @@ def _parent_cut(model: PlantModel, B: GrapevineItem, region: int, policy: Policy
     attach_px = None if P.origin_px is None else P.origin_px + (P.endpoint_px - P.origin_px) * t
     # Beyond the basal cane, but before the next organ on the parent (else it would be kept on a stub).
     d = half + policy.parent_cut_distance_m
-    top = min(half + PARENT_WINDOW_M, L - max(s_b, 0.0))  # [m] from the basal cane's axis, along the parent
+    top = min(half + WINDOWS.parent_m, L - max(s_b, 0.0))  # [m] from the basal cane's axis, along the parent
     if beyond:
         nxt = min(beyond, key=lambda c: _along(P, c))
         gap = _along(P, nxt) - max(s_b, 0.0)
         d = min(d, max(gap / 2, half))
-        top = min(top, gap - (nxt.thickness_m or 0.0) / 2 - NEXT_ORGAN_BIAS_M)
+        top = min(top, gap - (nxt.thickness_m or 0.0) / 2 - policy.next_organ_bias_m)
     cut_type = "spur" if P.organ_type == "spur" else "replacement"
     plans.append(RuleCut(P.id, cut_type, region, f"{cut_type}:parent", attach, P.endpoint_3d, d, {"kind": "parent", "child": B.id},
                          attach_px, P.endpoint_px, room=(half, max(top, half))))

@@ -8,8 +8,9 @@ import pytest
 from control.description import SHEAR, robot_urdf
 from control.ik import solve_cut_pose, solve_from, pose_error
 from control.model import load_robot_model
-from control.planner import (COLLISION, EXECUTED_STEP_RAD, TOO_THICK, TRANSFER_STEP_RAD, UNREACHABLE, Planner, order_cuts,
+from control.planner import (COLLISION, TOO_THICK, UNREACHABLE, Planner, order_cuts,
                              target_from_axes)
+from control.planner_params import PlannerParams
 from control.robots import ROBOTS, RobotError, robot_info
 from control.trajectory import Limits, line_path, point_to_point, time_line
 
@@ -98,10 +99,10 @@ def test_cut_pose_uses_free_rotation_about_the_organ_axis(robot):
 
 
 def test_the_planners_short_ik_stall_test_finds_the_same_cut_poses(robot):
-    """The cut-pose search abandons a stalled IK after CUT_POSE_STALL_ITER iterations, not STALL_ITER: on cut
+    """The cut-pose search abandons a stalled IK after PlannerParams.cut_pose_stall_iter iterations, not STALL_ITER: on cut
     targets in front of the arm it finds the same rotations, with the same joint solutions."""
     from control.ik import cut_pose_candidates
-    from control.planner import CUT_POSE_STALL_ITER
+    from control.planner_params import PlannerParams
 
     mount = robot.info.mount
     rng = np.random.default_rng(11)
@@ -110,7 +111,7 @@ def test_the_planners_short_ik_stall_test_finds_the_same_cut_poses(robot):
     for point, axis in (([0.1, 0.0, 1.1], [1, 0, 1]), ([-0.2, 0.05, 1.0], [0, 0, 1]), ([0.3, -0.05, 1.2], [1, 0, 0.3])):
         T = np.linalg.inv(mount.world_from_base(0.0)) @ target_from_axes("c", point, axis, [0, 1, 0], 0.01).pose()
         full = cut_pose_candidates(robot, T, robot.q_home, seeds=seeds)  # solve_pose's own stall test
-        short = cut_pose_candidates(robot, T, robot.q_home, seeds=seeds, stall_iter=CUT_POSE_STALL_ITER)
+        short = cut_pose_candidates(robot, T, robot.q_home, seeds=seeds, stall_iter=PlannerParams.cut_pose_stall_iter)
         assert short, "the short stall test found no pose"
         assert {(c.angle, c.flip) for c in short} == {(c.angle, c.flip) for c in full}
         for c in short:
@@ -217,19 +218,19 @@ def test_the_routes_the_arm_takes_are_checked_finely_enough_to_meet_a_thin_obsta
     assert free.via == ()
     qa, qb = robot.q_home, free.q_pre
     j = int(np.argmax(np.abs(qb - qa)))
-    n = int(np.ceil(abs(qb[j] - qa[j]) / TRANSFER_STEP_RAD))
+    n = int(np.ceil(abs(qb[j] - qa[j]) / PlannerParams.transfer_step_rad))
     assert n >= 4
     c = qa[j] + (qb[j] - qa[j]) * (n // 2 + 0.5) / n
     # Half-width 0.003 rad: more than half a fine step, so a fine sample lands in the slab; less than
     # half the coarse spacing in joint j (at least 0.01 rad), so the coarse samples straddle it.
-    half = 0.6 * EXECUTED_STEP_RAD
+    half = 0.6 * PlannerParams.executed_step_rad
 
     def wire(q, x, tgt):
         return "robot/shear_blade would touch arena/wire/cordon" if abs(q[j] - c) < half else None
 
     planner = Planner(robot, collision_check=wire)
     assert planner.segment_collision(qa, qb, 0.0, t) is None
-    assert planner.segment_collision(qa, qb, 0.0, t, EXECUTED_STEP_RAD) is not None
+    assert planner.segment_collision(qa, qb, 0.0, t, PlannerParams.executed_step_rad) is not None
     plan = planner.plan([t])
     for _, _, pts in plan.routes(robot.q_home):
         assert all(planner.segment_collision(a, b, 0.0, t, 1e-4) is None for a, b in zip(pts, pts[1:]))

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from perception.base import Frame
-from pruning.multiview import BORDER_MARGIN_PX, run_multiview, view_quality
+from pruning.multiview import run_multiview, view_quality
 from pruning.policy import Policy
 from sim.camera import ROW_OVERLAP, row_views
 from sim.generator import generate
@@ -50,7 +50,7 @@ def test_row_views_cover_the_cordon_with_overlap_and_see_every_region_whole(seed
         best = 0.0
         for f in frames:
             (u, v), z = (a[0] for a in f.project(r.origin_3d[None]))
-            if z > 0 and BORDER_MARGIN_PX <= v <= f.height - 1 - BORDER_MARGIN_PX:
+            if z > 0 and Policy.border_margin_px <= v <= f.height - 1 - Policy.border_margin_px:
                 best = max(best, min(u, f.width - 1 - u))
         assert best >= 640 / 6, (seed, r.id, best)
 

@@ -3,7 +3,10 @@ shipped behaviour, a file sets any key and only known keys, bad values are one l
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import re
+from pathlib import Path
 
 import pytest
 
@@ -38,6 +41,11 @@ def test_a_file_sets_some_keys_and_keeps_the_rest(tmp_path):
     ("[slides_m]\nnode = [0.5]\n", "within 0.05 m"),
     ("shallow_m = nan\n", "expected a finite number"),
     ("replan = \n", "not valid TOML"),
+    ("ik_seeds = 64\n", "ik_seeds 64: expected 0 to 32"),
+    ("cut_pose_stall_iter = 0\n", "expected 1 to 1000"),
+    ("clear_back_m = [0.0]\n", "draw-backs lie in (0, 0.5] m"),
+    ("transfer_step_rad = 0.0\n", "expected more than 0"),
+    ("tilt_turns_deg = [100.0]\n", "angles lie in [-90, 90] deg"),
 ])
 def test_bad_values_are_refused_in_one_line(tmp_path, text, words):
     (tmp_path / "p.toml").write_text(text)
@@ -55,3 +63,15 @@ def test_trial_and_trials_refuse_a_bad_planner_file_before_any_work(tmp_path, ca
         err = capsys.readouterr().err
         assert "unknown key 'tilts'" in err and len(err.strip().splitlines()) == 1
     assert [p.name for p in tmp_path.iterdir()] == ["p.json"]
+
+
+def test_every_key_is_documented_with_its_default():
+    """docs/control.md's "Planner parameters" table names each key, with its default."""
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "control.md").read_text()
+    table = doc[doc.index("## Planner parameters"):]
+    rows = dict(re.findall(r"^\| `([a-z_]+)` \| (.+?) \|", table, re.M))
+    for f in dataclasses.fields(PlannerParams):
+        assert f.name in rows, f.name
+        default = getattr(PlannerParams(), f.name)
+        if isinstance(default, (bool, int, float, tuple)) and not isinstance(default, dict):
+            assert rows[f.name] == f"`{json.dumps(list(default) if isinstance(default, tuple) else default)}`", f.name

@@ -139,7 +139,7 @@ def test_origin_and_node_cuts_take_the_blade_normal_from_the_organs_centreline(v
     c, s = np.cos(np.deg2rad(20.0)), np.sin(np.deg2rad(20.0))
     given, pca = [], []
 
-    def turned(frame, mask, uv, half_px, direction, occluders):
+    def turned(frame, mask, uv, half_px, direction, occluders, policy=None):
         given.append(np.asarray(direction, float))
         d = given[-1]
         return np.array([c * d[0] - s * d[2], d[1], s * d[0] + c * d[2]])  # about world y

@@ -179,7 +179,7 @@ def test_fallback_cut_never_lies_short_of_a_seen_node():
     """Too few nodes seen: the paper's user distance d from the origin, but at least 15 mm past the
     farthest seen bud (cutting short of it would take a bud the rule keeps)."""
     from pruning.model import GrapevineItem, PlantModel
-    from pruning.rules import FALLBACK_PAST_NODE_M, RegionReport, _node_cut
+    from pruning.rules import RegionReport, _node_cut
 
     def cane_with_node_at(z: float) -> tuple[PlantModel, GrapevineItem]:
         cane = GrapevineItem(id=1, organ_type="cane", origin_3d=np.zeros(3), endpoint_3d=np.array([0.0, 0.0, 0.5]))
@@ -194,7 +194,7 @@ def test_fallback_cut_never_lies_short_of_a_seen_node():
     assert plan.rule == "spur:fallback" and plan.d == pytest.approx(policy.fallback_distance_m)
     model, cane = cane_with_node_at(0.11)
     plan = _node_cut(model, cane, "spur", 1, policy, RegionReport(1, "cane"))
-    assert plan.d == pytest.approx(0.11 + FALLBACK_PAST_NODE_M) and plan.point[2] > 0.11
+    assert plan.d == pytest.approx(0.11 + Policy().fallback_past_node_m) and plan.point[2] > 0.11
 
 
 def test_fallback_cut_is_dropped_when_the_cane_is_seen_shorter_than_d():
@@ -294,10 +294,10 @@ def test_a_piece_seen_under_min_basal_seen_m_is_neither_the_basal_cane_nor_cut_a
 
 def test_a_parent_cuts_room_ends_short_of_the_next_organ_by_its_half_thickness_and_the_bias():
     """Rule 5 on an arm whose basal cane leaves it 2 cm up and a second cane 5 cm up: the parent cut's
-    room reaches from the basal cane's surface to the second cane's, less NEXT_ORGAN_BIAS_M (the image
+    room reaches from the basal cane's surface to the second cane's, less Policy.next_organ_bias_m (the image
     gap to the next organ runs long, see its comment); with the second cane gone, 4 cm past the surface."""
     from pruning.model import PlantModel
-    from pruning.rules import NEXT_ORGAN_BIAS_M, PARENT_WINDOW_M, plan_cuts
+    from pruning.rules import WINDOWS, plan_cuts
 
     item = _seen_item
     def room(with_next: bool) -> tuple[float, float]:
@@ -320,5 +320,5 @@ def test_a_parent_cuts_room_ends_short_of_the_next_organ_by_its_half_thickness_a
 
     back, on = room(True)
     assert back == pytest.approx(0.0045)  # the basal cane's half thickness past its axis
-    assert on == pytest.approx(0.03 - 0.004 - NEXT_ORGAN_BIAS_M)  # next cane 3 cm along, less its half thickness
-    assert room(False)[1] == pytest.approx(0.0045 + PARENT_WINDOW_M)
+    assert on == pytest.approx(0.03 - 0.004 - Policy().next_organ_bias_m)  # next cane 3 cm along, less its half thickness
+    assert room(False)[1] == pytest.approx(0.0045 + WINDOWS.parent_m)

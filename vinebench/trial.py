@@ -221,7 +221,7 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
         write_after(ts, vine, seg, pruning, execution, scoring, multi=views != 1, out=out)
     metrics = trial_metrics(scoring, planning, execution, pruning, wall0, clock)
     results = trial_results(pruning, ts, planning, execution, scoring, metrics, seed=seed, robot=robot,
-                            targets_from=targets_from, approach=approach)
+                            targets_from=targets_from, approach=approach, planner=planner)
     from vinebench.report import render_report
 
     (out / "report.html").write_text(render_report(results, out))
@@ -316,6 +316,9 @@ def plan_stage(ts: TrialScene, pruning: PruningStage, seg: Segmentation, params:
         order_key=removal_order(world.scene.vine, cuts) if params.removed_first else None,
         clearance=clearance_meter(world.sim, scene=world.scene, sweep=sweep),
         side_deg=params.side_deg, refine_steps=params.refine_steps, shallow_m=params.shallow_m,
+        n_seeds=params.ik_seeds, clear_back=params.clear_back_m, roomy_m=params.roomy_m,
+        tilt_turns_deg=params.tilt_turns_deg, cut_pose_stall_iter=params.cut_pose_stall_iter,
+        transfer_step_rad=params.transfer_step_rad, executed_step_rad=params.executed_step_rad,
         tool_check=tool_pose_check(world, tool_checker(world.sim, scene=world.scene), params.soft_depth_m,
                                    close_sweep=params.close_sweep),
         **(approach.planner_kwargs() if approach is not None else {}))
@@ -448,7 +451,7 @@ def trial_metrics(scoring: TrialScore, planning: PlanningStage, execution: Execu
 
 def trial_results(pruning: PruningStage, ts: TrialScene, planning: PlanningStage, execution: Execution,
                   scoring: TrialScore, metrics: dict[str, Any], *, seed: int, robot: str, targets_from: str,
-                  approach=None) -> dict[str, Any]:
+                  approach=None, planner: PlannerParams = PlannerParams()) -> dict[str, Any]:
     """The ``vinebench.trial/1`` document (results.json): the pruning document, then the trial's keys."""
     from vinebench.approach import ApproachParams
 
@@ -461,6 +464,7 @@ def trial_results(pruning: PruningStage, ts: TrialScene, planning: PlanningStage
         "robot": robot,
         "targets_from": targets_from,
         "approach": (approach if approach is not None else ApproachParams()).to_dict(),
+        "planner": planner.to_dict(),
         "camera": ts.camera.to_json(),
         "camera_in_base": _camera_in_base(ts.world.robot, ts.x_centre, ts.camera.world_from_camera),
         "plan": {**planning.plan.summary().to_json(), "retry": retry.summary().to_json() if retry else None},

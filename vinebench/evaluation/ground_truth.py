@@ -29,10 +29,10 @@ import numpy as np
 from perception.base import Frame
 from pruning.assessments import location_from_angle
 from pruning.model import GrapevineItem, PlantModel
-from pruning.multiview import FUSE_DISTANCE_M, MultiViewResult
+from pruning.multiview import MultiViewResult
 from pruning.policy import Policy
 from pruning.pose import quat_wxyz, tool_rotation
-from pruning.rules import NODE_MARGIN_M, ORIGIN_WINDOW_M, PARENT_WINDOW_M, RuleCut, RegionReport, plan_cuts
+from pruning.rules import WINDOWS, RuleCut, RegionReport, plan_cuts
 from sim.geometry import exit_arc_length, project_points
 from sim.spec import VineSpec
 
@@ -92,19 +92,19 @@ def _window(vine: VineSpec, plan: RuleCut, model: PlantModel) -> tuple[float, fl
     kind = plan.anchor["kind"]
     if kind == "node":
         n = plan.anchor["n"]
-        return organ.nodes[n - 1] + NODE_MARGIN_M, organ.nodes[n] - NODE_MARGIN_M, f"damages bud {n}", f"keeps bud {n + 1}"
+        return organ.nodes[n - 1] + WINDOWS.node_margin_m, organ.nodes[n] - WINDOWS.node_margin_m, f"damages bud {n}", f"keeps bud {n + 1}"
     if kind == "parent":
         child = vine.organ(plan.anchor["child"])
         s_attach = float(project_points(organ, child.point_at(_exit_s(vine, child.id)))[0][0])
         s_min = s_attach + child.radius
-        s_max = min(s_min + PARENT_WINDOW_M, organ.length)
+        s_max = min(s_min + WINDOWS.parent_m, organ.length)
         for other in vine.children(organ.id):
             s_o = float(project_points(organ, other.point_at(_exit_s(vine, other.id)))[0][0])
             if other.id != child.id and s_o > s_attach:
                 s_max = min(s_max, s_o - other.radius)
         return s_min, s_max, "damages the basal cane", "leaves a long stub or the next organ"
     s0 = _exit_s(vine, organ.id)
-    return s0, min(s0 + ORIGIN_WINDOW_M, organ.length), "wounds the parent", "leaves a long stub"
+    return s0, min(s0 + WINDOWS.origin_m, organ.length), "wounds the parent", "leaves a long stub"
 
 
 def _project_px(frame: Frame | None, p: np.ndarray) -> list[float] | None:
@@ -152,7 +152,7 @@ def gt_cuts_and_regions(vine: VineSpec, policy: Policy | None = None, frame: Fra
 def multiview_ground_truth(vine: VineSpec, policy: Policy, result: MultiViewResult) -> tuple[list[dict[str, Any]], list[RegionReport]]:
     """Exact cuts and region reports (view-independent), each cut with ``view`` and ``image_xy``
     in the view its region was fused from (the fused region nearest the exact region
-    origin, within 2 x FUSE_DISTANCE_M), else in view 0; the approach is that view's axis.
+    origin, within 2 x ``policy.fuse_distance_m``), else in view 0; the approach is that view's axis.
     """
     exact = plant_model_from_spec(vine, policy)
     per_view: dict[int, tuple[list[dict[str, Any]], list[RegionReport]]] = {}
@@ -170,7 +170,7 @@ def multiview_ground_truth(vine: VineSpec, policy: Policy, result: MultiViewResu
             origin = exact.item(g["region"]).origin_3d
             d = [np.inf if o is None else float(np.linalg.norm(o - origin)) for o in result.region_origins]
             i = int(np.argmin(d))
-            if d[i] <= 2 * FUSE_DISTANCE_M:
+            if d[i] <= 2 * policy.fuse_distance_m:
                 view = result.region_views[i]
         out.append({**gt_in(view)[0][j], "view": view})
     return out, reports
@@ -181,7 +181,7 @@ def vigor_errors(vine: VineSpec, policy: Policy, result: MultiViewResult,
     """Each fused region's measured vigor against the exact one, for calibrating a segmenter's masks.
 
     A fused region is paired with the exact region whose origin (world) lies nearest its own, within
-    :data:`FUSE_DISTANCE_M`; regions with no vigor on either side are left out. Each dict: ``region``
+    ``policy.fuse_distance_m``; regions with no vigor on either side are left out. Each dict: ``region``
     (exact organ id), ``view``, ``measured_m`` and ``true_m`` (diameter [m], ``Policy.vigor_length_m``
     basal mean), ``m_per_px`` (one pixel [m] at the origin's depth in that view: z / f), so
     ``(measured_m - true_m) / m_per_px`` is how many pixels wider than the organ the masks read
@@ -199,7 +199,7 @@ def vigor_errors(vine: VineSpec, policy: Policy, result: MultiViewResult,
             continue
         d = [float(np.linalg.norm(o - origin)) for _, o in truth]
         i = int(np.argmin(d))
-        if d[i] > FUSE_DISTANCE_M:
+        if d[i] > policy.fuse_distance_m:
             continue
         frame = result.frames[k]
         z = float(frame.project(origin[None])[1][0])
