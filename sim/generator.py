@@ -170,8 +170,7 @@ class CordonSpurStyle:
     apart (``separation_roll_deg``), as wood grows around wood it meets."""
     separation_roll_deg: float = 10.0
     """Largest turn a region (rolled about the cordon) or a cane (tilted about its base, in y) takes to
-    clear organs of other regions by ``wood_clearance_m`` [deg]; 0 leaves every organ where it grew
-    (the generator before 2026-12-21)."""
+    clear organs of other regions by ``wood_clearance_m`` [deg]; 0 leaves every organ where it grew."""
     cane_step_m: float = 0.05
     """Target spacing of the polyline points along a cane [m] (actual spacing 4-6 cm)."""
     max_abs_y_m: float = 0.15

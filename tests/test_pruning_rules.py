@@ -235,7 +235,7 @@ def test_a_siblings_bud_past_node_2_does_not_shift_the_count():
 
 def test_of_two_buds_too_close_the_one_nearer_the_canes_middle_is_counted():
     """Two canes overlap near their base: a sibling's bud lands between the cane's own two. Of the
-    two too close to both be the cane's, the one nearer its main path counts (vine 2000, organ 9)."""
+    two too close to both be the cane's, the one nearer its main path counts."""
     from pruning.model import GrapevineItem
     from pruning.rules import _count_nodes
 
@@ -268,8 +268,8 @@ def _seen_item(i: int, t: str, o, e, **kw):
 
 def test_a_piece_seen_under_min_basal_seen_m_is_neither_the_basal_cane_nor_cut_as_another():
     """A learned segmenter leaves a few pixels of cane where it leaves its spur, nearest the cordon
-    of all: taken as the basal cane its vigor read ~0 and drew a base-bud cut; passed over, it was cut
-    as another cane at its base, taking the basal cane's buds (vine 1008). Now it is left alone."""
+    of all: taken as the basal cane its vigor reads ~0 and draws a base-bud cut; passed over, it would be
+    cut as another cane at its base, taking the basal cane's buds. It is left alone."""
     from pruning.model import PlantModel
     from pruning.rules import plan_cuts
 
