@@ -198,6 +198,8 @@ def camera_for_vine(vine: VineSpec, rng: np.random.Generator | None, width: int 
     return CameraModel.d435(T, w, h)
 
 
+#: Which sides of the row the platform camera takes its row views from (:func:`row_views`).
+SIDES = ("one", "both")
 #: Row views (:func:`row_views`): the thinnest cane whose vigor is judged (m) and the
 #: fewest pixels it must span, which caps the stand-off at f * ROW_MIN_CANE_M / ROW_MIN_CANE_PX.
 ROW_MIN_CANE_M = 0.006
@@ -230,7 +232,7 @@ def row_standoff(width: int, height: int, band: tuple[float, float] = ROW_BAND_M
 
 def row_views(vine: VineSpec, rng: np.random.Generator | None, width: int = DEFAULT_SIZE[0], height: int = DEFAULT_SIZE[1],
               *, distance_m: float | None = None, overlap: float = ROW_OVERLAP,
-              band: tuple[float, float] = ROW_BAND_M, count: int | None = None) -> list[CameraModel]:
+              band: tuple[float, float] = ROW_BAND_M, count: int | None = None, sides: str = "one") -> list[CameraModel]:
     """Close views along the row, as a camera on the robot's platform takes them (left to right).
 
     Each camera stands ``distance_m`` (m; default :func:`row_standoff`) in front of the
@@ -244,9 +246,16 @@ def row_views(vine: VineSpec, rng: np.random.Generator | None, width: int = DEFA
     it. ``count`` fixes the number of views (evenly spaced over the same extent). Each
     pose gets :func:`jitter_pose` from ``rng`` (``None``: exact poses).
 
+    ``sides``: ``"one"`` the views on the y < 0 side; ``"both"`` those, then as many on the y > 0 side
+    (the platform's pass down the other side of the row), each standing as far in front of the
+    cordon's plane and looking towards -y, at the same x positions, left to right. The y < 0 views are
+    the same as with ``"one"`` (their jitter is drawn first).
+
     A spec ``camera`` block that places the camera (``position``/``look_at`` or
     ``world_from_camera``) overrides: one view, :func:`camera_for_vine`.
     """
+    if sides not in SIDES:
+        raise ValueError(f"sides {sides!r}: choose one of {', '.join(SIDES)}")
     block = vine.camera or {}
     if "world_from_camera" in block or "position" in block or "look_at" in block:
         return [camera_for_vine(vine, rng, width, height)]
@@ -268,7 +277,13 @@ def row_views(vine: VineSpec, rng: np.random.Generator | None, width: int = DEFA
     n = count if count is not None else (1 if span == 0.0 else 1 + math.ceil(span / (view_w * (1.0 - overlap)) - 1e-9))
     xs = [(x0 + x1) / 2.0] if n == 1 else list(np.linspace(x0 + view_w / 2.0, x1 - view_w / 2.0, n))
     views = []
-    for x in xs:
-        T = look_at(np.array([x, y_plane - d, z_mid]), np.array([x, y_plane, z_mid]))
-        views.append(CameraModel.d435(jitter_pose(T, rng) if rng is not None else T, width, height))
+    for side in (-1.0, 1.0) if sides == "both" else (-1.0,):
+        for x in xs:
+            T = look_at(np.array([x, y_plane + side * d, z_mid]), np.array([x, y_plane, z_mid]))
+            views.append(CameraModel.d435(jitter_pose(T, rng) if rng is not None else T, width, height))
     return views
+
+
+def camera_side(world_from_camera: np.ndarray) -> str:
+    """``"near"`` for a camera looking towards +y (from the y < 0 side, the robot's), else ``"far"``."""
+    return "near" if float(np.asarray(world_from_camera)[1, 2]) >= 0.0 else "far"

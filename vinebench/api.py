@@ -37,14 +37,22 @@ def load_vine(path: str | os.PathLike):
 
 
 def render_views(vine, seed: int = 0, views: int | None = None, *, noise: bool = True, width: int | None = None,
-                 height: int | None = None) -> list:
+                 height: int | None = None, sides: str = "one") -> list:
     """Rendered RGB-D views of ``vine`` (:class:`sim.render.RenderResult`: ``rgb``, ``depth_m``, ``camera``,
     exact ``coco`` masks), all draws from ``seed``.
 
     ``views``: None, the close views along the row that a platform camera takes
     (:func:`sim.camera.row_views`, as ``prune`` and ``trial`` use); N for N of them; 1 for the single
-    whole-vine view of ``vinebench render``.
+    whole-vine view of ``vinebench render``. ``sides``: ``"both"`` adds as many row views from the
+    y > 0 side of the row, looking towards -y (:func:`sim.camera.row_views`).
     """
+    from sim.camera import SIDES
+    from vinebench.errors import UsageError
+
+    if sides not in SIDES:
+        raise UsageError(f"--sides {sides!r}: choose one of {', '.join(SIDES)}")
+    if sides == "both" and views == 1:
+        raise UsageError("--sides both takes row views along the cordon; --views 1 is the single whole-vine view")
     from sim import gl
 
     gl.ensure_backend()
@@ -62,7 +70,7 @@ def render_views(vine, seed: int = 0, views: int | None = None, *, noise: bool =
     block = vine.camera or {}
     w = width if width is not None else int(block.get("width", DEFAULT_SIZE[0]))
     h = height if height is not None else int(block.get("height", DEFAULT_SIZE[1]))
-    cameras = row_views(vine, rng, w, h, count=views)
+    cameras = row_views(vine, rng, w, h, count=views, sides=sides)
     data = mujoco.MjData(scene.model)
     mujoco.mj_forward(scene.model, data)
     with SceneRenderer(scene.model, cameras[0].width, cameras[0].height) as renderer:
@@ -178,12 +186,13 @@ def _scored(vine, cuts: list, ground_truth, timings: dict[str, float]):
 
 
 def prune(vine, seed: int = 0, *, views: int | None = None, segmenter=None, policy=None,
-          noise: bool = True) -> PruneFiles:
-    """``vinebench prune --seed S`` / ``--vine FILE`` without the files: render the views, segment them
-    (exact masks unless ``segmenter``), run the pruning stage and score it against the vine's truth.
-    ``document["metrics"]`` holds the scores (``pp_precision``, ``pp_recall``, ...)."""
+          noise: bool = True, sides: str = "one") -> PruneFiles:
+    """``vinebench prune --seed S`` / ``--vine FILE`` without the files: render the views (``sides`` as
+    :func:`render_views`), segment them (exact masks unless ``segmenter``), run the pruning stage and
+    score it against the vine's truth. ``document["metrics"]`` holds the scores (``pp_precision``,
+    ``pp_recall``, ...)."""
     t = time.perf_counter()
-    rendered = render_views(vine, seed, views, noise=noise)
+    rendered = render_views(vine, seed, views, noise=noise, sides=sides)
     timings = {"render_s": time.perf_counter() - t}
     t = time.perf_counter()
     pairs = segment(rendered, segmenter)
@@ -192,6 +201,8 @@ def prune(vine, seed: int = 0, *, views: int | None = None, segmenter=None, poli
               "perception": "oracle" if segmenter is None else "learned", "depth_noise": noise}
     if len(pairs) > 1:
         source["views"] = len(pairs)
+    if sides != "one":
+        source["sides"] = sides
     return prune_views(pairs, policy, segmenter=segmenter, vine=vine, source=source, timings=timings)
 
 

@@ -16,6 +16,18 @@ from control.planner_params import PlannerParams
 from vinebench.attempts import CutAttempt
 
 
+def facing_arm(quaternion_wxyz, arm_side_y: float = -1.0) -> np.ndarray:
+    """A cut pose's orientation (w, x, y, z; tool x the organ axis, z the approach) with its approach
+    turned towards the arm's side of the row: a cut placed in a view from the other side approaches
+    from there, and is turned 180 deg about the organ axis (z and y reversed, the blade plane kept).
+    ``arm_side_y``: the side of the row (sign of y) the arm stands on."""
+    w, x, y, z = (float(v) for v in quaternion_wxyz)
+    approach_y = 2.0 * (y * z - w * x)  # the rotation matrix's (y, z) entry: the approach's y component
+    if approach_y * -arm_side_y >= 0.0:
+        return np.array([w, x, y, z])
+    return np.array([-x, w, z, -y])  # q * (0, 1, 0, 0): 180 deg about the tool's own x axis
+
+
 def cut_kind(rule: str) -> str:
     """``parent``, ``node`` or ``origin``: how a pruning cut moves along its organ (its rule's suffix)."""
     return "parent" if rule.endswith(":parent") else "node" if rule.endswith(":node") else "origin"

@@ -16,7 +16,7 @@ from control.planner_params import PlannerParams
 from pruning.cut_request import CutRequest
 from vinebench.attempts import CutAttempt, TargetRecord
 from sim.spec import VineSpec
-from vinebench.cut_targets import cut_kind, jaw_shifts, on_cordon, slides, view_of
+from vinebench.cut_targets import cut_kind, facing_arm, jaw_shifts, on_cordon, slides, view_of
 
 
 def ground_truth_targets(vine: VineSpec, gt: list[dict]) -> list[CutRequest]:
@@ -100,7 +100,7 @@ def plan_targets(cuts: list[CutRequest], models: list, frames: list, instances: 
         own = c.organ
         kind = cut_kind(c.rule or "")
         touch_ok, touch_beyond = _touch_sets(world.scene.vine, c, pos, near, clean)
-        target = CutTarget(tid, pos, np.asarray(c.orientation_wxyz, float), diameter, organ_id=own,
+        target = CutTarget(tid, pos, facing_arm(c.orientation_wxyz), diameter, organ_id=own,
                            touch_ok=touch_ok, touch_beyond=touch_beyond)
         if on_main[i]:
             refused.append(CutAttempt.refused(i, TargetRecord.of(target), "damaging", "the target lies on the main cordon"))

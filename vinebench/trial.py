@@ -94,11 +94,11 @@ class TrialScene:
 
 
 def trial_scene(vine: VineSpec, seed: int, robot: str = "panda", views: int | str = "auto",
-                clock: StageClock | None = None) -> TrialScene:
+                clock: StageClock | None = None, sides: str = "one") -> TrialScene:
     """The trial's world and views for ``seed``, from the trial's own random streams (scene looks,
     camera poses, depth noise, planner), so a benchmark sees exactly what :func:`run_trial` sees.
 
-    ``views`` as in :func:`run_trial`. Times the ``scene`` and ``render`` stages on ``clock``.
+    ``views`` and ``sides`` as in :func:`run_trial`. Times the ``scene`` and ``render`` stages on ``clock``.
     """
     from sim.camera import camera_for_vine, row_views
     from sim.render import SceneRenderer
@@ -114,7 +114,7 @@ def trial_scene(vine: VineSpec, seed: int, robot: str = "panda", views: int | st
         camera = camera_for_vine(vine, rng_camera)
         renderer = SceneRenderer(world.model, camera.width, camera.height)
         cams = row_views(vine, rng_camera, camera.width, camera.height,
-                         count=None if views == "auto" else int(views)) if multi else [camera]
+                         count=None if views == "auto" else int(views), sides=sides) if multi else [camera]
         with hidden_robot(world):
             view = renderer.render(world.data, camera, vine, rng_noise)
             pviews = [renderer.render(world.data, c, vine, rng_noise) for c in cams] if multi else [view]
@@ -170,8 +170,14 @@ class Execution:
     sim_time_s: float
 
 
-def _check_trial_args(perception: str, robot: str, views, targets_from: str) -> None:
+def _check_trial_args(perception: str, robot: str, views, targets_from: str, sides: str = "one") -> None:
+    from sim.camera import SIDES
+
     check_options({"perception": perception, "robot": robot})
+    if sides not in SIDES:
+        raise UsageError(f"sides {sides!r}: choose one of {', '.join(SIDES)}")
+    if sides == "both" and views == 1:
+        raise UsageError("--sides both takes row views along the cordon; --views 1 is the single whole-vine view")
     if not (views == "auto" or (isinstance(views, int) and not isinstance(views, bool) and views >= 1)):
         raise UsageError(f"views {views!r}: a positive number of views or 'auto'")
     if targets_from not in ("pipeline", "ground_truth"):
@@ -181,7 +187,7 @@ def _check_trial_args(perception: str, robot: str, views, targets_from: str) -> 
 def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle", robot: str = "panda",
               video: bool = False, extra_targets: list[dict] | None = None, motion=None,
               targets_from: str = "pipeline", planner: PlannerParams = PlannerParams(),
-              approach=None, views: int | str = "auto") -> dict[str, Any]:
+              approach=None, views: int | str = "auto", sides: str = "one") -> dict[str, Any]:
     """Run one trial and write its files into ``out`` (an existing folder); returns the results dict.
 
     ``extra_targets`` (tests, experiments): cuts in ``pruning.json``'s format (at least ``position`` and
@@ -196,19 +202,21 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     ``views``: the pruning views: ``"auto"`` (default) the platform camera's close views along the row
     (:func:`sim.camera.row_views`, fused by :mod:`pruning.multiview`), an int for that many row views,
     or 1 for the single whole-vine view. ``before.png``/``after.png`` are always the whole-vine view.
+    ``sides``: ``"both"`` adds the row views from the other (y > 0) side of the row
+    (:func:`sim.camera.row_views`); the arm still works from the y < 0 side.
     """
     from vinebench.scoring import score_trial
 
-    _check_trial_args(perception, robot, views, targets_from)
+    _check_trial_args(perception, robot, views, targets_from, sides)
     out, wall0, clock = Path(out), time.perf_counter(), StageClock()
-    ts = trial_scene(vine, seed, robot, views, clock)
+    ts = trial_scene(vine, seed, robot, views, clock, sides)
     with clock("render"):
         write_before(ts, out)
     with clock("perception"):
         seg = perceive(ts, perception)
     with clock("pruning"):
         pruning = prune_stage(vine, seed, seg, perception, multi=views != 1, targets_from=targets_from,
-                              extra_targets=extra_targets)
+                              extra_targets=extra_targets, sides=sides)
     with clock("planning"):
         planning = plan_stage(ts, pruning, seg, planner, approach)
     recorder = VideoRecorder(ts.world, vine, out) if video else None
@@ -251,7 +259,7 @@ def perceive(ts: TrialScene, perception: str) -> Segmentation:
 
 
 def prune_stage(vine: VineSpec, seed: int, seg: Segmentation, perception: str, *, multi: bool,
-                targets_from: str = "pipeline", extra_targets: list[dict] | None = None) -> PruningStage:
+                targets_from: str = "pipeline", extra_targets: list[dict] | None = None, sides: str = "one") -> PruningStage:
     """Pruning points of the views (fused when ``multi``), the exact ground truth, and their comparison.
 
     Simulation-side labels (nearest spec organ) go on the pipeline's cuts: the scoring and the collision
@@ -283,7 +291,8 @@ def prune_stage(vine: VineSpec, seed: int, seg: Segmentation, perception: str, *
     if targets_from == "pipeline":
         label_cuts(pr.cuts, vine)
     metrics = score_pruning(pr.cuts, gt)
-    source = {"seed": seed, "name": vine.name, "perception": perception, "depth_noise": True}
+    source = {"seed": seed, "name": vine.name, "perception": perception, "depth_noise": True,
+              **({"sides": sides} if sides != "one" else {})}
     doc = (multiview_document(pr, policy, source, gt, gt_regions, metrics) if multi
            else pruning_document(pr, policy, source, gt, gt_regions, metrics))
     doc.pop("timings_s")
@@ -504,4 +513,4 @@ def trial_for_seed(seed: int, out: Path, options: dict) -> dict[str, Any]:
                      targets_from=options.get("targets", "pipeline"),
                      planner=PlannerParams.from_dict(options["planner"]) if options.get("planner") else PlannerParams(),
                      approach=ApproachParams.from_dict(options["approach"]) if options.get("approach") else None,
-                     views=options.get("views", "auto"))
+                     views=options.get("views", "auto"), sides=options.get("sides", "one"))

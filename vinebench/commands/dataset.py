@@ -1,12 +1,13 @@
-"""``vinebench dataset --seeds A:B --out DIR [--views-per-vine K] [--framing whole|row|mixed]``: a COCO instance dataset of rendered vines.
+"""``vinebench dataset --seeds A:B --out DIR [--views-per-vine K] [--framing whole|row|mixed] [--sides one|both]``: a COCO instance dataset of rendered vines.
 
 Seeds A..B-1 give the vines; each gets K views that differ in camera jitter,
 lighting, camera response and depth noise (domain randomization; the vine's
 scene draws its own clutter and textures). ``--framing row`` (default) uses the
 close views along the row that pruning takes (``sim.camera.row_views``), view k
 at row position k mod n; ``whole`` frames the whole vine
-(``sim.camera.camera_for_vine``); ``mixed`` alternates the two. Split by vine into train/val. Layout and split
-rule: docs/dataset.md.
+(``sim.camera.camera_for_vine``); ``mixed`` alternates the two. ``--sides both`` takes the row views
+from both sides of the row (the y > 0 side's looking towards -y). Split by vine into train/val. Layout
+and split rule: docs/dataset.md.
 """
 
 from __future__ import annotations
@@ -84,6 +85,8 @@ def add_parser(sub) -> None:
                    help="close row views as pruning takes them (default), whole-vine views, or both alternating")
     p.add_argument("--val-fraction", type=float, default=0.2, help="share of vines in val, in [0, 1) (default 0.2)")
     p.add_argument("--no-noise", action="store_true", help="exact depth rounded to mm")
+    p.add_argument("--sides", choices=("one", "both"), default="one",
+                   help="row views from the y < 0 side of the row (one, default) or from both sides")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted run of the same command (kept in .DIR.partial beside --out)")
     p.set_defaults(func=run)
@@ -92,7 +95,7 @@ def add_parser(sub) -> None:
 def _params(args: argparse.Namespace, seeds: range, width: int, height: int) -> dict[str, Any]:
     return {"seeds": [seeds.start, seeds.stop], "views_per_vine": args.views_per_vine, "width": width,
             "height": height, "noise": not args.no_noise, "val_fraction": args.val_fraction,
-            "framing": args.framing}
+            "framing": args.framing, **({"sides": args.sides} if args.sides != "one" else {})}
 
 
 def _staging(args: argparse.Namespace, params: dict[str, Any]) -> Path:
@@ -113,11 +116,12 @@ def _staging(args: argparse.Namespace, params: dict[str, Any]) -> Path:
     return staging
 
 
-def view_camera(vine, framing: str, view: int, rng: np.random.Generator, width: int, height: int):
+def view_camera(vine, framing: str, view: int, rng: np.random.Generator, width: int, height: int,
+                sides: str = "one"):
     """Camera of view ``view`` (0-based) of ``vine`` under ``framing``, jittered from ``rng``.
 
-    ``row``: position ``view mod n`` of the n row views (``sim.camera.row_views``), so K >= n
-    views cover the whole cordon; ``mixed``: even views whole-vine, odd views row view
+    ``row``: position ``view mod n`` of the n row views (``sim.camera.row_views`` with ``sides``), so
+    K >= n views cover the whole cordon; ``mixed``: even views whole-vine, odd views row view
     ``view // 2 mod n``.
     """
     from sim.camera import camera_for_vine, row_views
@@ -125,15 +129,16 @@ def view_camera(vine, framing: str, view: int, rng: np.random.Generator, width: 
     if view_framing(framing, view) == "whole":
         return camera_for_vine(vine, rng, width, height)
     k = view if framing == "row" else view // 2
-    cams = row_views(vine, rng, width, height)
+    cams = row_views(vine, rng, width, height, sides=sides)
     return cams[k % len(cams)]
 
 
 def _render_vine(seed: int, views: list[int], staging: Path, width: int, height: int, noise: bool, bar,
-                 framing: str = "whole") -> None:
+                 framing: str = "whole", sides: str = "one") -> None:
     import cv2
     import mujoco
 
+    from sim.camera import camera_side
     from sim.generator import generate
     from sim.render import SceneRenderer, depth_png
     from sim.scene import build_scene
@@ -148,7 +153,7 @@ def _render_vine(seed: int, views: list[int], staging: Path, width: int, height:
         for view in views:
             name = view_name(seed, view)
             rng = view_rngs(seed, view)
-            camera = view_camera(vine, framing, view, rng, width, height)
+            camera = view_camera(vine, framing, view, rng, width, height, sides)
             res = renderer.render(data, camera, vine, rng, noise, randomize_lighting=True)
             cv2.imwrite(str(staging / "rgb" / f"{name}.png"), cv2.cvtColor(res.rgb, cv2.COLOR_RGB2BGR))
             cv2.imwrite(str(staging / "depth" / f"{name}.png"), depth_png(res.depth_m, camera.depth_scale))
@@ -156,7 +161,8 @@ def _render_vine(seed: int, views: list[int], staging: Path, width: int, height:
             image = {"file_name": f"rgb/{name}.png", "width": width, "height": height,
                      "depth_file": f"depth/{name}.png",
                      "camera": {k: cam[k] for k in ("K", "world_from_camera", "depth_scale")},
-                     "vine_seed": seed, "view": view, "framing": view_framing(framing, view)}
+                     "vine_seed": seed, "view": view, "framing": view_framing(framing, view),
+                     "side": camera_side(camera.world_from_camera)}
             # Written last: its presence marks the view complete for --resume.
             write_json(staging / "ann" / f"{name}.json", {"image": image, "annotations": res.coco["annotations"]})
             bar.update(1)
@@ -211,7 +217,8 @@ def run(args: argparse.Namespace) -> int:
         try:
             for seed in seeds:
                 if todo[seed]:
-                    _render_vine(seed, todo[seed], staging, width, height, not args.no_noise, bar, args.framing)
+                    _render_vine(seed, todo[seed], staging, width, height, not args.no_noise, bar, args.framing,
+                                 args.sides)
         except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the finished views stay for --resume
             bar.close()
             print(f"vinebench dataset: {bar.n} of {bar.total} views kept in {staging}; "

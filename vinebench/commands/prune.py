@@ -1,4 +1,4 @@
-"""``vinebench prune (--seed S | --vine FILE | --images DIR [--masks FILE]) [--views N|auto] --out DIR``.
+"""``vinebench prune (--seed S | --vine FILE | --images DIR [--masks FILE]) [--views N|auto] [--sides one|both] --out DIR``.
 
 Runs the pruning stage (plant model, assessments, rules, pruning points and 3D
 poses; docs/pruning.md) and writes, atomically, into DIR: pruning.json
@@ -9,7 +9,8 @@ scores), model.json (the plant tree) and overlay.png.
 instances) or the learned segmenter. --views auto (default) renders the close
 views along the row a platform camera takes (sim.camera.row_views, ~0.9 m from the
 vine) and fuses the per-view results (pruning.multiview); --views N takes N such
-views; --views 1 is the single whole-vine view of ``vinebench render``.
+views; --views 1 is the single whole-vine view of ``vinebench render``. --sides both
+adds as many views from the other (y > 0) side of the row, looking towards -y.
 --images DIR reads a capture (rgb.png, depth.png, camera.json as ``vinebench
 render`` writes them, e.g. a RealSense frame) with masks from --masks (COCO) or the
 learned segmenter; a folder of view_0/, view_1/, ... subfolders is a multi-view
@@ -48,6 +49,9 @@ def add_parser(sub) -> None:
     p.add_argument("--no-noise", action="store_true", help="with --seed/--vine: exact depth (no sensor noise)")
     p.add_argument("--views", default=None, metavar="N|auto",
                    help="with --seed/--vine: row views along the cordon, N of them or auto (default); 1 = one whole-vine view")
+    p.add_argument("--sides", choices=("one", "both"), default=None,
+                   help="with --seed/--vine: row views from the robot's side of the row (one, default) or from both "
+                        "sides (the y > 0 side's views looking towards -y)")
     p.add_argument("--out", type=Path, required=True,
                    help="output folder, written atomically; an existing one is replaced only if vinebench wrote it")
     add_force(p)
@@ -108,6 +112,8 @@ def _captures(args: argparse.Namespace):
         raise UsageError(f"--images {args.images}: not a folder (expected rgb.png, depth.png, camera.json)")
     if args.views is not None:
         raise UsageError("--views applies to rendered vines (--seed/--vine); a capture has the views it has (view_<k>/ subfolders)")
+    if args.sides is not None:
+        raise UsageError("--sides applies to rendered vines (--seed/--vine); a capture has the views it has (view_<k>/ subfolders)")
     folders = _view_folders(args.images)
     if args.perception == "learned" and args.masks is not None:
         raise UsageError("--masks and --perception learned exclude each other: the masks come from one or the other")
@@ -167,7 +173,8 @@ def run(args: argparse.Namespace) -> int:
         learned = learned_segmenter(args.weights) if perception == "learned" else None  # fail before rendering
         from vinebench.api import render_views, segment
 
-        rendered = render_views(vine, seed, views, noise=not args.no_noise)
+        sides = args.sides or "one"
+        rendered = render_views(vine, seed, views, noise=not args.no_noise, sides=sides)
         timings["render_s"] = time.perf_counter() - t
         t = time.perf_counter()
         pairs = segment(rendered, learned)
@@ -176,6 +183,8 @@ def run(args: argparse.Namespace) -> int:
                   "name": vine.name, "perception": perception, "depth_noise": not args.no_noise}
         if len(pairs) > 1:
             source["views"] = len(pairs)
+        if sides != "one":
+            source["sides"] = sides
     from vinebench.api import prune_views
 
     pruned = prune_views(pairs, policy, segmenter=learned, vine=vine, source=source, timings=timings)

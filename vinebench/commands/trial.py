@@ -37,6 +37,9 @@ def add_parser(sub) -> None:
     p.add_argument("--views", default="auto", metavar="N|auto",
                    help="pruning views: auto (default) = the platform camera's close views along the row; "
                         "1 = the single whole-vine view")
+    p.add_argument("--sides", choices=("one", "both"), default="one",
+                   help="row views from the arm's side of the row (one, default) or from both sides; the arm works "
+                        "from the y < 0 side")
     p.add_argument("--out", type=Path, required=True,
                    help="output folder, written atomically; an existing one is replaced only if vinebench wrote it")
     add_force(p)
@@ -60,7 +63,7 @@ def run(args) -> int:
     with output_dir(args.out, command="trial", force=args.force) as tmp:
         results = run_trial(vine, seed, tmp, perception=args.perception, robot=args.robot, video=args.video,
                             approach=approach, views="auto" if n_views is None else n_views, targets_from=args.targets,
-                            planner=planner)
+                            planner=planner, sides=args.sides)
         write_json(tmp / "results.json", results)
     m = results["metrics"]
     print(f"{vine.name}: cut success {m['cut_success_rate']:.2f} ({m['cuts_succeeded']}/{m['gt_cuts']}), "

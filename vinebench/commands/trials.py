@@ -19,6 +19,8 @@ def add_parser(sub) -> None:
                    help="planner parameters, TOML or JSON (vinebench.planner/1; docs/control.md)")
     p.add_argument("--targets", choices=("pipeline", "ground_truth"), default="pipeline",
                    help="cut the pipeline's pruning points (default) or the exact ones (measures the robot alone)")
+    p.add_argument("--sides", choices=("one", "both"), default="one",
+                   help="row views from the arm's side of the row (one, default) or from both sides")
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
                    help="run the trials as Ray tasks (pip install '.[ray]'): on this machine with --workers CPUs, "
                         "or on the cluster at ADDRESS")
@@ -37,6 +39,8 @@ def run(args) -> int:
 
     seeds = parse_seed_range(args.seeds)
     options = {"perception": args.perception, "robot": args.robot, "targets": args.targets}
+    if args.sides != "one":
+        options["sides"] = args.sides
     check_options(options)
     if args.workers < 1:
         raise UsageError(f"--workers {args.workers}: need at least 1")
