@@ -121,6 +121,7 @@ class PruneFiles:
     images: dict[str, np.ndarray]
     views: int
     cuts: list[CutRequest] = field(default_factory=list)  # pruning.cut_request.CutRequest
+    model3d: Any = None  # pruning.plant3d.PlantModel3D fused from the views (model3d.json, model3d.ply)
 
 
 def prune_views(pairs: Sequence[tuple], policy=None, *, segmenter=None, vine=None,
@@ -129,14 +130,43 @@ def prune_views(pairs: Sequence[tuple], policy=None, *, segmenter=None, vine=Non
     (:mod:`pruning.multiview`). With the simulated ``vine``, the exact ground truth and the scores are added.
 
     ``policy``: :class:`pruning.policy.Policy` (default: the defaults), calibrated for ``segmenter``.
+    The views are also fused into a 3D plant model (``model3d``, ``files["model3d.json"]``; scored
+    against the vine in ``document["metrics"]["model3d"]``); the cuts still come from the per-view
+    models.
     """
-    from pruning.overlay import draw_overlay, mosaic
-    from pruning.pipeline import pruning_document, run_pruning
     from pruning.policy import Policy
 
     policy = (policy or Policy()).for_segmenter(segmenter)  # a learned segmenter's edge calibration
     timings = dict(timings or {})
     source = dict(source or {})
+    out = _prune_views(pairs, policy, vine, source, timings)
+    out.model3d = _model3d(pairs, vine, out.document, timings)
+    out.files["model3d.json"] = out.model3d.to_json()
+    out.document["timings_s"] = {k: round(v, 4) for k, v in timings.items()}
+    return out
+
+
+def _model3d(pairs: Sequence[tuple], vine, document: dict[str, Any], timings: dict[str, float]):
+    """The views fused into 3D organs (:func:`pruning.fusion3d.fuse_views`, from each view's per-pixel
+    classes); with the simulated ``vine``, its scores go into ``document["metrics"]["model3d"]``."""
+    from pruning.fusion3d import class_map, fuse_views
+
+    t = time.perf_counter()
+    model = fuse_views([(f, class_map(inst, f.depth_m.shape)) for f, inst in pairs])
+    timings["fusion3d_s"] = time.perf_counter() - t
+    if vine is not None and document.get("metrics") is not None:
+        from vinebench.evaluation.model3d import score_model3d
+
+        cameras = [{"K": f.K.tolist(), "world_from_camera": f.world_from_camera.tolist(), "width": f.width,
+                    "height": f.height} for f, _ in pairs]
+        document["metrics"]["model3d"] = score_model3d(model.to_json(), vine, cameras)
+    return model
+
+
+def _prune_views(pairs: Sequence[tuple], policy, vine, source: dict[str, Any], timings: dict[str, float]) -> PruneFiles:
+    from pruning.overlay import draw_overlay, mosaic
+    from pruning.pipeline import pruning_document, run_pruning
+
     if len(pairs) == 1:
         from vinebench.evaluation.ground_truth import gt_cuts_and_regions
 

@@ -3,7 +3,9 @@
 Runs the pruning stage (plant model, assessments, rules, pruning points and 3D
 poses; docs/pruning.md) and writes, atomically, into DIR: pruning.json
 (``vinebench.pruning/1``: cuts, and with a simulated vine the exact gt_cuts and the
-scores), model.json (the plant tree) and overlay.png.
+scores), model.json (the plant tree) and overlay.png, and the views fused into a 3D
+plant model: model3d.json (``vinebench.plant3d/1``) and model3d.ply (the fused points by organ
+class with the centrelines), scored against the vine in pruning.json's ``metrics.model3d``.
 
 --seed/--vine render the vine and take masks from the oracle (the renderer's
 instances) or the learned segmenter. --views auto (default) renders the close
@@ -195,10 +197,22 @@ def run(args: argparse.Namespace) -> int:
             write_json(tmp / name, data)
         for name, rgb in pruned.images.items():
             _write_png(tmp / name, rgb)
+        if pruned.model3d is not None:
+            from pruning.plant3d import write_ply
+
+            write_ply(tmp / "model3d.ply", pruned.model3d)
     line = f"wrote {args.out}: {len(pairs)} view{'s' if len(pairs) > 1 else ''}, {len(pruned.cuts)} cuts"
     if metrics is not None:
         err = metrics["pp_median_error_mm"]
         line += (f", {len(gt)} ground-truth cuts, precision {metrics['pp_precision']:.2f}, recall {metrics['pp_recall']:.2f}, "
                  f"median error {'n/a' if err is None else f'{err:.1f} mm'}")
     print(line)
+    if pruned.model3d is not None:
+        m3 = (metrics or {}).get("model3d")
+        line = f"3D model: {len(pruned.model3d.organs)} organs"
+        if m3 is not None:
+            cane = m3["organs"]["cane"]
+            line += (f"; canes recall {cane['recall']:.2f}, precision {cane['precision']:.2f}; nodes recall "
+                     f"{m3['nodes']['recall']:.2f}, precision {m3['nodes']['precision']:.2f}")
+        print(line)
     return 0

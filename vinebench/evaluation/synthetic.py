@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from perception.base import Frame, Instance
+from perception.sensor import DEPTH_SIGMA_M_PER_M2
 from sim.camera import look_at as look_at_camera  # world_from_camera, OpenCV axes
 from sim.spec import VineSpec
 
@@ -72,7 +73,8 @@ def rasterize(vine: VineSpec, K: np.ndarray, world_from_camera: np.ndarray, widt
     return frame, instances
 
 
-def add_depth_noise(frame: Frame, rng: np.random.Generator, sigma_m_per_m2: float = 0.002, hole_prob: float = 0.2) -> Frame:
+def add_depth_noise(frame: Frame, rng: np.random.Generator, sigma_m_per_m2: float = DEPTH_SIGMA_M_PER_M2,
+                    hole_prob: float = 0.2) -> Frame:
     """A copy with axial noise sigma = k z² [m] and random holes (0) on valid pixels."""
     d = frame.depth_m.astype(np.float64)
     valid = d > 0

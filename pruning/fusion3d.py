@@ -1,0 +1,451 @@
+"""Several RGB-D views into one 3D plant model: labelled pixels back-projected, fused, and traced.
+
+A segmenter's per-pixel classes are reliable where its instances are not (canes that touch or cross in
+one image run into one instance), and with depth and the camera poses the pixels of one organ, seen
+from anywhere, lie on one smooth 3D curve. So the fusion starts from the classes:
+
+1. **Points.** Every labelled pixel with depth, of every view, back-projected into the world frame
+   (``Frame.backproject``). A pixel reading more than the depth noise (4 sigma(z), at least
+   :data:`pruning.depth.SIGMA_MIN_M`) behind the nearest of its own class around it is a flying pixel
+   (stereo mixes the organ with what lies behind it) and is left out.
+2. **Voxels.** The points fall into voxels of ``voxel_m``; each voxel takes the class most of its
+   points vote for (a bud's pixels count for its cane) and remembers the views that saw it.
+3. **Organs.** Per class, voxels closer than ``link_m`` are linked; each connected piece is traced
+   from its root (the voxel nearest wood of a parent type, the paper's relationships table; the
+   cordon from its -x end) by geodesic distance: the voxels of one slice (``slice_m`` of geodesic
+   distance) that touch make one cross-section, and the cross-sections form a tree. Its longest
+   branch is an organ; every other branch longer than the type's ``min_length_m`` is another organ
+   (two sibling canes leaving a spur side by side share their first slices, and each keeps that
+   common base as its own). Crossing canes that touch in an image lie centimetres apart in depth
+   and never link.
+4. **Centrelines and radii.** Each cross-section's points give a centreline point (their mean, moved
+   along the viewing rays by pi/4 of the radius: the mean of the points a camera sees on a cylinder
+   lies that far in front of its axis) and a radius (half the spread of the points across the organ
+   and across the rays, plus half a pixel's footprint).
+5. **Pieces, buds and parents.** Pieces of one organ hidden in between in every view (by a post,
+   the trunk, another organ) are joined where their ends lie within ``join_gap_m`` and each goes on
+   in the other's direction. Bud pixels cluster into buds (``node_link_m``), each moved onto the nearest
+   cane within ``node_snap_m``; each organ's parent is the nearest organ of a parent type within
+   ``parent_snap_m`` of its origin, in metres.
+
+Nothing here needs a simulator: frames, camera poses and masks only, as on a robot.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import cv2
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components, dijkstra
+from scipy.spatial import cKDTree
+
+from perception.base import CATEGORIES, Frame, Instance
+from pruning.depth import SIGMA_MIN_M, axial_sigma_m
+from pruning.model import PARENT_TYPES
+from pruning.plant3d import ORGAN_TYPES, Organ3D, PlantModel3D, resample_polyline
+
+NODE = CATEGORIES.index("node")
+CANE = CATEGORIES.index("cane")
+
+
+@dataclass(frozen=True)
+class Fusion3DParams:
+    """Thresholds of the 3D fusion; lengths [m]."""
+
+    voxel_m: float = 0.004
+    link_m: float = 0.010
+    slice_m: float = 0.015
+    #: shortest organ kept, per type: a spur is a stub of a few cm, a cane piece shorter than 3 cm is a
+    #: bud or noise
+    min_length_m: dict[str, float] = field(default_factory=lambda: {
+        "main_cordon": 0.05, "arm": 0.03, "spur": 0.01, "cane": 0.03})
+    #: fewest voxels of a connected piece worth tracing
+    min_voxels: int = 4
+    #: voxels of one geodesic slice this close are one cross-section, per type: about an organ's
+    #: diameter, so the visible half of a thick cordon is one section and two canes side by side two
+    section_link_m: dict[str, float] = field(default_factory=lambda: {
+        "main_cordon": 0.05, "arm": 0.03, "spur": 0.02, "cane": 0.010})
+    #: an organ lying, over this share of its length, within ``duplicate_m`` of a longer one of its type is
+    #: the same organ traced twice (a branch of the section tree that runs beside another)
+    duplicate_share: float = 0.6
+    duplicate_m: float = 0.006
+    #: [deg] a traced organ ends where it turns more than this within a few cross-sections: a cane does
+    #: not fold back, so the trace has passed over a point where two organs touch
+    max_turn_deg: float = 60.0
+    #: pieces of one type whose ends lie this close [m] (a trellis post is 7 cm wide), each going on in
+    #: the other's direction (within ``join_deg``), are one organ that a post, the trunk, a wire or
+    #: another organ hid in every view
+    join_gap_m: float = 0.08
+    join_deg: float = 30.0
+    node_link_m: float = 0.008
+    node_snap_m: float = 0.02
+    parent_snap_m: float = 0.04
+
+
+def class_map(instances: Sequence[Instance], shape: tuple[int, int]) -> np.ndarray:
+    """(H, W) int8 class index per pixel (:data:`perception.base.CATEGORIES`; -1: none) from instance
+    masks; buds are painted last, over their canes."""
+    out = np.full(shape, -1, np.int8)
+    for c in sorted({CATEGORIES.index(i.category) for i in instances}):
+        for inst in instances:
+            if CATEGORIES.index(inst.category) == c:
+                out[inst.mask] = c
+    return out
+
+
+def _view_points(frame: Frame, classes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(points N x 3 [m], class N, unit rays N x 3 from the camera, pixel footprint N [m]) of one view."""
+    depth = frame.depth_m.astype(np.float32)
+    keep = np.zeros(depth.shape, bool)
+    for c in np.unique(classes[classes >= 0]):
+        own = (classes == c) & (depth > 0)
+        nearest = cv2.erode(np.where(own, depth, np.inf).astype(np.float32), np.ones((5, 5), np.uint8))
+        sigma = np.maximum(axial_sigma_m(1.0) * depth * depth, SIGMA_MIN_M)
+        keep |= own & (depth - nearest <= 4.0 * sigma)
+    v, u = np.nonzero(keep)
+    z = depth[v, u].astype(float)
+    pts = frame.backproject(u.astype(float), v.astype(float), z)
+    centre = frame.world_from_camera[:3, 3]
+    rays = pts - centre
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    return pts, classes[v, u].astype(int), rays, z / frame.K[0, 0]
+
+
+def _graph(points: np.ndarray, radius: float) -> coo_matrix:
+    pairs = cKDTree(points).query_pairs(radius, output_type="ndarray")
+    w = np.linalg.norm(points[pairs[:, 0]] - points[pairs[:, 1]], axis=1) if len(pairs) else np.zeros(0)
+    n = len(points)
+    g = coo_matrix((np.r_[w, w] + 1e-9, (np.r_[pairs[:, 0], pairs[:, 1]], np.r_[pairs[:, 1], pairs[:, 0]])),
+                   shape=(n, n))
+    return g.tocsr()
+
+
+@dataclass
+class _Voxels:
+    centre: np.ndarray  # (V, 3) mean point [m]
+    label: np.ndarray  # (V,) class (buds folded into canes)
+    purity: np.ndarray  # (V,) share of the voxel's votes for its class
+    of_point: np.ndarray  # (N,) voxel of each point
+
+
+def _voxelize(points: np.ndarray, classes: np.ndarray, voxel_m: float) -> _Voxels:
+    keys = np.floor(points / voxel_m).astype(np.int64)
+    _, of_point = np.unique(keys, axis=0, return_inverse=True)
+    of_point = of_point.ravel()
+    n = int(of_point.max()) + 1
+    counts = np.zeros((n, len(CATEGORIES)), int)
+    np.add.at(counts, (of_point, classes), 1)
+    counts[:, CANE] += counts[:, NODE]
+    counts[:, NODE] = 0
+    centre = np.zeros((n, 3))
+    np.add.at(centre, of_point, points)
+    centre /= np.bincount(of_point, minlength=n)[:, None]
+    label = counts.argmax(axis=1)
+    return _Voxels(centre, label, counts.max(axis=1) / np.maximum(counts.sum(axis=1), 1), of_point)
+
+
+def _turn_deg(mean: dict[int, np.ndarray], path: list[int], key: int) -> float:
+    """[deg] how far the step from the path's last section to ``key`` turns from the path's direction over
+    its last few sections."""
+    d = mean[path[-1]] - mean[path[max(0, len(path) - 4)]]
+    e = mean[key] - mean[path[-1]]
+    c = float(d @ e) / max(float(np.linalg.norm(d) * np.linalg.norm(e)), 1e-12)
+    return math.degrees(math.acos(max(-1.0, min(1.0, c))))
+
+
+def _trace(centres: np.ndarray, root: int, params: Fusion3DParams,
+           section_link_m: float) -> list[tuple[list[np.ndarray], int]]:
+    """The organs of one connected piece of voxels, each as its cross-sections from the root (lists of
+    voxel indices) and how many of them it shares with the branch it leaves; longest first."""
+    g = _graph(centres, params.link_m)
+    geo, pred = dijkstra(g, indices=root, return_predecessors=True)
+    ok = np.isfinite(geo)
+    bins = np.where(ok, np.floor(geo / params.slice_m), -1).astype(int)
+    # cross-sections: voxels of one bin within section_link_m of each other
+    pairs = cKDTree(centres).query_pairs(max(section_link_m, params.link_m), output_type="ndarray")
+    rows, cols = (pairs[:, 0], pairs[:, 1]) if len(pairs) else (np.zeros(0, int), np.zeros(0, int))
+    same = (bins[rows] == bins[cols]) & (bins[rows] >= 0)
+    n = len(centres)
+    sub = coo_matrix((np.ones(int(same.sum())), (rows[same], cols[same])), shape=(n, n))
+    _, comp = connected_components(sub, directed=False)
+    sections = {}
+    for i in np.flatnonzero(ok):
+        sections.setdefault(int(comp[i]), []).append(i)
+    parent: dict[int, int | None] = {}
+    for key, members in sections.items():
+        first = min(members, key=lambda i: geo[i])
+        p = pred[first]
+        parent[key] = None if p < 0 else int(comp[p])
+    children: dict[int | None, list[int]] = {}
+    for key, p in parent.items():
+        children.setdefault(p, []).append(key)
+    height: dict[int, int] = {}
+
+    def depth_of(key: int) -> int:
+        stack, order = [key], []
+        while stack:
+            k = stack.pop()
+            order.append(k)
+            stack += children.get(k, [])
+        for k in reversed(order):
+            height[k] = 1 + max((height[c] for c in children.get(k, [])), default=0)
+        return height[key]
+
+    top = children.get(None, [])
+    if not top:
+        return []
+    start = top[0]
+    depth_of(start)
+    mean = {k: centres[v].mean(axis=0) for k, v in sections.items()}
+    min_sections = max(2, int(math.ceil(params.min_length_m.get("cane", 0.03) / params.slice_m)))
+
+    def next_section(path: list[int], kids: list[int]) -> int:
+        """The child that goes on in the branch's direction (over the last few sections), of those that
+        lead on far enough; where two organs touch, the highest subtree would switch organs."""
+        long = [k for k in kids if height[k] >= min_sections] or kids
+        if len(long) == 1 or len(path) < 2:
+            return max(long, key=lambda k: height[k])
+        d = mean[path[-1]] - mean[path[max(0, len(path) - 4)]]
+        d /= max(np.linalg.norm(d), 1e-9)
+
+        def turn(k: int) -> float:
+            e = mean[k] - mean[path[-1]]
+            return -float(e @ d) / max(float(np.linalg.norm(e)), 1e-9)
+
+        return min(long, key=turn)
+
+    branches: list[tuple[list[int], int]] = []
+    todo = [(start, [])]  # (first section of a branch, the sections before it from the root)
+    while todo:
+        key, before = todo.pop()
+        path = []
+        while True:
+            path.append(key)
+            kids = children.get(key, [])
+            if not kids:
+                break
+            key = next_section(path, kids)
+            todo += [(k, before + path) for k in kids if k != key]
+            if len(path) >= 3 and _turn_deg(mean, path, key) > params.max_turn_deg:
+                todo.append((key, []))  # over a touching point onto another organ: that one starts anew
+                break
+        branches.append((before + path, len(before)))
+    branches.sort(key=lambda b: -len(b[0]))
+    return [([np.asarray(sections[k]) for k in b], n) for b, n in branches]
+
+
+def _branch_organ(sections: list[np.ndarray], vox: _Voxels, points: np.ndarray, rays: np.ndarray,
+                  footprint: np.ndarray, views: np.ndarray, point_sets: dict[int, np.ndarray]
+                  ) -> tuple[np.ndarray, np.ndarray, tuple[int, ...], float] | None:
+    """Centreline [m], radii [m], views and class purity of a branch's cross-sections."""
+    cents, radii, seen, purity = [], [], set(), []
+    for members in sections:
+        idx = np.concatenate([point_sets[int(m)] for m in members])
+        if len(idx) == 0:
+            continue
+        cents.append(points[idx].mean(axis=0))
+        radii.append(idx)
+        seen.update(int(v) for v in np.unique(views[idx]))
+        purity.append(float(vox.purity[members].mean()))
+    if len(cents) < 2:
+        return None
+    C = np.asarray(cents)
+    tangent = np.gradient(C, axis=0)
+    tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)
+    out_pts, out_r = [], []
+    for k, idx in enumerate(radii):
+        t = tangent[k]
+        ray = rays[idx].mean(axis=0)
+        ray -= t * (ray @ t)
+        ray /= max(np.linalg.norm(ray), 1e-9)
+        across = np.cross(t, ray)
+        d = (points[idx] - C[k]) @ across
+        lo, hi = np.percentile(d, [5, 95]) if len(d) >= 5 else (d.min(), d.max())
+        r = 0.5 * (hi - lo) + 0.5 * float(np.median(footprint[idx]))
+        # the points a camera sees on a cylinder average pi/4 r in front of its axis, along each ray
+        out_pts.append((points[idx] + rays[idx] * (math.pi / 4) * r).mean(axis=0))
+        out_r.append(r)
+    P = np.asarray(out_pts)
+    if len(P) >= 3:  # light smoothing: slice means jitter by a voxel
+        P[1:-1] = 0.25 * P[:-2] + 0.5 * P[1:-1] + 0.25 * P[2:]
+    return P, np.asarray(out_r), tuple(sorted(seen)), float(np.mean(purity))
+
+
+def _segment_distance(p: np.ndarray, poly: np.ndarray) -> tuple[float, np.ndarray, float]:
+    """(distance [m], nearest point, its arc length [m]) from ``p`` to the polyline ``poly``."""
+    a, b = poly[:-1], poly[1:]
+    ab = b - a
+    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0.0, 1.0)
+    q = a + ab * t[:, None]
+    d = np.linalg.norm(q - p, axis=1)
+    k = int(np.argmin(d))
+    seg = np.linalg.norm(ab, axis=1)
+    return float(d[k]), q[k], float(seg[:k].sum() + t[k] * seg[k])
+
+
+def fuse_views(views: Sequence[tuple[Frame, np.ndarray]], params: Fusion3DParams | None = None) -> PlantModel3D:
+    """The 3D plant model of (frame, per-pixel class map) pairs (:func:`class_map`); module docstring."""
+    params = params or Fusion3DParams()
+    t0 = time.perf_counter()
+    parts = [_view_points(f, c) for f, c in views]
+    points = np.vstack([p[0] for p in parts]) if parts else np.zeros((0, 3))
+    classes = np.concatenate([p[1] for p in parts]) if parts else np.zeros(0, int)
+    rays = np.vstack([p[2] for p in parts]) if parts else np.zeros((0, 3))
+    footprint = np.concatenate([p[3] for p in parts]) if parts else np.zeros(0)
+    view_of = np.concatenate([np.full(len(p[0]), k) for k, p in enumerate(parts)]) if parts else np.zeros(0, int)
+    t1 = time.perf_counter()
+    if len(points) == 0:
+        return PlantModel3D([], points, classes, {"points_s": t1 - t0})
+    vox = _voxelize(points, classes, params.voxel_m)
+    order = np.argsort(vox.of_point, kind="stable")
+    splits = np.cumsum(np.bincount(vox.of_point, minlength=len(vox.centre)))[:-1]
+    point_sets = dict(enumerate(np.split(order, splits)))
+    organs: list[Organ3D] = []
+    own_from: dict[int, int] = {}  # organ id -> its first point past the branch it leaves
+    by_type: dict[str, np.ndarray] = {}
+    for name in ORGAN_TYPES:  # parents before children: a root is the voxel nearest wood of a parent type
+        c = CATEGORIES.index(name)
+        ids = np.flatnonzero(vox.label == c)
+        by_type[name] = ids
+        if len(ids) < params.min_voxels:
+            continue
+        g = _graph(vox.centre[ids], params.link_m)
+        n_comp, comp = connected_components(g, directed=False)
+        parents = np.concatenate([by_type[p] for p in PARENT_TYPES[name] if p in by_type] or [np.zeros(0, int)])
+        tree = cKDTree(vox.centre[parents]) if len(parents) else None
+        for k in range(n_comp):
+            members = ids[comp == k]
+            if len(members) < params.min_voxels:
+                continue
+            cen = vox.centre[members]
+            if tree is not None:
+                root = int(np.argmin(tree.query(cen)[0]))
+            else:
+                root = int(np.argmin(cen[:, 0]))
+            for sections, shared in _trace(cen, root, params, params.section_link_m[name]):
+                made = _branch_organ([members[s] for s in sections], vox, points, rays, footprint, view_of,
+                                     point_sets)
+                if made is None:
+                    continue
+                P, R, seen, purity = made
+                if np.linalg.norm(np.diff(P[max(shared - 1, 0):], axis=0), axis=1).sum() < params.min_length_m[name]:
+                    continue  # its own part (past the branch it leaves) too short
+                organs.append(Organ3D(len(organs) + 1, name, P, R, views=seen, confidence=purity))
+                own_from[organs[-1].id] = max(shared - 1, 0)
+    organs = _drop_duplicates(_join_pieces(organs, params), own_from, params)
+    t2 = time.perf_counter()
+    _attach_parents(organs, params)
+    _attach_nodes(organs, points[classes == NODE], params)
+    keep = vox.label[vox.of_point] >= 0
+    return PlantModel3D(organs, points[keep], np.where(classes == NODE, NODE, vox.label[vox.of_point])[keep],
+                        {"points_s": t1 - t0, "organs_s": t2 - t1, "relations_s": time.perf_counter() - t2})
+
+
+def _end_direction(points: np.ndarray, at_start: bool, span_m: float = 0.03) -> np.ndarray:
+    """Unit direction of a polyline at one end, out of it, over about ``span_m`` (an end's last
+    cross-section sits off the axis of a thick organ: the caller passes a span of a few radii)."""
+    pts = points if not at_start else points[::-1]
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts[::-1], axis=0), axis=1))])
+    k = int(np.searchsorted(s, span_m))
+    d = pts[-1] - pts[::-1][min(k, len(pts) - 1)]
+    return d / max(float(np.linalg.norm(d)), 1e-12)
+
+
+def _join_pieces(organs: list[Organ3D], params: Fusion3DParams) -> list[Organ3D]:
+    """Pieces of one organ, hidden in between in every view, joined: an organ whose start (or, traced
+    from its far end, whose end) lies within ``join_gap_m`` of another's end of its type, each going on
+    in the other's direction within ``join_deg``."""
+    cos_max = math.cos(math.radians(params.join_deg))
+    organs = list(organs)
+    merged = True
+    while merged:
+        merged = False
+        for a in organs:
+            span = max(0.03, 3.0 * float(np.max(a.radii_m)))
+            tail, out_a = a.points_m[-1], _end_direction(a.points_m, at_start=False, span_m=span)
+            for b in organs:
+                if b is a or b.type != a.type:
+                    continue
+                for pts, radii in ((b.points_m, b.radii_m), (b.points_m[::-1], b.radii_m[::-1])):
+                    gap = pts[0] - tail
+                    dist = float(np.linalg.norm(gap))
+                    into_b = -_end_direction(pts, at_start=True, span_m=span)
+                    if dist > params.join_gap_m or float(out_a @ into_b) < cos_max:
+                        continue
+                    if dist > 1e-9 and float(out_a @ gap) / dist < cos_max:
+                        continue
+                    n_a, n_b = len(a.points_m), len(pts)
+                    a.points_m = np.vstack([a.points_m, pts])
+                    a.radii_m = np.concatenate([a.radii_m, radii])
+                    a.views = tuple(sorted(set(a.views) | set(b.views)))
+                    a.confidence = (a.confidence * n_a + b.confidence * n_b) / (n_a + n_b)
+                    organs.remove(b)
+                    merged = True
+                    break
+                if merged:
+                    break
+            if merged:
+                break
+    return organs
+
+
+def _drop_duplicates(organs: list[Organ3D], own_from: dict[int, int], params: Fusion3DParams) -> list[Organ3D]:
+    """``organs`` without those traced twice: longest first, an organ whose own part (past the branch it
+    leaves, ``own_from``) lies over ``duplicate_share`` of its length within ``duplicate_m`` (or its
+    radius) of a kept organ of its type is dropped. Ids are numbered again in the order kept."""
+    kept: list[Organ3D] = []
+    for o in sorted(organs, key=lambda o: -o.length_m):
+        k0 = own_from.get(o.id, 0)
+        if len(o.points_m) - k0 < 2:
+            continue
+        samples, radii = resample_polyline(o.points_m[k0:], o.radii_m[k0:], 0.005)
+        near = np.zeros(len(samples), bool)
+        for k in kept:
+            if k.type == o.type:
+                d = np.array([_segment_distance(p, k.points_m)[0] for p in samples])
+                near |= d <= np.maximum(params.duplicate_m, radii)
+        if near.mean() <= params.duplicate_share:
+            kept.append(o)
+    kept.sort(key=lambda o: (ORGAN_TYPES.index(o.type), o.id))
+    for i, o in enumerate(kept):
+        o.id = i + 1
+    return kept
+
+
+def _attach_parents(organs: list[Organ3D], params: Fusion3DParams) -> None:
+    """Each organ's parent: the nearest organ of a parent type within ``parent_snap_m`` (plus both radii)
+    of its origin."""
+    for o in organs:
+        best, best_d = None, math.inf
+        for p in organs:
+            if p.type not in PARENT_TYPES[o.type]:
+                continue
+            d, _, _ = _segment_distance(o.origin_m, p.points_m)
+            d -= float(np.max(p.radii_m)) + float(o.radii_m[0])
+            if d <= params.parent_snap_m and d < best_d:
+                best, best_d = p, d
+        o.parent = None if best is None else best.id
+
+
+def _attach_nodes(organs: list[Organ3D], node_points: np.ndarray, params: Fusion3DParams) -> None:
+    """Buds: bud points linked within ``node_link_m`` make one bud; each goes onto the nearest cane within
+    ``node_snap_m`` (its 3D point there), ordered along the cane from its origin."""
+    canes = [o for o in organs if o.type == "cane"]
+    if len(node_points) == 0 or not canes:
+        return
+    n, comp = connected_components(_graph(node_points, params.node_link_m), directed=False)
+    found: dict[int, list[tuple[float, np.ndarray]]] = {}
+    for k in range(n):
+        p = node_points[comp == k].mean(axis=0)
+        best = min(((_segment_distance(p, c.points_m), c) for c in canes), key=lambda x: x[0][0])
+        (d, q, s), cane = best
+        if d <= params.node_snap_m + float(np.max(cane.radii_m)):
+            found.setdefault(cane.id, []).append((s, q))
+    for c in canes:
+        buds = sorted(found.get(c.id, []), key=lambda x: x[0])
+        c.nodes_m = np.asarray([q for _, q in buds]).reshape(-1, 3)

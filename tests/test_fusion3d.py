@@ -1,0 +1,115 @@
+"""The 3D plant model fused from several views (pruning.fusion3d) on hand-written vines, with exact
+masks rasterized from the spec (no renderer): each organ once, crossing canes apart, a bud hidden in
+one view kept, and the model's files."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pruning.fusion3d import class_map, fuse_views
+from pruning.plant3d import PlantModel3D, check_document, write_ply
+from sim.camera import look_at
+from sim.spec import VineSpec, load_spec
+from vinebench.evaluation.model3d import score_model3d
+from vinebench.evaluation.synthetic import add_depth_noise, default_frame_geometry, rasterize
+
+VINE = Path(__file__).resolve().parents[1] / "assets" / "vines" / "trial_small.json"
+K, _ = default_frame_geometry()
+
+
+def _views(vine: VineSpec, poses: list[tuple[list[float], list[float]]], noise: bool = True):
+    out = []
+    for k, (at, to) in enumerate(poses):
+        frame, instances = rasterize(vine, K, look_at(np.array(at, float), np.array(to, float)))
+        if noise:
+            frame = add_depth_noise(frame, np.random.default_rng(k), hole_prob=0.05)
+        out.append((frame, instances))
+    return out
+
+
+def _cameras(views) -> list[dict]:
+    return [{"K": f.K.tolist(), "world_from_camera": f.world_from_camera.tolist(), "width": f.width,
+             "height": f.height} for f, _ in views]
+
+
+def _fuse(views) -> PlantModel3D:
+    return fuse_views([(f, class_map(i, f.depth_m.shape)) for f, i in views])
+
+
+def _small_vine(organs: list[dict]) -> VineSpec:
+    cordon = {"id": 1, "type": "main_cordon", "parent": None, "radius": 0.02,
+              "points": [[x, 0.0, 1.05] for x in np.linspace(-0.3, 0.3, 7).tolist()]}
+    return VineSpec.from_dict({"format": "vinebench.vine/1", "name": "fusion-test", "organs": [cordon, *organs]})
+
+
+def test_two_views_of_a_vine_give_each_organ_once_on_its_centreline():
+    vine = load_spec(VINE)
+    views = _views(vine, [([-0.15, -1.0, 1.25], [-0.15, 0.0, 1.25]), ([0.15, -1.0, 1.25], [0.15, 0.0, 1.25])])
+    model = _fuse(views)
+    m = score_model3d(model.to_json(), vine, _cameras(views))
+    for kind, row in m["organs"].items():
+        if row["spec"]:
+            assert row["recall"] == 1.0 and row["precision"] == 1.0, (kind, row)
+    assert m["median_centreline_error_mm"] < 3.0 and m["median_radius_error_mm"] < 2.0
+    assert m["nodes"]["recall"] >= 0.9 and m["nodes"]["precision"] >= 0.9
+    canes = [o for o in model.organs if o.type == "cane"]
+    assert all(model.organ(o.parent).type in ("spur", "arm", "main_cordon") for o in canes if o.parent is not None)
+    assert sum(o.parent is not None for o in canes) >= len(canes) - 1
+    assert all(set(o.views) <= {0, 1} and 0.0 <= o.confidence <= 1.0 for o in model.organs)
+
+
+def test_two_canes_that_cross_in_one_view_come_out_as_two_organs():
+    """Seen from the front, the canes cross (one runs 4 cm behind the other); from the side they do not."""
+    spur = {"id": 2, "type": "spur", "parent": 1, "radius": 0.008, "points": [[0.0, 0.0, 1.068], [0.0, 0.0, 1.10]]}
+    a = {"id": 3, "type": "cane", "parent": 2, "radius": 0.006, "tip_radius": 0.004,
+         "points": [[0.0, 0.0, 1.10], [-0.06, 0.0, 1.25], [-0.12, 0.0, 1.40]]}
+    b = {"id": 4, "type": "cane", "parent": 2, "radius": 0.006, "tip_radius": 0.004,
+         "points": [[0.0, 0.0, 1.10], [0.0, 0.04, 1.16], [-0.06, 0.04, 1.25], [-0.03, 0.04, 1.40]]}
+    vine = _small_vine([spur, a, b])
+    front = ([-0.05, -1.0, 1.25], [-0.05, 0.0, 1.25])
+    views = _views(vine, [front, ([-0.9, -0.6, 1.25], [-0.05, 0.02, 1.25])])
+    m = score_model3d(_fuse(views).to_json(), vine, _cameras(views))
+    assert m["organs"]["cane"]["matched"] == 2 and m["organs"]["cane"]["precision"] == 1.0
+
+
+def test_a_bud_hidden_in_one_view_and_seen_in_the_other_is_kept():
+    """Cane 4 runs 3 cm in front of cane 3 (towards the y < 0 camera) and hides its buds; the camera on
+    the other side of the row sees them."""
+    spur = {"id": 2, "type": "spur", "parent": 1, "radius": 0.008, "points": [[0.0, 0.0, 1.068], [0.0, 0.0, 1.10]]}
+    hidden = {"id": 3, "type": "cane", "parent": 2, "radius": 0.005, "nodes": [0.05, 0.12, 0.2],
+              "points": [[0.0, 0.0, 1.10], [0.0, 0.0, 1.40]]}
+    front = {"id": 4, "type": "cane", "parent": 2, "radius": 0.012,
+             "points": [[0.0, 0.0, 1.10], [0.0, -0.03, 1.13], [0.0, -0.03, 1.40]]}
+    vine = _small_vine([spur, hidden, front])
+    near = ([0.0, -1.0, 1.25], [0.0, 0.0, 1.25])
+    far = ([0.0, 1.0, 1.25], [0.0, 0.0, 1.25])
+    only_near = _fuse(_views(vine, [near], noise=False))
+    both = _fuse(_views(vine, [near, far], noise=False))
+    buds = lambda model: sum(len(o.nodes_m) for o in model.organs)  # noqa: E731
+    assert buds(only_near) < 3
+    m = score_model3d(both.to_json(), vine)
+    assert m["nodes"]["matched"] == 3 and m["nodes"]["precision"] == 1.0
+
+
+def test_the_model_files_read_back(tmp_path):
+    from plyfile import PlyData
+
+    vine = load_spec(VINE)
+    model = _fuse(_views(vine, [([0.0, -1.1, 1.25], [0.0, 0.0, 1.25])]))
+    doc = json.loads(json.dumps(model.to_json()))
+    check_document(doc)
+    again = PlantModel3D.from_json(doc)
+    assert [o.to_json() for o in again.organs] == doc["organs"]
+    write_ply(tmp_path / "model3d.ply", model)
+    ply = PlyData.read(str(tmp_path / "model3d.ply"))
+    n_line = sum(len(o.points_m) for o in model.organs)
+    assert ply["vertex"].count == len(model.cloud_m) + n_line
+    assert ply["edge"].count == n_line - len(model.organs)
+    xyz = np.stack([ply["vertex"][k] for k in ("x", "y", "z")], axis=1)
+    assert np.allclose(xyz[: len(model.cloud_m)], model.cloud_m, atol=1e-6)
+    with pytest.raises(ValueError, match="organ 1"):
+        check_document({**doc, "organs": [{**doc["organs"][0], "radii": [0.01]}]})
