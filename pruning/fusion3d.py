@@ -24,7 +24,7 @@ from anywhere, lie on one smooth 3D curve. So the fusion starts from the classes
    and across the rays, plus half a pixel's footprint).
 5. **Pieces, buds and parents.** Pieces of one organ hidden in between in every view (by a post,
    the trunk, another organ) are joined where their ends lie within ``join_gap_m`` and each goes on
-   in the other's direction. Bud pixels cluster into buds (``node_link_m``), each moved onto the nearest
+   in the other's direction; the main cordon's pieces, in order along the row, are one cordon. Bud pixels cluster into buds (``node_link_m``), each moved onto the nearest
    cane within ``node_snap_m``; each organ's parent is the nearest organ of a parent type within
    ``parent_snap_m`` of its origin, in metres.
 
@@ -83,6 +83,11 @@ class Fusion3DParams:
     join_gap_m: float = 0.08
     join_deg: float = 30.0
     node_link_m: float = 0.008
+    #: a bud is kept when at least this share of the views that could see it saw it
+    node_view_share: float = 0.5
+    #: [m] bud pixels this close to a cane's origin lie on its junction with the parent (a cane's buds
+    #: start 1.5 cm or more up it; the basal buds at the junction are not counted)
+    node_from_origin_m: float = 0.01
     node_snap_m: float = 0.02
     parent_snap_m: float = 0.04
 
@@ -236,7 +241,51 @@ def _trace(centres: np.ndarray, root: int, params: Fusion3DParams,
                 break
         branches.append((before + path, len(before)))
     branches.sort(key=lambda b: -len(b[0]))
-    return [([np.asarray(sections[k]) for k in b], n) for b, n in branches]
+    split = _split_shared(centres, sections, mean, [path for path, _ in branches])
+    return [([split.get((k, i), np.asarray(sections[k])) for k in path], n) for i, (path, n) in enumerate(branches)]
+
+
+def _split_shared(centres: np.ndarray, sections: dict[int, list[int]], mean: dict[int, np.ndarray],
+                  paths: list[list[int]], own_span: int = 3) -> dict[tuple[int, int], np.ndarray]:
+    """The voxels of each cross-section that several branches pass through, shared out among them:
+    siblings that leave a spur touching run as one section until they part, so each voxel goes to the
+    branch whose own axis, carried back from where the branches part (a line through its first
+    ``own_span`` own sections), passes nearest. {(section, branch): voxels}; the other sections are
+    whole."""
+    users: dict[int, list[int]] = {}
+    for i, path in enumerate(paths):
+        for k in path:
+            users.setdefault(k, []).append(i)
+    lines: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    for i, path in enumerate(paths):
+        own = [k for k in path if len(users[k]) == 1][:own_span]
+        if not own:
+            continue
+        first = mean[own[0]]
+        shared_before = [k for k in path if len(users[k]) > 1]
+        back = (first - mean[own[-1]]) if len(own) > 1 else (
+            (mean[shared_before[-1]] - first) if shared_before else np.zeros(3))
+        n = float(np.linalg.norm(back))
+        if n > 1e-9:
+            lines[i] = (first, back / n)
+    out: dict[tuple[int, int], np.ndarray] = {}
+    for k, who in users.items():
+        who = [i for i in who if i in lines]
+        if len(who) < 2:
+            continue
+        vox = np.asarray(sections[k])
+        pts = centres[vox]
+        dist = []
+        for i in who:
+            a, u = lines[i]
+            rel = pts - a
+            along = np.maximum(rel @ u, 0.0)  # the axis carried back only: beyond its first own section, the point itself
+            dist.append(np.linalg.norm(rel - along[:, None] * u, axis=1))
+        nearest = np.argmin(np.stack(dist), axis=0)
+        for j, i in enumerate(who):
+            part = vox[nearest == j]
+            out[(k, i)] = part if len(part) else vox[np.argsort(dist[j])[:1]]
+    return out
 
 
 def _branch_organ(sections: list[np.ndarray], vox: _Voxels, points: np.ndarray, rays: np.ndarray,
@@ -260,11 +309,10 @@ def _branch_organ(sections: list[np.ndarray], vox: _Voxels, points: np.ndarray, 
     out_pts, out_r = [], []
     for k, idx in enumerate(radii):
         t = tangent[k]
-        ray = rays[idx].mean(axis=0)
-        ray -= t * (ray @ t)
-        ray /= max(np.linalg.norm(ray), 1e-9)
-        across = np.cross(t, ray)
-        d = (points[idx] - C[k]) @ across
+        # across the organ and each point's own ray: views from both sides of the row see its two sides
+        across = np.cross(t, rays[idx])
+        across /= np.maximum(np.linalg.norm(across, axis=1, keepdims=True), 1e-9)
+        d = np.einsum("ij,ij->i", points[idx] - C[k], across)
         lo, hi = np.percentile(d, [5, 95]) if len(d) >= 5 else (d.min(), d.max())
         r = 0.5 * (hi - lo) + 0.5 * float(np.median(footprint[idx]))
         # the points a camera sees on a cylinder average pi/4 r in front of its axis, along each ray
@@ -337,10 +385,10 @@ def fuse_views(views: Sequence[tuple[Frame, np.ndarray]], params: Fusion3DParams
                     continue  # its own part (past the branch it leaves) too short
                 organs.append(Organ3D(len(organs) + 1, name, P, R, views=seen, confidence=purity))
                 own_from[organs[-1].id] = max(shared - 1, 0)
-    organs = _drop_duplicates(_join_pieces(organs, params), own_from, params)
+    organs = _drop_duplicates(_one_cordon(_join_pieces(organs, params)), own_from, params)
     t2 = time.perf_counter()
     _attach_parents(organs, params)
-    _attach_nodes(organs, points[classes == NODE], params)
+    _attach_nodes(organs, points[classes == NODE], view_of[classes == NODE], [f for f, _ in views], params)
     keep = vox.label[vox.of_point] >= 0
     return PlantModel3D(organs, points[keep], np.where(classes == NODE, NODE, vox.label[vox.of_point])[keep],
                         {"points_s": t1 - t0, "organs_s": t2 - t1, "relations_s": time.perf_counter() - t2})
@@ -357,41 +405,87 @@ def _end_direction(points: np.ndarray, at_start: bool, span_m: float = 0.03) -> 
 
 
 def _join_pieces(organs: list[Organ3D], params: Fusion3DParams) -> list[Organ3D]:
-    """Pieces of one organ, hidden in between in every view, joined: an organ whose start (or, traced
-    from its far end, whose end) lies within ``join_gap_m`` of another's end of its type, each going on
-    in the other's direction within ``join_deg``."""
+    """Pieces of one organ, hidden in between in every view, joined: where one piece's end lies within
+    ``join_gap_m`` of another's end of its type, each going on in the other's direction within
+    ``join_deg``. The pairs are taken best first (the shortest gap, the straightest), each end once, so a
+    bundle of canes above a wire joins its pieces below one to one."""
     cos_max = math.cos(math.radians(params.join_deg))
-    organs = list(organs)
-    merged = True
-    while merged:
-        merged = False
-        for a in organs:
-            span = max(0.03, 3.0 * float(np.max(a.radii_m)))
-            tail, out_a = a.points_m[-1], _end_direction(a.points_m, at_start=False, span_m=span)
-            for b in organs:
-                if b is a or b.type != a.type:
-                    continue
-                for pts, radii in ((b.points_m, b.radii_m), (b.points_m[::-1], b.radii_m[::-1])):
-                    gap = pts[0] - tail
-                    dist = float(np.linalg.norm(gap))
-                    into_b = -_end_direction(pts, at_start=True, span_m=span)
-                    if dist > params.join_gap_m or float(out_a @ into_b) < cos_max:
-                        continue
-                    if dist > 1e-9 and float(out_a @ gap) / dist < cos_max:
-                        continue
-                    n_a, n_b = len(a.points_m), len(pts)
-                    a.points_m = np.vstack([a.points_m, pts])
-                    a.radii_m = np.concatenate([a.radii_m, radii])
-                    a.views = tuple(sorted(set(a.views) | set(b.views)))
-                    a.confidence = (a.confidence * n_a + b.confidence * n_b) / (n_a + n_b)
-                    organs.remove(b)
-                    merged = True
-                    break
-                if merged:
-                    break
-            if merged:
+    ends: list[tuple[int, int, np.ndarray, np.ndarray]] = []  # (organ index, end 0/1, point, outward direction)
+    for i, o in enumerate(organs):
+        span = max(0.03, 3.0 * float(np.max(o.radii_m)))
+        ends.append((i, 0, o.points_m[0], _end_direction(o.points_m, at_start=True, span_m=span)))
+        ends.append((i, 1, o.points_m[-1], _end_direction(o.points_m, at_start=False, span_m=span)))
+    pairs = []
+    for x in range(len(ends)):
+        i, ei, p, u = ends[x]
+        for y in range(x + 1, len(ends)):
+            j, ej, q, v = ends[y]
+            if i == j or organs[i].type != organs[j].type:
+                continue
+            gap = q - p
+            dist = float(np.linalg.norm(gap))
+            if dist > params.join_gap_m or float(u @ -v) < cos_max:
+                continue  # the two ends face each other, each going on in the other's direction
+            if dist > 1e-9 and (float(u @ gap) / dist < cos_max or float(-v @ gap) / dist < cos_max):
+                continue
+            pairs.append((dist + params.join_gap_m * (1.0 - float(u @ -v)), x, y))
+    link: dict[int, int] = {}  # end index -> the end it is joined to
+    group = list(range(len(organs)))
+
+    def root(i: int) -> int:
+        while group[i] != i:
+            group[i] = group[group[i]]
+            i = group[i]
+        return i
+
+    for _, x, y in sorted(pairs):
+        i, j = ends[x][0], ends[y][0]
+        if x in link or y in link or root(i) == root(j):
+            continue
+        link[x], link[y] = y, x
+        group[root(i)] = root(j)
+    out: list[Organ3D] = []
+    done: set[int] = set()
+    for start in range(len(organs)):
+        if start in done or (2 * start in link and 2 * start + 1 in link):
+            continue  # a chain is built from one of its free ends
+        forward = 2 * start not in link  # leave the first piece by its other end
+        k, pts, radii, views, conf = start, [], [], set(), 0.0
+        while True:
+            piece = organs[k]
+            P, R = (piece.points_m, piece.radii_m) if forward else (piece.points_m[::-1], piece.radii_m[::-1])
+            pts.append(P)
+            radii.append(R)
+            views |= set(piece.views)
+            conf += piece.confidence * len(P)
+            done.add(k)
+            leave = 2 * k + 1 if forward else 2 * k
+            if leave not in link:
                 break
-    return organs
+            k, forward = link[leave] // 2, link[leave] % 2 == 0
+        P = np.vstack(pts)
+        out.append(Organ3D(organs[start].id, organs[start].type, P, np.concatenate(radii),
+                           views=tuple(sorted(views)), confidence=conf / len(P)))
+    out += [organs[i] for i in range(len(organs)) if i not in done]  # closed loops: left as they were
+    return out
+
+
+def _one_cordon(organs: list[Organ3D]) -> list[Organ3D]:
+    """A vine has one main cordon: its pieces (what posts, the trunk or a misread class cut it into), in
+    order along the row (x), each running towards +x, make one organ."""
+    pieces = sorted((o for o in organs if o.type == "main_cordon"), key=lambda o: float(o.points_m[:, 0].mean()))
+    if len(pieces) < 2:
+        return organs
+    pts, radii = [], []
+    for o in pieces:
+        flip = o.points_m[-1, 0] < o.points_m[0, 0]
+        pts.append(o.points_m[::-1] if flip else o.points_m)
+        radii.append(o.radii_m[::-1] if flip else o.radii_m)
+    n = sum(len(p) for p in pts)
+    cordon = Organ3D(pieces[0].id, "main_cordon", np.vstack(pts), np.concatenate(radii),
+                     views=tuple(sorted(set().union(*(o.views for o in pieces)))),
+                     confidence=sum(o.confidence * len(o.points_m) for o in pieces) / n)
+    return [cordon] + [o for o in organs if o.type != "main_cordon"]
 
 
 def _drop_duplicates(organs: list[Organ3D], own_from: dict[int, int], params: Fusion3DParams) -> list[Organ3D]:
@@ -419,7 +513,14 @@ def _drop_duplicates(organs: list[Organ3D], own_from: dict[int, int], params: Fu
 
 def _attach_parents(organs: list[Organ3D], params: Fusion3DParams) -> None:
     """Each organ's parent: the nearest organ of a parent type within ``parent_snap_m`` (plus both radii)
-    of its origin."""
+    of its origin. An organ whose far end lies nearer such an organ than its origin does (a piece joined,
+    or traced, from its tip) is turned round first."""
+    for o in organs:
+        parents = [p for p in organs if p.type in PARENT_TYPES[o.type]]
+        if parents:
+            near = [min(_segment_distance(end, p.points_m)[0] for p in parents) for end in (o.points_m[0], o.points_m[-1])]
+            if near[1] < near[0]:
+                o.points_m, o.radii_m = o.points_m[::-1].copy(), o.radii_m[::-1].copy()
     for o in organs:
         best, best_d = None, math.inf
         for p in organs:
@@ -432,9 +533,13 @@ def _attach_parents(organs: list[Organ3D], params: Fusion3DParams) -> None:
         o.parent = None if best is None else best.id
 
 
-def _attach_nodes(organs: list[Organ3D], node_points: np.ndarray, params: Fusion3DParams) -> None:
-    """Buds: bud points linked within ``node_link_m`` make one bud; each goes onto the nearest cane within
-    ``node_snap_m`` (its 3D point there), ordered along the cane from its origin."""
+def _attach_nodes(organs: list[Organ3D], node_points: np.ndarray, node_views: np.ndarray, frames: Sequence[Frame],
+                  params: Fusion3DParams) -> None:
+    """Buds: bud points linked within ``node_link_m`` make one bud, kept when at least
+    ``node_view_share`` of the views that could see it (it lies in their image, nothing reads nearer
+    in front of it) did: a bud seen by one of two views that face it is a detection error more often
+    than a bud hidden from the other. Each goes onto the nearest cane within ``node_snap_m`` (its 3D
+    point there) past ``node_from_origin_m``, ordered along the cane from its origin."""
     canes = [o for o in organs if o.type == "cane"]
     if len(node_points) == 0 or not canes:
         return
@@ -442,10 +547,30 @@ def _attach_nodes(organs: list[Organ3D], node_points: np.ndarray, params: Fusion
     found: dict[int, list[tuple[float, np.ndarray]]] = {}
     for k in range(n):
         p = node_points[comp == k].mean(axis=0)
+        seen = len(set(node_views[comp == k].tolist()))
+        if seen < params.node_view_share * _views_facing(p, frames, params.node_link_m):
+            continue
         best = min(((_segment_distance(p, c.points_m), c) for c in canes), key=lambda x: x[0][0])
         (d, q, s), cane = best
-        if d <= params.node_snap_m + float(np.max(cane.radii_m)):
+        if d <= params.node_snap_m + float(np.max(cane.radii_m)) and s >= params.node_from_origin_m:
             found.setdefault(cane.id, []).append((s, q))
     for c in canes:
         buds = sorted(found.get(c.id, []), key=lambda x: x[0])
         c.nodes_m = np.asarray([q for _, q in buds]).reshape(-1, 3)
+
+
+def _views_facing(p: np.ndarray, frames: Sequence[Frame], margin_m: float) -> int:
+    """How many frames could see world point ``p`` [m]: it projects inside the image, in front of the
+    camera, and the depth there reads no nearer than ``margin_m`` in front of it (or is missing)."""
+    count = 0
+    for f in frames:
+        (uv,), (z,) = f.project(p[None])
+        if not (z > 0 and np.isfinite(uv).all()):
+            continue
+        u, v = int(round(uv[0])), int(round(uv[1]))
+        if not (0 <= u < f.width and 0 <= v < f.height):
+            continue
+        d = float(f.depth_m[v, u])
+        if d <= 0 or d >= z - margin_m:
+            count += 1
+    return count

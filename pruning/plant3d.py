@@ -208,3 +208,8 @@ def resample_polyline(points_m: np.ndarray, radii_m: np.ndarray, step_m: float) 
     s = sample_arcs_m(float(cum[-1]), step_m)
     out = np.column_stack([np.interp(s, cum, col) for col in values.T])
     return out[:, :3], out[:, 3]
+
+
+def polyline_arc_m(points_m: np.ndarray) -> np.ndarray:
+    """[m] arc length at each point of a polyline."""
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points_m, axis=0), axis=1))])

@@ -62,3 +62,16 @@ def move_onto_mask(uv: np.ndarray, mask: np.ndarray, depth_m: np.ndarray, max_px
         return None
     k = int(np.argmin((cols - u) ** 2 + (rows - v) ** 2))
     return np.array([cols[k], rows[k]], float), int(round(math.hypot(cols[k] - u, rows[k] - v)))
+
+
+def best_view(position: np.ndarray, frames) -> int | None:
+    """Index of the frame that sees world ``position`` [m] farthest inside its image (in front of the
+    camera); None when none does."""
+    best, best_margin = None, -np.inf
+    for k, f in enumerate(frames):
+        (uv,), (z,) = f.project(np.asarray(position, float)[None])
+        if z > 0 and np.isfinite(uv).all():
+            margin = min(uv[0], uv[1], f.width - 1 - uv[0], f.height - 1 - uv[1])
+            if margin > best_margin:
+                best, best_margin = k, margin
+    return best

@@ -113,3 +113,51 @@ def test_the_model_files_read_back(tmp_path):
     assert np.allclose(xyz[: len(model.cloud_m)], model.cloud_m, atol=1e-6)
     with pytest.raises(ValueError, match="organ 1"):
         check_document({**doc, "organs": [{**doc["organs"][0], "radii": [0.01]}]})
+
+
+def test_pruning_on_the_3d_model_finds_the_exact_cuts_of_a_small_vine():
+    """``--model 3d``: the plant tree built on the fused organs, the rules and the cuts placed along the 3D
+    centrelines; with exact masks from two views of the committed small vine the cuts are the exact ones."""
+    from vinebench.api import prune_views
+
+    vine = load_spec(VINE)
+    views = _views(vine, [([-0.15, -1.0, 1.25], [-0.15, 0.0, 1.25]), ([0.15, -1.0, 1.25], [0.15, 0.0, 1.25])])
+    out = prune_views(views, vine=vine, model="3d")
+    m = out.document["metrics"]
+    assert out.document["model"] == "3d" and len(out.document["views"]) == 2
+    assert m["pp_recall"] >= 0.9 and m["pp_precision"] >= 0.9 and m["matched_in_window"] >= m["n_matched"] - 1
+    for c in out.cuts:
+        R = _rotation(c.orientation_wxyz)
+        assert R[1, 2] > 0.9  # approaching from the arm's side of the row
+        assert abs(float(R[:, 0] @ np.asarray(c.along))) > 0.99  # the blade square to the 3D centreline
+        assert c.view in (0, 1) and c.diameter_m > 0
+    assert {"model.json", "model3d.json"} <= set(out.files) and "overlay.png" in out.images
+
+
+def _rotation(q) -> np.ndarray:
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def test_prune_and_trial_take_the_3d_model_from_the_command_line(tmp_path, capsys):
+    from vinebench.cli import main
+
+    assert main(["prune", "--vine", str(VINE), "--model", "3d", "--out", str(tmp_path / "p")]) == 0
+    doc = json.loads((tmp_path / "p" / "pruning.json").read_text())
+    assert doc["model"] == "3d" and doc["source"]["model"] == "3d" and doc["cuts"]
+    assert "3D model:" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as exc:
+        main(["prune", "--vine", str(VINE), "--model", "4d", "--out", str(tmp_path / "q")])
+    assert exc.value.code == 2 and not (tmp_path / "q").exists()
+
+
+@pytest.mark.slow
+def test_a_trial_on_the_3d_model_cuts(tmp_path):
+    from vinebench.cli import main
+
+    assert main(["trial", "--vine", str(VINE), "--model", "3d", "--out", str(tmp_path / "t")]) == 0
+    results = json.loads((tmp_path / "t" / "results.json").read_text())
+    assert results["model"] == "3d" and results["metrics"]["cuts_succeeded"] >= 1
+    assert results["metrics"]["damaging_cuts"] == 0

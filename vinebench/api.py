@@ -18,6 +18,9 @@ import numpy as np
 
 from pruning.cut_request import CutRequest
 
+#: The plant models the pruning stage can decide on (``--model``).
+MODELS = ("2d", "3d")
+
 
 def generate(seed: int, style: str = "cordon-spur", **overrides: Any):
     """A procedural vine (:class:`sim.spec.VineSpec`) for ``seed``; ``overrides`` are style keys
@@ -125,25 +128,70 @@ class PruneFiles:
 
 
 def prune_views(pairs: Sequence[tuple], policy=None, *, segmenter=None, vine=None,
-                source: dict[str, Any] | None = None, timings: dict[str, float] | None = None) -> PruneFiles:
+                source: dict[str, Any] | None = None, timings: dict[str, float] | None = None,
+                model: str = "2d") -> PruneFiles:
     """The pruning stage on (frame, instances) pairs: one view's plant model, or the views fused
     (:mod:`pruning.multiview`). With the simulated ``vine``, the exact ground truth and the scores are added.
 
     ``policy``: :class:`pruning.policy.Policy` (default: the defaults), calibrated for ``segmenter``.
-    The views are also fused into a 3D plant model (``model3d``, ``files["model3d.json"]``; scored
-    against the vine in ``document["metrics"]["model3d"]``); the cuts still come from the per-view
-    models.
+    ``model``: ``"2d"`` the per-view plant models (the seed paper's, fused by region); ``"3d"`` the
+    plant model of the views fused in 3D (:mod:`pruning.prune3d`). Either way the views are fused into
+    the 3D model (``model3d``, ``files["model3d.json"]``), scored against the vine in
+    ``document["metrics"]["model3d"]``.
     """
     from pruning.policy import Policy
 
+    if model not in MODELS:
+        from vinebench.errors import UsageError
+
+        raise UsageError(f"--model {model!r}: choose one of {', '.join(MODELS)}")
     policy = (policy or Policy()).for_segmenter(segmenter)  # a learned segmenter's edge calibration
     timings = dict(timings or {})
     source = dict(source or {})
+    if model == "3d":
+        return _prune_views_3d(pairs, policy, vine, source, timings)
     out = _prune_views(pairs, policy, vine, source, timings)
     out.model3d = _model3d(pairs, vine, out.document, timings)
     out.files["model3d.json"] = out.model3d.to_json()
     out.document["timings_s"] = {k: round(v, 4) for k, v in timings.items()}
     return out
+
+
+def _prune_views_3d(pairs: Sequence[tuple], policy, vine, source: dict[str, Any],
+                    timings: dict[str, float]) -> PruneFiles:
+    """The pruning stage on the 3D model of all the views (:func:`pruning.prune3d.run_pruning_3d`)."""
+    from pruning.overlay import draw_overlay, mosaic
+    from pruning.prune3d import pruning3d_document, run_pruning_3d
+
+    result = run_pruning_3d(list(pairs), policy)
+    timings.update(result.output.timings_s)
+    frames = [f for f, _ in pairs]
+
+    def ground_truth():
+        from vinebench.evaluation.ground_truth import ground_truth_in_views
+
+        return ground_truth_in_views(vine, policy, frames)
+
+    gt, gt_regions, metrics = _scored(vine, result.cuts, ground_truth, timings)
+    if metrics is not None:
+        metrics["model3d"] = _score3d(result.model3d, vine, frames)
+    doc = pruning3d_document(result, policy, source, gt, gt_regions, metrics, timings)
+    files = {"model.json": result.output.model.to_dict(), "model3d.json": result.model3d.to_json()}
+    images = {f"overlay_{k}.png": draw_overlay(f.rgb, None, [c for c in result.cuts if c.view == k],
+                                               _rings([g for g in gt or [] if g["view"] == k]))
+              for k, f in enumerate(frames)}
+    images["overlay.png"] = mosaic([images[f"overlay_{k}.png"] for k in range(len(frames))]) if len(frames) > 1 \
+        else images["overlay_0.png"]
+    return PruneFiles(doc, files, images, len(frames), result.cuts, result.model3d)
+
+
+def _score3d(model3d, vine, frames) -> dict[str, Any]:
+    """``metrics.model3d``: the 3D model against the vine (:func:`vinebench.evaluation.model3d.score_model3d`)."""
+    from vinebench.evaluation.model3d import score_model3d
+
+    cameras = [{"K": f.K.tolist(), "world_from_camera": f.world_from_camera.tolist(), "width": f.width,
+                "height": f.height} for f in frames]
+    return score_model3d(model3d.to_json(), vine, cameras)
 
 
 def _model3d(pairs: Sequence[tuple], vine, document: dict[str, Any], timings: dict[str, float]):
@@ -155,11 +203,7 @@ def _model3d(pairs: Sequence[tuple], vine, document: dict[str, Any], timings: di
     model = fuse_views([(f, class_map(inst, f.depth_m.shape)) for f, inst in pairs])
     timings["fusion3d_s"] = time.perf_counter() - t
     if vine is not None and document.get("metrics") is not None:
-        from vinebench.evaluation.model3d import score_model3d
-
-        cameras = [{"K": f.K.tolist(), "world_from_camera": f.world_from_camera.tolist(), "width": f.width,
-                    "height": f.height} for f, _ in pairs]
-        document["metrics"]["model3d"] = score_model3d(model.to_json(), vine, cameras)
+        document["metrics"]["model3d"] = _score3d(model, vine, [f for f, _ in pairs])
     return model
 
 
@@ -216,7 +260,7 @@ def _scored(vine, cuts: list, ground_truth, timings: dict[str, float]):
 
 
 def prune(vine, seed: int = 0, *, views: int | None = None, segmenter=None, policy=None,
-          noise: bool = True, sides: str = "one") -> PruneFiles:
+          noise: bool = True, sides: str = "one", model: str = "2d") -> PruneFiles:
     """``vinebench prune --seed S`` / ``--vine FILE`` without the files: render the views (``sides`` as
     :func:`render_views`), segment them (exact masks unless ``segmenter``), run the pruning stage and
     score it against the vine's truth. ``document["metrics"]`` holds the scores (``pp_precision``,
@@ -233,7 +277,7 @@ def prune(vine, seed: int = 0, *, views: int | None = None, segmenter=None, poli
         source["views"] = len(pairs)
     if sides != "one":
         source["sides"] = sides
-    return prune_views(pairs, policy, segmenter=segmenter, vine=vine, source=source, timings=timings)
+    return prune_views(pairs, policy, segmenter=segmenter, vine=vine, source=source, timings=timings, model=model)
 
 
 def run_trial(vine, seed: int = 0, out: str | os.PathLike | None = None, **options: Any) -> dict[str, Any]:

@@ -13,6 +13,7 @@ import dataclasses
 import numpy as np
 
 from control.planner_params import PlannerParams
+from pruning.points import best_view
 from vinebench.attempts import CutAttempt
 
 
@@ -88,15 +89,10 @@ def jaw_shifts(kind: str, room_m: list[float] | None, params: PlannerParams = Pl
 
 
 def view_of(position: np.ndarray, frames: list) -> int:
-    """Index of the view that sees world ``position`` farthest inside its image (for targets with no view)."""
-    best, best_margin = 0, -np.inf
-    for k, f in enumerate(frames):
-        (uv,), (z,) = f.project(np.asarray(position, float)[None])
-        if z > 0 and np.isfinite(uv).all():
-            margin = min(uv[0], uv[1], f.width - 1 - uv[0], f.height - 1 - uv[1])
-            if margin > best_margin:
-                best, best_margin = k, margin
-    return best
+    """Index of the view that sees world ``position`` farthest inside its image (for targets with no view;
+    0 when none sees it)."""
+    k = best_view(position, frames)
+    return 0 if k is None else k
 
 
 def replan_targets(plan) -> list:

@@ -170,9 +170,13 @@ class Execution:
     sim_time_s: float
 
 
-def _check_trial_args(perception: str, robot: str, views, targets_from: str, sides: str = "one") -> None:
+def _check_trial_args(perception: str, robot: str, views, targets_from: str, sides: str = "one",
+                      model: str = "2d") -> None:
     from sim.camera import SIDES
+    from vinebench.api import MODELS
 
+    if model not in MODELS:
+        raise UsageError(f"model {model!r}: choose one of {', '.join(MODELS)}")
     check_options({"perception": perception, "robot": robot})
     if sides not in SIDES:
         raise UsageError(f"sides {sides!r}: choose one of {', '.join(SIDES)}")
@@ -187,7 +191,7 @@ def _check_trial_args(perception: str, robot: str, views, targets_from: str, sid
 def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle", robot: str = "panda",
               video: bool = False, extra_targets: list[dict] | None = None, motion=None,
               targets_from: str = "pipeline", planner: PlannerParams = PlannerParams(),
-              approach=None, views: int | str = "auto", sides: str = "one") -> dict[str, Any]:
+              approach=None, views: int | str = "auto", sides: str = "one", model: str = "2d") -> dict[str, Any]:
     """Run one trial and write its files into ``out`` (an existing folder); returns the results dict.
 
     ``extra_targets`` (tests, experiments): cuts in ``pruning.json``'s format (at least ``position`` and
@@ -203,11 +207,13 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     (:func:`sim.camera.row_views`, fused by :mod:`pruning.multiview`), an int for that many row views,
     or 1 for the single whole-vine view. ``before.png``/``after.png`` are always the whole-vine view.
     ``sides``: ``"both"`` adds the row views from the other (y > 0) side of the row
-    (:func:`sim.camera.row_views`); the arm still works from the y < 0 side.
+    (:func:`sim.camera.row_views`); the arm still works from the y < 0 side. ``model``: ``"2d"`` the
+    per-view plant models fused by region, ``"3d"`` the views fused into one 3D plant model
+    (:mod:`pruning.prune3d`).
     """
     from vinebench.scoring import score_trial
 
-    _check_trial_args(perception, robot, views, targets_from, sides)
+    _check_trial_args(perception, robot, views, targets_from, sides, model)
     out, wall0, clock = Path(out), time.perf_counter(), StageClock()
     ts = trial_scene(vine, seed, robot, views, clock, sides)
     with clock("render"):
@@ -216,7 +222,7 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
         seg = perceive(ts, perception)
     with clock("pruning"):
         pruning = prune_stage(vine, seed, seg, perception, multi=views != 1, targets_from=targets_from,
-                              extra_targets=extra_targets, sides=sides)
+                              extra_targets=extra_targets, sides=sides, model=model)
     with clock("planning"):
         planning = plan_stage(ts, pruning, seg, planner, approach)
     recorder = VideoRecorder(ts.world, vine, out) if video else None
@@ -226,7 +232,7 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     with clock("scoring"):
         scoring = score_trial(vine, pruning.gt, [a.to_json() for a in execution.attempts])
     with clock("images"):
-        write_after(ts, vine, seg, pruning, execution, scoring, multi=views != 1, out=out)
+        write_after(ts, vine, seg, pruning, execution, scoring, multi=views != 1 or model == "3d", out=out)
     metrics = trial_metrics(scoring, planning, execution, pruning, wall0, clock)
     results = trial_results(pruning, ts, planning, execution, scoring, metrics, seed=seed, robot=robot,
                             targets_from=targets_from, approach=approach, planner=planner)
@@ -259,7 +265,8 @@ def perceive(ts: TrialScene, perception: str) -> Segmentation:
 
 
 def prune_stage(vine: VineSpec, seed: int, seg: Segmentation, perception: str, *, multi: bool,
-                targets_from: str = "pipeline", extra_targets: list[dict] | None = None, sides: str = "one") -> PruningStage:
+                targets_from: str = "pipeline", extra_targets: list[dict] | None = None, sides: str = "one",
+                model: str = "2d") -> PruningStage:
     """Pruning points of the views (fused when ``multi``), the exact ground truth, and their comparison.
 
     Simulation-side labels (nearest spec organ) go on the pipeline's cuts: the scoring and the collision
@@ -268,12 +275,17 @@ def prune_stage(vine: VineSpec, seed: int, seg: Segmentation, perception: str, *
     from pruning.multiview import multiview_document, run_multiview
     from pruning.pipeline import pruning_document, run_pruning
     from pruning.policy import Policy
-    from vinebench.evaluation.ground_truth import gt_cuts_and_regions, multiview_ground_truth
+    from pruning.prune3d import pruning3d_document, run_pruning_3d
+    from vinebench.evaluation.ground_truth import gt_cuts_and_regions, ground_truth_in_views, multiview_ground_truth
     from vinebench.evaluation.pruning_score import label_cuts, score as score_pruning
 
     frames, instances = seg.frames, seg.instances
     policy = Policy().for_segmenter(seg.segmenter)
-    if multi:
+    if model == "3d":
+        pr = run_pruning_3d(list(zip(frames, instances)), policy)
+        gt, gt_regions = ground_truth_in_views(vine, policy, frames)
+        models = [pr.output.model] * len(frames)
+    elif multi:
         pr = run_multiview(list(zip(frames, instances)), policy)
         gt, gt_regions = multiview_ground_truth(vine, policy, pr)
         models = [v.model for v in pr.views]
@@ -292,8 +304,9 @@ def prune_stage(vine: VineSpec, seed: int, seg: Segmentation, perception: str, *
         label_cuts(pr.cuts, vine)
     metrics = score_pruning(pr.cuts, gt)
     source = {"seed": seed, "name": vine.name, "perception": perception, "depth_noise": True,
-              **({"sides": sides} if sides != "one" else {})}
-    doc = (multiview_document(pr, policy, source, gt, gt_regions, metrics) if multi
+              **({"sides": sides} if sides != "one" else {}), **({"model": model} if model != "2d" else {})}
+    doc = (pruning3d_document(pr, policy, source, gt, gt_regions, metrics) if model == "3d"
+           else multiview_document(pr, policy, source, gt, gt_regions, metrics) if multi
            else pruning_document(pr, policy, source, gt, gt_regions, metrics))
     doc.pop("timings_s")
     return PruningStage(pr, models, pr.cuts, gt, metrics, doc)
@@ -513,4 +526,5 @@ def trial_for_seed(seed: int, out: Path, options: dict) -> dict[str, Any]:
                      targets_from=options.get("targets", "pipeline"),
                      planner=PlannerParams.from_dict(options["planner"]) if options.get("planner") else PlannerParams(),
                      approach=ApproachParams.from_dict(options["approach"]) if options.get("approach") else None,
-                     views=options.get("views", "auto"), sides=options.get("sides", "one"))
+                     views=options.get("views", "auto"), sides=options.get("sides", "one"),
+                     model=options.get("model", "2d"))

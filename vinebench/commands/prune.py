@@ -1,4 +1,4 @@
-"""``vinebench prune (--seed S | --vine FILE | --images DIR [--masks FILE]) [--views N|auto] [--sides one|both] --out DIR``.
+"""``vinebench prune (--seed S | --vine FILE | --images DIR [--masks FILE]) [--views N|auto] [--sides one|both] [--model 2d|3d] --out DIR``.
 
 Runs the pruning stage (plant model, assessments, rules, pruning points and 3D
 poses; docs/pruning.md) and writes, atomically, into DIR: pruning.json
@@ -12,7 +12,8 @@ instances) or the learned segmenter. --views auto (default) renders the close
 views along the row a platform camera takes (sim.camera.row_views, ~0.9 m from the
 vine) and fuses the per-view results (pruning.multiview); --views N takes N such
 views; --views 1 is the single whole-vine view of ``vinebench render``. --sides both
-adds as many views from the other (y > 0) side of the row, looking towards -y.
+adds as many views from the other (y > 0) side of the row, looking towards -y. --model 3d decides
+the cuts on the 3D plant model of all the views (pruning.prune3d) instead of each view's own.
 --images DIR reads a capture (rgb.png, depth.png, camera.json as ``vinebench
 render`` writes them, e.g. a RealSense frame) with masks from --masks (COCO) or the
 learned segmenter; a folder of view_0/, view_1/, ... subfolders is a multi-view
@@ -51,6 +52,9 @@ def add_parser(sub) -> None:
     p.add_argument("--no-noise", action="store_true", help="with --seed/--vine: exact depth (no sensor noise)")
     p.add_argument("--views", default=None, metavar="N|auto",
                    help="with --seed/--vine: row views along the cordon, N of them or auto (default); 1 = one whole-vine view")
+    p.add_argument("--model", choices=("2d", "3d"), default="2d",
+                   help="the plant model the cuts are decided on: 2d (default), each view's own, fused by region "
+                        "(the seed paper's); 3d, the views fused into one 3D plant model")
     p.add_argument("--sides", choices=("one", "both"), default=None,
                    help="with --seed/--vine: row views from the robot's side of the row (one, default) or from both "
                         "sides (the y > 0 side's views looking towards -y)")
@@ -189,7 +193,9 @@ def run(args: argparse.Namespace) -> int:
             source["sides"] = sides
     from vinebench.api import prune_views
 
-    pruned = prune_views(pairs, policy, segmenter=learned, vine=vine, source=source, timings=timings)
+    if args.model != "2d":
+        source["model"] = args.model
+    pruned = prune_views(pairs, policy, segmenter=learned, vine=vine, source=source, timings=timings, model=args.model)
     doc, metrics, gt = pruned.document, pruned.document.get("metrics"), pruned.document.get("gt_cuts")
     with output_dir(args.out, command="prune", force=args.force) as tmp:
         write_json(tmp / "pruning.json", doc)

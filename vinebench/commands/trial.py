@@ -37,6 +37,9 @@ def add_parser(sub) -> None:
     p.add_argument("--views", default="auto", metavar="N|auto",
                    help="pruning views: auto (default) = the platform camera's close views along the row; "
                         "1 = the single whole-vine view")
+    p.add_argument("--model", choices=("2d", "3d"), default="2d",
+                   help="the plant model the cuts are decided on: 2d (default, each view's own) or 3d (the views "
+                        "fused into one 3D plant model)")
     p.add_argument("--sides", choices=("one", "both"), default="one",
                    help="row views from the arm's side of the row (one, default) or from both sides; the arm works "
                         "from the y < 0 side")
@@ -63,7 +66,7 @@ def run(args) -> int:
     with output_dir(args.out, command="trial", force=args.force) as tmp:
         results = run_trial(vine, seed, tmp, perception=args.perception, robot=args.robot, video=args.video,
                             approach=approach, views="auto" if n_views is None else n_views, targets_from=args.targets,
-                            planner=planner, sides=args.sides)
+                            planner=planner, sides=args.sides, model=args.model)
         write_json(tmp / "results.json", results)
     m = results["metrics"]
     print(f"{vine.name}: cut success {m['cut_success_rate']:.2f} ({m['cuts_succeeded']}/{m['gt_cuts']}), "

@@ -19,6 +19,8 @@ def add_parser(sub) -> None:
                    help="planner parameters, TOML or JSON (vinebench.planner/1; docs/control.md)")
     p.add_argument("--targets", choices=("pipeline", "ground_truth"), default="pipeline",
                    help="cut the pipeline's pruning points (default) or the exact ones (measures the robot alone)")
+    p.add_argument("--model", choices=("2d", "3d"), default="2d",
+                   help="the plant model the cuts are decided on: 2d (default) or 3d (the views fused in 3D)")
     p.add_argument("--sides", choices=("one", "both"), default="one",
                    help="row views from the arm's side of the row (one, default) or from both sides")
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
@@ -41,6 +43,8 @@ def run(args) -> int:
     options = {"perception": args.perception, "robot": args.robot, "targets": args.targets}
     if args.sides != "one":
         options["sides"] = args.sides
+    if args.model != "2d":
+        options["model"] = args.model
     check_options(options)
     if args.workers < 1:
         raise UsageError(f"--workers {args.workers}: need at least 1")

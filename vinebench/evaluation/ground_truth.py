@@ -31,6 +31,7 @@ from pruning.assessments import location_from_angle
 from pruning.model import GrapevineItem, PlantModel
 from pruning.multiview import MultiViewResult
 from pruning.policy import Policy
+from pruning.points import best_view
 from pruning.pose import quat_wxyz, tool_rotation
 from pruning.rules import WINDOWS, RuleCut, RegionReport, plan_cuts
 from sim.geometry import exit_arc_length, project_points
@@ -146,6 +147,18 @@ def gt_cuts_and_regions(vine: VineSpec, policy: Policy | None = None, frame: Fra
             "region": plan.region, "rule": plan.rule, "s": round(s, 5),
             "window": {"organ": organ.id, "s_min": round(s_min, 5), "s_max": round(s_max, 5), "below": below, "above": above},
         })
+    return out, reports
+
+
+def ground_truth_in_views(vine: VineSpec, policy: Policy, frames: list[Frame]) -> tuple[list[dict[str, Any]], list[RegionReport]]:
+    """Exact cuts and region reports for a model built from all the views at once (the 3D model): each
+    cut approaches from the arm's side (+y) and carries ``view``, the view that sees it farthest inside
+    its image, and ``image_xy`` in it."""
+    out, reports = gt_cuts_and_regions(vine, policy, None)
+    for g in out:
+        best = best_view(g["position"], frames) or 0
+        g["view"] = best
+        g["image_xy"] = _project_px(frames[best], np.asarray(g["position"], float)) if frames else None
     return out, reports
 
 
