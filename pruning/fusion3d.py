@@ -574,3 +574,47 @@ def _views_facing(p: np.ndarray, frames: Sequence[Frame], margin_m: float) -> in
         if d <= 0 or d >= z - margin_m:
             count += 1
     return count
+
+
+def view_agreement(views: Sequence[tuple[Frame, np.ndarray]], min_points: int = 200,
+                   max_points: int = 4000) -> list[tuple[float | None, float | None]]:
+    """Per view: (agreement, median offset [m]) with the view it overlaps best, or (None, None) when it
+    overlaps none. A view's labelled points with depth, back-projected with its pose, lie on the same
+    organs as the other views' points where their images overlap: agreement is the share of its points
+    inside another view's image that have a point of that view of the same class within 4 sigma(z) of
+    the depth noise plus 5 mm (parts hidden in the other view have none); the offset is the median
+    distance to the nearest such point. Overlaps of fewer than ``min_points`` points are not judged. A
+    view with a wrong pose (its ``camera.json``) lands beside the organs, near 0; consistent ones lie
+    near 1."""
+    clouds = []
+    for frame, classes in views:
+        pts, cls, _, _ = _view_points(frame, classes)
+        step = max(1, len(pts) // max_points)
+        clouds.append((pts[::step], cls[::step]))
+    trees = {}
+    out = []
+    for k, (pts, cls) in enumerate(clouds):
+        best: tuple[float | None, float | None] = (None, None)
+        for j, (frame, _) in enumerate(views):
+            if j == k or len(pts) == 0 or len(clouds[j][0]) == 0:
+                continue
+            uv, z = frame.project(pts)
+            inside = (z > 0) & np.isfinite(uv).all(axis=1) & (uv[:, 0] >= 0) & (uv[:, 0] < frame.width) \
+                & (uv[:, 1] >= 0) & (uv[:, 1] < frame.height)
+            if inside.sum() < min_points:
+                continue
+            near = np.full(int(inside.sum()), np.inf)
+            for c in np.unique(cls[inside]):
+                key = (j, int(c))
+                if key not in trees:
+                    own = clouds[j][0][clouds[j][1] == c]
+                    trees[key] = cKDTree(own) if len(own) else None
+                if trees[key] is not None:
+                    sel = cls[inside] == c
+                    near[sel] = trees[key].query(pts[inside][sel])[0]
+            tol = 4.0 * np.maximum(axial_sigma_m(1.0) * z[inside] ** 2, SIGMA_MIN_M) + 0.005
+            share = float(np.mean(near <= tol))
+            if best[0] is None or share > best[0]:
+                best = (share, float(np.median(near)))
+        out.append(best)
+    return out

@@ -161,3 +161,26 @@ def test_a_trial_on_the_3d_model_cuts(tmp_path):
     results = json.loads((tmp_path / "t" / "results.json").read_text())
     assert results["model"] == "3d" and results["metrics"]["cuts_succeeded"] >= 1
     assert results["metrics"]["damaging_cuts"] == 0
+
+
+def test_a_capture_with_one_view_moved_20_cm_is_refused(tmp_path, capsys):
+    """A multi-view capture whose view_1/camera.json puts the camera 20 cm from where it took the picture:
+    one line naming the view, exit status 2, nothing written; the true poses pass."""
+    pytest.importorskip("mujoco")
+    from sim.render import write_render
+    from vinebench.api import render_views
+    from vinebench.cli import main
+
+    for k, r in enumerate(render_views(load_spec(VINE), 0, None)):
+        write_render(r, tmp_path / "cap" / f"view_{k}")
+    assert main(["prune", "--images", str(tmp_path / "cap"), "--model", "3d", "--out", str(tmp_path / "ok")]) == 0
+    assert (tmp_path / "ok" / "model3d.json").exists() and (tmp_path / "ok" / "model3d.ply").exists()
+    cam_file = tmp_path / "cap" / "view_1" / "camera.json"
+    cam = json.loads(cam_file.read_text())
+    cam["world_from_camera"][0][3] += 0.2
+    cam_file.write_text(json.dumps(cam))
+    capsys.readouterr()
+    assert main(["prune", "--images", str(tmp_path / "cap"), "--out", str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "view_1's camera pose disagrees" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "bad").exists()

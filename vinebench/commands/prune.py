@@ -135,7 +135,29 @@ def _captures(args: argparse.Namespace):
         frame, instances, name = _capture(args, args.images, args.masks, learned)
         return [(frame, instances)], name, learned
     views = [_capture(args, f, f / "annotations.json", learned) for f in folders]
-    return [(f, i) for f, i, _ in views], views[0][2], learned
+    pairs = [(f, i) for f, i, _ in views]
+    _check_poses(args.images, folders, pairs)
+    return pairs, views[0][2], learned
+
+
+#: A captured view whose organ points meet the overlapping views' less often than this disagrees with them:
+#: consistent poses meet nearly everywhere, exact masks or learned; a pose a few cm off along the row well under it.
+MIN_VIEW_AGREEMENT = 0.8
+
+
+def _check_poses(images: Path, folders: list[Path], pairs: list[tuple]) -> None:
+    """One line naming the view, before any work is written, when a view's camera pose disagrees with the
+    others' beyond what depth noise explains (:func:`pruning.fusion3d.view_agreement`)."""
+    from pruning.fusion3d import class_map, view_agreement
+
+    scores = view_agreement([(f, class_map(i, f.depth_m.shape)) for f, i in pairs])
+    bad = [(folder, share, off) for folder, (share, off) in zip(folders, scores)
+           if share is not None and share < MIN_VIEW_AGREEMENT]
+    if bad:
+        folder, share, off = min(bad, key=lambda b: b[1])
+        raise UsageError(f"--images {images}: {folder.name}'s camera pose disagrees with the other views "
+                         f"({share:.0%} of its organ pixels meet theirs within the depth noise, about "
+                         f"{off * 100:.0f} cm apart): check {folder.name}/camera.json")
 
 
 def _write_png(path: Path, rgb: np.ndarray) -> None:
