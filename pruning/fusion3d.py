@@ -47,7 +47,7 @@ from scipy.spatial import cKDTree
 from perception.base import CATEGORIES, Frame, Instance
 from pruning.depth import SIGMA_MIN_M, axial_sigma_m
 from pruning.model import PARENT_TYPES
-from pruning.plant3d import ORGAN_TYPES, Organ3D, PlantModel3D, resample_polyline
+from pruning.plant3d import ORGAN_TYPES, Organ3D, PlantModel3D, polyline_arc_m, resample_polyline
 
 NODE = CATEGORIES.index("node")
 CANE = CATEGORIES.index("cane")
@@ -88,7 +88,8 @@ class Fusion3DParams:
     #: [m] bud pixels this close to a cane's origin lie on its junction with the parent (a cane's buds
     #: start 1.5 cm or more up it; the basal buds at the junction are not counted)
     node_from_origin_m: float = 0.01
-    node_snap_m: float = 0.02
+    #: [m] beyond the cane's surface a bud's centre may lie (a bud stands a few mm proud of its cane)
+    node_snap_m: float = 0.008
     parent_snap_m: float = 0.04
 
 
@@ -552,7 +553,8 @@ def _attach_nodes(organs: list[Organ3D], node_points: np.ndarray, node_views: np
             continue
         best = min(((_segment_distance(p, c.points_m), c) for c in canes), key=lambda x: x[0][0])
         (d, q, s), cane = best
-        if d <= params.node_snap_m + float(np.max(cane.radii_m)) and s >= params.node_from_origin_m:
+        radius = float(np.interp(s, polyline_arc_m(cane.points_m), cane.radii_m))
+        if d <= params.node_snap_m + radius and s >= params.node_from_origin_m:
             found.setdefault(cane.id, []).append((s, q))
     for c in canes:
         buds = sorted(found.get(c.id, []), key=lambda x: x[0])

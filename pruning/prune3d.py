@@ -3,7 +3,7 @@
 The fused organs (:mod:`pruning.fusion3d`) become the paper's plant tree (:class:`pruning.model.PlantModel`,
 the relationships table of "Grapevine Plant Model Structure"), the way the exact model is made from a
 vine spec: each organ's origin and endpoint are its centreline's ends, its vigor the mean 3D diameter
-over ``Policy.vigor_length_m`` from the origin, a region's location its origin's angle around the
+over ``Policy.vigor_length_m`` from the origin (:func:`vigor_3d`, from the taper of the whole organ), a region's location its origin's angle around the
 cordon's 3D axis, a cane's distance to the cordon measured in metres, and its buds the fused 3D buds in
 order along it. Parents were found by 3D distance. The rule engine (:func:`pruning.rules.plan_cuts`)
 then decides the cuts as for one image, on 3D distances only, and each cut is placed along the 3D
@@ -81,6 +81,29 @@ def _arc_of(o: Organ3D, p: np.ndarray) -> float:
     return float(polyline_arc_m(o.points_m)[k] + t[k] * np.linalg.norm(ab[k]))
 
 
+def vigor_3d(o: Organ3D, length_m: float) -> float:
+    """[m] the organ's mean diameter over its first ``length_m`` (the paper's vigor), from a straight
+    taper r(s) = a + b s fitted to the radii along the whole organ (trimmed least squares). The cross-
+    sections near the base are the least sure (the parent's surface, a sibling still touching), and a
+    cane tapers smoothly; a fit that widens with s, or an organ under 3 cm, takes the median radius."""
+    arc = polyline_arc_m(o.points_m)
+    r = np.asarray(o.radii_m, float)
+    if arc[-1] < 0.03 or len(r) < 4:
+        return 2.0 * float(np.median(r))
+    keep = np.ones(len(r), bool)
+    for _ in range(3):
+        b, a = np.polyfit(arc[keep], r[keep], 1)
+        res = r - (a + b * arc)
+        mad = max(float(np.median(np.abs(res[keep]))), 1e-4)
+        new = np.abs(res) <= 2.5 * 1.4826 * mad
+        if new.sum() < 4 or (new == keep).all():
+            break
+        keep = new
+    if b > 0:
+        return 2.0 * float(np.median(r))
+    return 2.0 * float(a + b * min(length_m, float(arc[-1])) / 2.0)
+
+
 def plant_model_from_3d(model3d: PlantModel3D, policy: Policy | None = None) -> tuple[PlantModel, list[str]]:
     """The paper's plant tree of the fused organs (module docstring); item ids are organ ids, node j of
     organ o is ``NODE_ID_BASE * o + j + 1``. Returns the tree and its issues (orphans, a second cordon)."""
@@ -94,11 +117,9 @@ def plant_model_from_3d(model3d: PlantModel3D, policy: Policy | None = None) -> 
     for o in model3d.organs:
         if o.type == "main_cordon" and o is not cordon:
             continue
-        arc = polyline_arc_m(o.points_m)
-        vigor_s = np.linspace(0.0, min(policy.vigor_length_m, float(arc[-1])), 7)
         it = GrapevineItem(id=o.id, organ_type=o.type, origin_3d=o.points_m[0].copy(),
-                           endpoint_3d=o.points_m[-1].copy(),
-                           thickness_m=2.0 * float(np.mean(np.interp(vigor_s, arc, o.radii_m))), score=o.confidence)
+                           endpoint_3d=o.points_m[-1].copy(), thickness_m=vigor_3d(o, policy.vigor_length_m),
+                           score=o.confidence)
         if cordon is not None and o.type != "main_cordon":
             s = _arc_of(cordon, it.origin_3d)
             c, t, r = _point_at(cordon, s)

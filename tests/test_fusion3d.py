@@ -184,3 +184,19 @@ def test_a_capture_with_one_view_moved_20_cm_is_refused(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert "view_1's camera pose disagrees" in err and len(err.splitlines()) == 1
     assert not (tmp_path / "bad").exists()
+
+
+def test_vigor_on_the_3d_model_reads_the_taper_past_a_bad_base():
+    """The mean diameter over the first 6 cm comes from the taper of the whole organ: two cross-sections at
+    the base that read a sibling cane's width too do not move it."""
+    from pruning.plant3d import Organ3D
+    from pruning.prune3d import vigor_3d
+
+    s = np.linspace(0.0, 0.4, 41)
+    radii = 0.005 - 0.004 * s  # 5 mm at the base, tapering
+    pts = np.stack([np.zeros_like(s), np.zeros_like(s), 1.1 + s], axis=1)
+    true = 2 * np.mean(0.005 - 0.004 * np.linspace(0, 0.06, 7))
+    bad = radii.copy()
+    bad[:2] = 0.011  # two sections spanning two canes
+    assert vigor_3d(Organ3D(1, "cane", pts, bad), 0.06) == pytest.approx(true, abs=2e-4)
+    assert vigor_3d(Organ3D(1, "cane", pts[:3], bad[:3]), 0.06) == pytest.approx(2 * 0.011)  # too short: median
