@@ -232,3 +232,26 @@ def test_a_write_error_names_the_output_and_a_missing_input_keeps_its_own_error(
         with output_dir(tmp_path / "o", command="test"):
             (tmp_path / "missing-input.json").read_text()  # an input the command reads, not the output
     assert list(tmp_path.iterdir()) == []  # nothing left either way
+
+
+def test_an_error_that_a_sigterm_raises_inside_library_code_is_the_termination(monkeypatch, capsys):
+    """SIGTERM inside third-party C code (numpy calling pycocotools' ``__array__``) can come out as that
+    code's own error: it is still exit status 143 with one line, not a traceback; without the signal the
+    same error is a bug and propagates."""
+    import vinebench.cli as cli
+    import vinebench.commands.generate as generate
+
+    def interrupted_inside_a_library(args):
+        try:
+            cli._terminate(signal.SIGTERM, None)
+        except KeyboardInterrupt:
+            raise TypeError("__array__() got an unexpected keyword argument 'copy'") from None
+
+    monkeypatch.setattr(generate, "run", interrupted_inside_a_library)
+    monkeypatch.setattr(cli, "_SIGTERM_RECEIVED", False)
+    assert cli.main(["generate", "--seed", "0", "--out", "x.json"]) == 143
+    assert capsys.readouterr().err.strip() == "vinebench generate: terminated"
+    monkeypatch.setattr(cli, "_SIGTERM_RECEIVED", False)
+    monkeypatch.setattr(generate, "run", lambda args: (_ for _ in ()).throw(TypeError("a bug")))
+    with pytest.raises(TypeError, match="a bug"):
+        cli.main(["generate", "--seed", "0", "--out", "x.json"])

@@ -75,7 +75,14 @@ def glue_ranges(argv: list[str]) -> list[str]:
     return out
 
 
+#: Set once SIGTERM arrives: raised inside third-party C code (numpy calling pycocotools' ``__array__``),
+#: the Terminated can come out as that code's own error, which is then a consequence of the signal.
+_SIGTERM_RECEIVED = False
+
+
 def _terminate(signum, frame):  # noqa: ARG001
+    global _SIGTERM_RECEIVED
+    _SIGTERM_RECEIVED = True
     raise Terminated()
 
 
@@ -101,6 +108,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"vinebench {args.command}: error: {where}{(exc.strerror or str(exc)).lower()}", file=sys.stderr)
         return BAD_INPUT_EXIT
     except Terminated:
+        print(f"vinebench {args.command}: terminated", file=sys.stderr)
+        return 128 + signal.SIGTERM
+    except Exception:
+        if not _SIGTERM_RECEIVED:
+            raise
         print(f"vinebench {args.command}: terminated", file=sys.stderr)
         return 128 + signal.SIGTERM
     except KeyboardInterrupt:
