@@ -104,8 +104,21 @@ def class_map(instances: Sequence[Instance], shape: tuple[int, int]) -> np.ndarr
     return out
 
 
-def _view_points(frame: Frame, classes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(points N x 3 [m], class N, unit rays N x 3 from the camera, pixel footprint N [m]) of one view."""
+def instance_map(instances: Sequence[Instance], shape: tuple[int, int]) -> np.ndarray:
+    """(H, W) int32 index of the organ instance each pixel belongs to (-1: none), painted in the order of
+    :func:`class_map`; buds are left out (a bud's pixels stay its cane's)."""
+    out = np.full(shape, -1, np.int32)
+    for c in sorted({CATEGORIES.index(i.category) for i in instances} - {NODE}):
+        for k, inst in enumerate(instances):
+            if CATEGORIES.index(inst.category) == c:
+                out[inst.mask] = k
+    return out
+
+
+def _view_points(frame: Frame, classes: np.ndarray, instances: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(points N x 3 [m], class N, unit rays N x 3 from the camera, pixel footprint N [m], instance N (-1:
+    none given)) of one view."""
     depth = frame.depth_m.astype(np.float32)
     keep = np.zeros(depth.shape, bool)
     for c in np.unique(classes[classes >= 0]):
@@ -119,11 +132,21 @@ def _view_points(frame: Frame, classes: np.ndarray) -> tuple[np.ndarray, np.ndar
     centre = frame.world_from_camera[:3, 3]
     rays = pts - centre
     rays /= np.linalg.norm(rays, axis=1, keepdims=True)
-    return pts, classes[v, u].astype(int), rays, z / frame.K[0, 0]
+    inst = instances[v, u].astype(int) if instances is not None else np.full(len(v), -1)
+    return pts, classes[v, u].astype(int), rays, z / frame.K[0, 0], inst
 
 
-def _graph(points: np.ndarray, radius: float) -> coo_matrix:
+def _apart(inst: np.ndarray | None, pairs: np.ndarray) -> np.ndarray:
+    """Per voxel pair: whether some view puts the two voxels in different instances (two organs there)."""
+    if inst is None or len(pairs) == 0:
+        return np.zeros(len(pairs), bool)
+    a, b = inst[pairs[:, 0]], inst[pairs[:, 1]]
+    return ((a >= 0) & (b >= 0) & (a != b)).any(axis=1)
+
+
+def _graph(points: np.ndarray, radius: float, inst: np.ndarray | None = None) -> coo_matrix:
     pairs = cKDTree(points).query_pairs(radius, output_type="ndarray")
+    pairs = pairs[~_apart(inst, pairs)] if len(pairs) else pairs
     w = np.linalg.norm(points[pairs[:, 0]] - points[pairs[:, 1]], axis=1) if len(pairs) else np.zeros(0)
     n = len(points)
     g = coo_matrix((np.r_[w, w] + 1e-9, (np.r_[pairs[:, 0], pairs[:, 1]], np.r_[pairs[:, 1], pairs[:, 0]])),
@@ -164,16 +187,17 @@ def _turn_deg(mean: dict[int, np.ndarray], path: list[int], key: int) -> float:
     return math.degrees(math.acos(max(-1.0, min(1.0, c))))
 
 
-def _trace(centres: np.ndarray, root: int, params: Fusion3DParams,
-           section_link_m: float) -> list[tuple[list[np.ndarray], int]]:
+def _trace(centres: np.ndarray, root: int, params: Fusion3DParams, section_link_m: float,
+           inst: np.ndarray | None = None) -> list[tuple[list[np.ndarray], int]]:
     """The organs of one connected piece of voxels, each as its cross-sections from the root (lists of
     voxel indices) and how many of them it shares with the branch it leaves; longest first."""
-    g = _graph(centres, params.link_m)
+    g = _graph(centres, params.link_m, inst)
     geo, pred = dijkstra(g, indices=root, return_predecessors=True)
     ok = np.isfinite(geo)
     bins = np.where(ok, np.floor(geo / params.slice_m), -1).astype(int)
     # cross-sections: voxels of one bin within section_link_m of each other
     pairs = cKDTree(centres).query_pairs(max(section_link_m, params.link_m), output_type="ndarray")
+    pairs = pairs[~_apart(inst, pairs)] if len(pairs) else pairs
     rows, cols = (pairs[:, 0], pairs[:, 1]) if len(pairs) else (np.zeros(0, int), np.zeros(0, int))
     same = (bins[rows] == bins[cols]) & (bins[rows] >= 0)
     n = len(centres)
@@ -337,11 +361,17 @@ def _segment_distance(p: np.ndarray, poly: np.ndarray) -> tuple[float, np.ndarra
     return float(d[k]), q[k], float(seg[:k].sum() + t[k] * seg[k])
 
 
-def fuse_views(views: Sequence[tuple[Frame, np.ndarray]], params: Fusion3DParams | None = None) -> PlantModel3D:
-    """The 3D plant model of (frame, per-pixel class map) pairs (:func:`class_map`); module docstring."""
+def fuse_views(views: Sequence[tuple[Frame, np.ndarray]], params: Fusion3DParams | None = None,
+               instances: Sequence[np.ndarray] | None = None) -> PlantModel3D:
+    """The 3D plant model of (frame, per-pixel class map) pairs (:func:`class_map`); module docstring.
+
+    ``instances``: per view an instance map (:func:`instance_map`) from a segmenter whose instances can be
+    trusted (exact masks: the renderer's or a person's): two voxels that one view puts in different
+    instances of a class are then never linked, so canes that touch in 3D but are told apart in some
+    image stay apart. A network's instances are what fails, so leave it None for one."""
     params = params or Fusion3DParams()
     t0 = time.perf_counter()
-    parts = [_view_points(f, c) for f, c in views]
+    parts = [_view_points(f, c, None if instances is None else instances[k]) for k, (f, c) in enumerate(views)]
     points = np.vstack([p[0] for p in parts]) if parts else np.zeros((0, 3))
     classes = np.concatenate([p[1] for p in parts]) if parts else np.zeros(0, int)
     rays = np.vstack([p[2] for p in parts]) if parts else np.zeros((0, 3))
@@ -351,6 +381,21 @@ def fuse_views(views: Sequence[tuple[Frame, np.ndarray]], params: Fusion3DParams
     if len(points) == 0:
         return PlantModel3D([], points, classes, {"points_s": t1 - t0})
     vox = _voxelize(points, classes, params.voxel_m)
+    inst_vox = None
+    if instances is not None:  # per voxel and view, the instance most of its points there belong to
+        inst_pt = np.concatenate([p[4] for p in parts])
+        inst_vox = np.full((len(vox.centre), len(parts)), -1)
+        has = inst_pt >= 0
+        key = (vox.of_point[has] * len(parts) + view_of[has]) * (int(inst_pt.max()) + 1) + inst_pt[has]
+        uniq, counts = np.unique(key, return_counts=True)
+        order_k = np.lexsort((-counts, uniq // (int(inst_pt.max()) + 1)))
+        seen_cell: set[int] = set()
+        for k in order_k:
+            cell = int(uniq[k] // (int(inst_pt.max()) + 1))
+            if cell in seen_cell:
+                continue
+            seen_cell.add(cell)
+            inst_vox[cell // len(parts), cell % len(parts)] = int(uniq[k] % (int(inst_pt.max()) + 1))
     order = np.argsort(vox.of_point, kind="stable")
     splits = np.cumsum(np.bincount(vox.of_point, minlength=len(vox.centre)))[:-1]
     point_sets = dict(enumerate(np.split(order, splits)))
@@ -363,7 +408,7 @@ def fuse_views(views: Sequence[tuple[Frame, np.ndarray]], params: Fusion3DParams
         by_type[name] = ids
         if len(ids) < params.min_voxels:
             continue
-        g = _graph(vox.centre[ids], params.link_m)
+        g = _graph(vox.centre[ids], params.link_m, None if inst_vox is None else inst_vox[ids])
         n_comp, comp = connected_components(g, directed=False)
         parents = np.concatenate([by_type[p] for p in PARENT_TYPES[name] if p in by_type] or [np.zeros(0, int)])
         tree = cKDTree(vox.centre[parents]) if len(parents) else None
@@ -376,7 +421,8 @@ def fuse_views(views: Sequence[tuple[Frame, np.ndarray]], params: Fusion3DParams
                 root = int(np.argmin(tree.query(cen)[0]))
             else:
                 root = int(np.argmin(cen[:, 0]))
-            for sections, shared in _trace(cen, root, params, params.section_link_m[name]):
+            for sections, shared in _trace(cen, root, params, params.section_link_m[name],
+                                           None if inst_vox is None else inst_vox[members]):
                 made = _branch_organ([members[s] for s in sections], vox, points, rays, footprint, view_of,
                                      point_sets)
                 if made is None:
@@ -590,7 +636,7 @@ def view_agreement(views: Sequence[tuple[Frame, np.ndarray]], min_points: int = 
     near 1."""
     clouds = []
     for frame, classes in views:
-        pts, cls, _, _ = _view_points(frame, classes)
+        pts, cls, *_ = _view_points(frame, classes)
         step = max(1, len(pts) // max_points)
         clouds.append((pts[::step], cls[::step]))
     trees = {}

@@ -26,7 +26,7 @@ import numpy as np
 from perception.base import Frame, Instance
 from pruning.assessments import location_from_angle
 from pruning.cut_request import CutRequest
-from pruning.fusion3d import Fusion3DParams, class_map, fuse_views
+from pruning.fusion3d import Fusion3DParams, class_map, fuse_views, instance_map
 from pruning.model import GrapevineItem, PlantModel
 from pruning.pipeline import PruningOutput
 from pruning.plant3d import Organ3D, PlantModel3D, polyline_arc_m
@@ -184,12 +184,15 @@ def _best_view(point: np.ndarray, tangent: np.ndarray, frames: Sequence[Frame]
 
 
 def run_pruning_3d(views: Sequence[tuple[Frame, list[Instance]]], policy: Policy | None = None,
-                   params: Fusion3DParams | None = None) -> Pruning3DOutput:
-    """Fuse the views into 3D organs, build the plant tree on them, decide and place the cuts in 3D."""
+                   params: Fusion3DParams | None = None, exact_instances: bool = False) -> Pruning3DOutput:
+    """Fuse the views into 3D organs, build the plant tree on them, decide and place the cuts in 3D.
+    ``exact_instances``: the instances are exact (the renderer's masks, hand annotations), so the fusion
+    may keep organs apart that some view tells apart (:func:`pruning.fusion3d.fuse_views`)."""
     policy = policy or Policy()
     t0 = time.perf_counter()
     frames = [f for f, _ in views]
-    model3d = fuse_views([(f, class_map(inst, f.depth_m.shape)) for f, inst in views], params)
+    model3d = fuse_views([(f, class_map(inst, f.depth_m.shape)) for f, inst in views], params,
+                         [instance_map(inst, f.depth_m.shape) for f, inst in views] if exact_instances else None)
     t1 = time.perf_counter()
     tree, issues = plant_model_from_3d(model3d, policy)
     plans, reports = plan_cuts(tree, policy)

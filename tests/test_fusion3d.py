@@ -200,3 +200,21 @@ def test_vigor_on_the_3d_model_reads_the_taper_past_a_bad_base():
     bad[:2] = 0.011  # two sections spanning two canes
     assert vigor_3d(Organ3D(1, "cane", pts, bad), 0.06) == pytest.approx(true, abs=2e-4)
     assert vigor_3d(Organ3D(1, "cane", pts[:3], bad[:3]), 0.06) == pytest.approx(2 * 0.011)  # too short: median
+
+
+def test_exact_instances_keep_two_touching_canes_apart():
+    """Two canes that run 7 mm apart (touching in 3D, one voxel link) are one piece from the classes
+    alone; the exact masks' instances, which tell them apart in the image, keep them two organs."""
+    from pruning.fusion3d import instance_map
+
+    spur = {"id": 2, "type": "spur", "parent": 1, "radius": 0.008, "points": [[0.0, 0.0, 1.068], [0.0, 0.0, 1.10]]}
+    a = {"id": 3, "type": "cane", "parent": 2, "radius": 0.004, "points": [[0.0, 0.0, 1.10], [-0.004, 0.0, 1.40]]}
+    b = {"id": 4, "type": "cane", "parent": 2, "radius": 0.004, "points": [[0.0, 0.0, 1.10], [0.006, 0.004, 1.20], [0.012, 0.004, 1.40]]}
+    vine = _small_vine([spur, a, b])
+    views = _views(vine, [([0.0, -0.6, 1.25], [0.0, 0.0, 1.25]), ([0.2, -0.6, 1.25], [0.0, 0.0, 1.25])], noise=False)
+    classes = [(f, class_map(i, f.depth_m.shape)) for f, i in views]
+    alone = score_model3d(fuse_views(classes).to_json(), vine, _cameras(views))
+    assert alone["organs"]["cane"]["matched"] == 1  # one organ where the classes alone cannot tell them apart
+    exact = fuse_views(classes, instances=[instance_map(i, f.depth_m.shape) for f, i in views])
+    m = score_model3d(exact.to_json(), vine, _cameras(views))
+    assert m["organs"]["cane"]["matched"] == 2 and m["organs"]["cane"]["precision"] == 1.0

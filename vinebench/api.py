@@ -149,7 +149,7 @@ def prune_views(pairs: Sequence[tuple], policy=None, *, segmenter=None, vine=Non
     timings = dict(timings or {})
     source = dict(source or {})
     if model == "3d":
-        return _prune_views_3d(pairs, policy, vine, source, timings)
+        return _prune_views_3d(pairs, policy, vine, source, timings, exact_instances=segmenter is None)
     out = _prune_views(pairs, policy, vine, source, timings)
     out.model3d = _model3d(pairs, vine, out.document, timings)
     out.files["model3d.json"] = out.model3d.to_json()
@@ -158,12 +158,14 @@ def prune_views(pairs: Sequence[tuple], policy=None, *, segmenter=None, vine=Non
 
 
 def _prune_views_3d(pairs: Sequence[tuple], policy, vine, source: dict[str, Any],
-                    timings: dict[str, float]) -> PruneFiles:
-    """The pruning stage on the 3D model of all the views (:func:`pruning.prune3d.run_pruning_3d`)."""
+                    timings: dict[str, float], exact_instances: bool = False) -> PruneFiles:
+    """The pruning stage on the 3D model of all the views (:func:`pruning.prune3d.run_pruning_3d`); with
+    ``exact_instances`` (the renderer's or hand-made masks, not a network's) the fusion keeps organs apart
+    that a view tells apart."""
     from pruning.overlay import draw_overlay, mosaic
     from pruning.prune3d import pruning3d_document, run_pruning_3d
 
-    result = run_pruning_3d(list(pairs), policy)
+    result = run_pruning_3d(list(pairs), policy, exact_instances=exact_instances)
     timings.update(result.output.timings_s)
     frames = [f for f, _ in pairs]
 

@@ -282,7 +282,7 @@ def prune_stage(vine: VineSpec, seed: int, seg: Segmentation, perception: str, *
     frames, instances = seg.frames, seg.instances
     policy = Policy().for_segmenter(seg.segmenter)
     if model == "3d":
-        pr = run_pruning_3d(list(zip(frames, instances)), policy)
+        pr = run_pruning_3d(list(zip(frames, instances)), policy, exact_instances=seg.segmenter is None)
         gt, gt_regions = ground_truth_in_views(vine, policy, frames)
         models = [pr.output.model] * len(frames)
     elif multi:
