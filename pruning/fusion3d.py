@@ -47,7 +47,7 @@ from scipy.spatial import cKDTree
 from perception.base import CATEGORIES, Frame, Instance
 from pruning.depth import SIGMA_MIN_M, axial_sigma_m
 from pruning.model import PARENT_TYPES
-from pruning.plant3d import ORGAN_TYPES, Organ3D, PlantModel3D, polyline_arc_m, resample_polyline
+from pruning.plant3d import ORGAN_TYPES, Organ3D, PlantModel3D, nearest_on_polyline, polyline_arc_m, resample_polyline
 
 NODE = CATEGORIES.index("node")
 CANE = CATEGORIES.index("cane")
@@ -121,10 +121,10 @@ def _view_points(frame: Frame, classes: np.ndarray, instances: np.ndarray | None
     none given)) of one view."""
     depth = frame.depth_m.astype(np.float32)
     keep = np.zeros(depth.shape, bool)
+    sigma = np.maximum(axial_sigma_m(depth), SIGMA_MIN_M)
     for c in np.unique(classes[classes >= 0]):
         own = (classes == c) & (depth > 0)
         nearest = cv2.erode(np.where(own, depth, np.inf).astype(np.float32), np.ones((5, 5), np.uint8))
-        sigma = np.maximum(axial_sigma_m(1.0) * depth * depth, SIGMA_MIN_M)
         keep |= own & (depth - nearest <= 4.0 * sigma)
     v, u = np.nonzero(keep)
     z = depth[v, u].astype(float)
@@ -349,18 +349,6 @@ def _branch_organ(sections: list[np.ndarray], vox: _Voxels, points: np.ndarray, 
     return P, np.asarray(out_r), tuple(sorted(seen)), float(np.mean(purity))
 
 
-def _segment_distance(p: np.ndarray, poly: np.ndarray) -> tuple[float, np.ndarray, float]:
-    """(distance [m], nearest point, its arc length [m]) from ``p`` to the polyline ``poly``."""
-    a, b = poly[:-1], poly[1:]
-    ab = b - a
-    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0.0, 1.0)
-    q = a + ab * t[:, None]
-    d = np.linalg.norm(q - p, axis=1)
-    k = int(np.argmin(d))
-    seg = np.linalg.norm(ab, axis=1)
-    return float(d[k]), q[k], float(seg[:k].sum() + t[k] * seg[k])
-
-
 def fuse_views(views: Sequence[tuple[Frame, np.ndarray]], params: Fusion3DParams | None = None,
                instances: Sequence[np.ndarray] | None = None) -> PlantModel3D:
     """The 3D plant model of (frame, per-pixel class map) pairs (:func:`class_map`); module docstring.
@@ -548,7 +536,7 @@ def _drop_duplicates(organs: list[Organ3D], own_from: dict[int, int], params: Fu
         near = np.zeros(len(samples), bool)
         for k in kept:
             if k.type == o.type:
-                d = np.array([_segment_distance(p, k.points_m)[0] for p in samples])
+                d = np.array([nearest_on_polyline(p, k.points_m)[0] for p in samples])
                 near |= d <= np.maximum(params.duplicate_m, radii)
         if near.mean() <= params.duplicate_share:
             kept.append(o)
@@ -565,7 +553,7 @@ def _attach_parents(organs: list[Organ3D], params: Fusion3DParams) -> None:
     for o in organs:
         parents = [p for p in organs if p.type in PARENT_TYPES[o.type]]
         if parents:
-            near = [min(_segment_distance(end, p.points_m)[0] for p in parents) for end in (o.points_m[0], o.points_m[-1])]
+            near = [min(nearest_on_polyline(end, p.points_m)[0] for p in parents) for end in (o.points_m[0], o.points_m[-1])]
             if near[1] < near[0]:
                 o.points_m, o.radii_m = o.points_m[::-1].copy(), o.radii_m[::-1].copy()
     for o in organs:
@@ -573,7 +561,7 @@ def _attach_parents(organs: list[Organ3D], params: Fusion3DParams) -> None:
         for p in organs:
             if p.type not in PARENT_TYPES[o.type]:
                 continue
-            d, _, _ = _segment_distance(o.origin_m, p.points_m)
+            d, _, _ = nearest_on_polyline(o.origin_m, p.points_m)
             d -= float(np.max(p.radii_m)) + float(o.radii_m[0])
             if d <= params.parent_snap_m and d < best_d:
                 best, best_d = p, d
@@ -597,7 +585,7 @@ def _attach_nodes(organs: list[Organ3D], node_points: np.ndarray, node_views: np
         seen = len(set(node_views[comp == k].tolist()))
         if seen < params.node_view_share * _views_facing(p, frames, params.node_link_m):
             continue
-        best = min(((_segment_distance(p, c.points_m), c) for c in canes), key=lambda x: x[0][0])
+        best = min(((nearest_on_polyline(p, c.points_m), c) for c in canes), key=lambda x: x[0][0])
         (d, q, s), cane = best
         radius = float(np.interp(s, polyline_arc_m(cane.points_m), cane.radii_m))
         if d <= params.node_snap_m + radius and s >= params.node_from_origin_m:
@@ -660,7 +648,7 @@ def view_agreement(views: Sequence[tuple[Frame, np.ndarray]], min_points: int = 
                 if trees[key] is not None:
                     sel = cls[inside] == c
                     near[sel] = trees[key].query(pts[inside][sel])[0]
-            tol = 4.0 * np.maximum(axial_sigma_m(1.0) * z[inside] ** 2, SIGMA_MIN_M) + 0.005
+            tol = 4.0 * np.maximum(axial_sigma_m(z[inside]), SIGMA_MIN_M) + 0.005
             share = float(np.mean(near <= tol))
             if best[0] is None or share > best[0]:
                 best = (share, float(np.median(near)))

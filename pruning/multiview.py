@@ -34,7 +34,7 @@ import numpy as np
 from perception.base import Frame, Instance
 from pruning.assessments import canes_number
 from pruning.cut_request import CutRequest
-from pruning.pipeline import PruningOutput, pruning_document, run_pruning
+from pruning.pipeline import PruningOutput, pruning_document, run_pruning, view_record
 from pruning.policy import Policy
 from pruning.rules import RegionReport
 
@@ -175,10 +175,7 @@ def multiview_document(result: MultiViewResult, policy: Policy, source: dict[str
     for r, k in zip(doc["regions"], result.region_views):
         r["view"] = k
     doc["views"] = [{
-        "view": k, "width": f.width, "height": f.height,
-        "K": [[round(float(v), 6) for v in row] for row in f.K],
-        "world_from_camera": [[round(float(v), 9) for v in row] for row in f.world_from_camera],
-        "regions_seen": len(res.regions), "regions_kept": result.region_views.count(k),
+        **view_record(k, f), "regions_seen": len(res.regions), "regions_kept": result.region_views.count(k),
         "cuts_kept": sum(c.view == k for c in result.cuts),
     } for k, (f, res) in enumerate(zip(result.frames, result.views))]
     return doc

@@ -564,6 +564,13 @@ def run_pruning(frame: Frame, instances: list[Instance], policy: Policy | None =
     return PruningOutput(model, cuts, reports, issues, {"model_s": t1 - t0, "cuts_s": t2 - t1})
 
 
+def view_record(k: int, frame: Frame) -> dict[str, Any]:
+    """A view's camera as ``pruning.json``'s ``views`` records it: index, image size, K and world_from_camera."""
+    return {"view": k, "width": frame.width, "height": frame.height,
+            "K": [[round(float(v), 6) for v in row] for row in frame.K],
+            "world_from_camera": [[round(float(v), 9) for v in row] for row in frame.world_from_camera]}
+
+
 def pruning_document(
     result: PruningOutput,
     policy: Policy,

@@ -213,3 +213,14 @@ def resample_polyline(points_m: np.ndarray, radii_m: np.ndarray, step_m: float) 
 def polyline_arc_m(points_m: np.ndarray) -> np.ndarray:
     """[m] arc length at each point of a polyline."""
     return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points_m, axis=0), axis=1))])
+
+
+def nearest_on_polyline(p: np.ndarray, points_m: np.ndarray) -> tuple[float, np.ndarray, float]:
+    """(distance [m], nearest point [m], its arc length [m] from the first point) from ``p`` to a polyline."""
+    a, b = points_m[:-1], points_m[1:]
+    ab = b - a
+    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0.0, 1.0)
+    q = a + ab * t[:, None]
+    d = np.linalg.norm(q - p, axis=1)
+    k = int(np.argmin(d))
+    return float(d[k]), q[k], float(polyline_arc_m(points_m)[k] + t[k] * np.linalg.norm(ab[k]))

@@ -29,7 +29,7 @@ from pruning.cut_request import CutRequest
 from pruning.fusion3d import Fusion3DParams, class_map, fuse_views, instance_map
 from pruning.model import GrapevineItem, PlantModel
 from pruning.pipeline import PruningOutput
-from pruning.plant3d import Organ3D, PlantModel3D, polyline_arc_m
+from pruning.plant3d import Organ3D, PlantModel3D, nearest_on_polyline, polyline_arc_m
 from pruning.points import best_view, orientation_angle
 from pruning.policy import Policy
 from pruning.pose import quat_wxyz, tool_rotation
@@ -73,12 +73,7 @@ def _point_at(o: Organ3D, s_m: float) -> tuple[np.ndarray, np.ndarray, float]:
 
 def _arc_of(o: Organ3D, p: np.ndarray) -> float:
     """[m] arc length of the point of ``o``'s centreline nearest ``p``."""
-    a, b = o.points_m[:-1], o.points_m[1:]
-    ab = b - a
-    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0.0, 1.0)
-    d = np.linalg.norm(a + ab * t[:, None] - p, axis=1)
-    k = int(np.argmin(d))
-    return float(polyline_arc_m(o.points_m)[k] + t[k] * np.linalg.norm(ab[k]))
+    return nearest_on_polyline(p, o.points_m)[2]
 
 
 def vigor_3d(o: Organ3D, length_m: float) -> float:
@@ -208,14 +203,10 @@ def pruning3d_document(result: Pruning3DOutput, policy: Policy, source: dict, gt
     """The ``vinebench.pruning/1`` document of a 3D pruning (:func:`pruning.pipeline.pruning_document`),
     with ``model: "3d"`` and the views' cameras under ``views`` (each cut's ``view`` is the view that sees
     it best, its ``image_xy`` there)."""
-    from pruning.pipeline import pruning_document
+    from pruning.pipeline import pruning_document, view_record
 
     doc = pruning_document(result.output, policy, source, gt_cuts, gt_regions, metrics, timings_s)
     doc["model"] = "3d"
-    doc["views"] = [{
-        "view": k, "width": f.width, "height": f.height,
-        "K": [[round(float(v), 6) for v in row] for row in f.K],
-        "world_from_camera": [[round(float(v), 9) for v in row] for row in f.world_from_camera],
-        "cuts_kept": sum(c.view == k for c in result.cuts),
-    } for k, f in enumerate(result.frames)]
+    doc["views"] = [{**view_record(k, f), "cuts_kept": sum(c.view == k for c in result.cuts)}
+                    for k, f in enumerate(result.frames)]
     return doc
