@@ -260,7 +260,10 @@ def _trace(centres: np.ndarray, root: int, params: Fusion3DParams, section_link_
             if not kids:
                 break
             key = next_section(path, kids)
-            todo += [(k, before + path) for k in kids if k != key]
+            # a side branch that turns back from the path leaves it over a point where two organs touch:
+            # it starts anew there rather than carry the path's sections as its own base
+            todo += [(k, before + path if len(path) < 3 or _turn_deg(mean, path, k) <= params.max_turn_deg else [])
+                     for k in kids if k != key]
             if len(path) >= 3 and _turn_deg(mean, path, key) > params.max_turn_deg:
                 todo.append((key, []))  # over a touching point onto another organ: that one starts anew
                 break

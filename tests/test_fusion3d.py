@@ -218,3 +218,22 @@ def test_exact_instances_keep_two_touching_canes_apart():
     exact = fuse_views(classes, instances=[instance_map(i, f.depth_m.shape) for f, i in views])
     m = score_model3d(exact.to_json(), vine, _cameras(views))
     assert m["organs"]["cane"]["matched"] == 2 and m["organs"]["cane"]["precision"] == 1.0
+
+
+def test_a_trace_does_not_fold_back_where_two_canes_touch():
+    # Two canes touching where they cross: the trace from one's base reaches the other at the crossing,
+    # and the branch down the other cane to its own base starts there instead of carrying the first
+    # cane's base as its own (a U-shaped organ over two canes).
+    from pruning.fusion3d import Fusion3DParams, _trace
+
+    s = np.arange(0.0, 0.40, 0.003)[:, None]
+    upright = np.hstack([np.zeros_like(s), np.zeros_like(s), s])  # (0, 0, 0) up to (0, 0, 0.4)
+    slant = np.array([0.12, 0.0, 0.05]) + s * np.array([-0.6, 0.0, 0.8])  # crosses it at z = 0.21
+    centres = np.vstack([upright, slant])
+    params = Fusion3DParams()
+    for sections, _ in _trace(centres, 0, params, params.section_link_m["cane"]):
+        line = np.array([centres[m].mean(axis=0) for m in sections])
+        step = np.diff(line, axis=0)
+        step = step[np.linalg.norm(step, axis=1) > 0.005]
+        cos = np.einsum("ij,ij->i", step[:-1], step[1:]) / np.linalg.norm(step[:-1], axis=1) / np.linalg.norm(step[1:], axis=1)
+        assert cos.min() > 0.0, "a traced branch turns back by more than 90 degrees"
