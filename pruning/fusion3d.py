@@ -24,7 +24,9 @@ from anywhere, lie on one smooth 3D curve. So the fusion starts from the classes
    and across the rays, plus half a pixel's footprint).
 5. **Pieces, buds and parents.** Pieces of one organ hidden in between in every view (by a post,
    the trunk, another organ) are joined where their ends lie within ``join_gap_m`` and each goes on
-   in the other's direction; the main cordon's pieces, in order along the row, are one cordon. Bud pixels cluster into buds (``node_link_m``), each moved onto the nearest
+   in the other's direction (ends within ``join_near_m``, where a trace stopped at a touching organ
+   and went on, overlap: their directions alone decide); the main cordon's pieces, in order along the
+   row, are one cordon. Bud pixels cluster into buds (``node_link_m``), each moved onto the nearest
    cane within ``node_snap_m``; each organ's parent is the nearest organ of a parent type within
    ``parent_snap_m`` of its origin, in metres.
 
@@ -82,6 +84,11 @@ class Fusion3DParams:
     #: another organ hid in every view
     join_gap_m: float = 0.08
     join_deg: float = 30.0
+    #: ends closer than this [m] (about a cross-section and a radius) overlap or nearly touch: the end
+    #: sections sit off the axis and the gap has no direction of its own, so the two ends need only go
+    #: on in each other's direction within ``join_near_deg``
+    join_near_m: float = 0.025
+    join_near_deg: float = 45.0
     node_link_m: float = 0.008
     #: a bud is kept when at least this share of the views that could see it saw it
     node_view_share: float = 0.5
@@ -448,6 +455,7 @@ def _join_pieces(organs: list[Organ3D], params: Fusion3DParams) -> list[Organ3D]
     ``join_deg``. The pairs are taken best first (the shortest gap, the straightest), each end once, so a
     bundle of canes above a wire joins its pieces below one to one."""
     cos_max = math.cos(math.radians(params.join_deg))
+    cos_near = math.cos(math.radians(params.join_near_deg))
     ends: list[tuple[int, int, np.ndarray, np.ndarray]] = []  # (organ index, end 0/1, point, outward direction)
     for i, o in enumerate(organs):
         span = max(0.03, 3.0 * float(np.max(o.radii_m)))
@@ -462,9 +470,12 @@ def _join_pieces(organs: list[Organ3D], params: Fusion3DParams) -> list[Organ3D]
                 continue
             gap = q - p
             dist = float(np.linalg.norm(gap))
-            if dist > params.join_gap_m or float(u @ -v) < cos_max:
+            if dist <= params.join_near_m:
+                if float(u @ -v) < cos_near:
+                    continue
+            elif dist > params.join_gap_m or float(u @ -v) < cos_max:
                 continue  # the two ends face each other, each going on in the other's direction
-            if dist > 1e-9 and (float(u @ gap) / dist < cos_max or float(-v @ gap) / dist < cos_max):
+            elif float(u @ gap) / dist < cos_max or float(-v @ gap) / dist < cos_max:
                 continue
             pairs.append((dist + params.join_gap_m * (1.0 - float(u @ -v)), x, y))
     link: dict[int, int] = {}  # end index -> the end it is joined to

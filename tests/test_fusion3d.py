@@ -237,3 +237,22 @@ def test_a_trace_does_not_fold_back_where_two_canes_touch():
         step = step[np.linalg.norm(step, axis=1) > 0.005]
         cos = np.einsum("ij,ij->i", step[:-1], step[1:]) / np.linalg.norm(step[:-1], axis=1) / np.linalg.norm(step[1:], axis=1)
         assert cos.min() > 0.0, "a traced branch turns back by more than 90 degrees"
+
+
+def test_two_pieces_of_a_cane_whose_ends_overlap_are_joined():
+    # A trace that stops where another organ touches, and goes on from there, leaves two pieces whose
+    # ends lie a few mm past each other: the gap between them points backwards, yet they are one cane.
+    from pruning.fusion3d import Fusion3DParams, _join_pieces
+    from pruning.plant3d import Organ3D
+
+    s = np.arange(0.0, 0.20, 0.015)[:, None]
+    up = np.array([0.0, 0.0, 1.0])
+    lower = Organ3D(1, "cane", s * up, np.full(len(s), 0.004))
+    upper = Organ3D(2, "cane", np.array([0.003, 0.0, 0.194]) + s * up, np.full(len(s), 0.004))
+    joined = _join_pieces([lower, upper], Fusion3DParams())
+    assert len(joined) == 1
+    assert joined[0].length_m == pytest.approx(0.40, abs=0.02)
+    # two sibling canes leaving one spur side by side are not one cane
+    left = Organ3D(1, "cane", s * np.array([-0.6, 0.0, 0.8]), np.full(len(s), 0.004))
+    right = Organ3D(2, "cane", np.array([0.01, 0.0, 0.0]) + s * np.array([0.6, 0.0, 0.8]), np.full(len(s), 0.004))
+    assert len(_join_pieces([left, right], Fusion3DParams())) == 2
