@@ -20,8 +20,9 @@ from anywhere, lie on one smooth 3D curve. So the fusion starts from the classes
    and never link.
 4. **Centrelines and radii.** Each cross-section's points give a centreline point (their mean, moved
    along the viewing rays by pi/4 of the radius: the mean of the points a camera sees on a cylinder
-   lies that far in front of its axis) and a radius (half the spread of the points across the organ
-   and across the rays, plus half a pixel's footprint).
+   lies that far in front of its axis) and a radius: half the 5-95 % spread of the points across the
+   organ and across the rays (each view's about its own middle, the slice's tilt taken out), over
+   0.9, plus a fifth of a pixel's footprint for the silhouette's edge pixels lost as flying pixels.
 5. **Pieces, buds and parents.** Pieces of one organ hidden in between in every view (by a post,
    the trunk, another organ) are joined where their ends lie within ``join_gap_m`` and each goes on
    in the other's direction (ends within ``join_near_m``, where a trace stopped at a touching organ
@@ -348,8 +349,20 @@ def _branch_organ(sections: list[np.ndarray], vox: _Voxels, points: np.ndarray, 
         across = np.cross(t, rays[idx])
         across /= np.maximum(np.linalg.norm(across, axis=1, keepdims=True), 1e-9)
         d = np.einsum("ij,ij->i", points[idx] - C[k], across)
+        if len(d) >= 8:  # a tangent a few degrees off tilts the slice: its length leaks into the spread
+            along = (points[idx] - C[k]) @ t
+            if np.ptp(along) > 1e-6:
+                d = d - np.polyval(np.polyfit(along, d, 1), along)
+        # each view's silhouette about its own middle: the views' points of one section sit apart by
+        # their depth noise and by the near surface each sees, which is no width of the organ
+        vk = views[idx]
+        for v in np.unique(vk):
+            d[vk == v] -= float(np.median(d[vk == v]))
         lo, hi = np.percentile(d, [5, 95]) if len(d) >= 5 else (d.min(), d.max())
-        r = 0.5 * (hi - lo) + 0.5 * float(np.median(footprint[idx]))
+        # a silhouette's pixels sample the organ's width evenly (a slanted organ meets the pixel grid at
+        # every offset): the 5-95 % range spans 0.9 of it; the outermost pixels, which mix the organ
+        # with what lies behind it, are lost to the flying-pixel test: a fifth of a pixel each side
+        r = 0.5 * (hi - lo) / 0.9 + 0.2 * float(np.median(footprint[idx]))
         # the points a camera sees on a cylinder average pi/4 r in front of its axis, along each ray
         out_pts.append((points[idx] + rays[idx] * (math.pi / 4) * r).mean(axis=0))
         out_r.append(r)

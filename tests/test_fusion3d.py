@@ -256,3 +256,20 @@ def test_two_pieces_of_a_cane_whose_ends_overlap_are_joined():
     left = Organ3D(1, "cane", s * np.array([-0.6, 0.0, 0.8]), np.full(len(s), 0.004))
     right = Organ3D(2, "cane", np.array([0.01, 0.0, 0.0]) + s * np.array([0.6, 0.0, 0.8]), np.full(len(s), 0.004))
     assert len(_join_pieces([left, right], Fusion3DParams())) == 2
+
+
+@pytest.mark.parametrize("radius_m", [0.0025, 0.006])
+def test_the_fused_radius_of_a_slanted_cane_is_unbiased(radius_m):
+    # vigor decides the too-thin and too-thick cuts at 6 and 14 mm: a radius read half a pixel wide moves
+    # thin canes over the threshold
+    from vinebench.evaluation.model3d import _fused_organs, _match_organs, _spec_organs
+
+    spur = {"id": 2, "type": "spur", "parent": 1, "radius": 0.008, "points": [[0.0, 0.0, 1.05], [0.0, 0.0, 1.10]]}
+    cane = {"id": 3, "type": "cane", "parent": 2, "radius": radius_m, "tip_radius": radius_m,
+            "points": [[0.0, 0.0, 1.09], [-0.15, 0.0, 1.35]]}
+    vine = _small_vine([spur, cane])
+    model = _fuse(_views(vine, [([-0.1, -0.7, 1.25], [-0.1, 0.0, 1.25]), ([0.1, -0.7, 1.25], [0.1, 0.0, 1.25])]))
+    _, matched = _match_organs(_fused_organs(model.to_json(), 0.005), _spec_organs(vine, None, 0.005), 0.01)
+    fused = [f for f, s, _ in matched if s.organ.type == "cane"]
+    assert len(fused) == 1
+    assert float(np.median(fused[0].radii_m)) == pytest.approx(radius_m, abs=0.00025)
