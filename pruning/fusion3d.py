@@ -28,7 +28,8 @@ from anywhere, lie on one smooth 3D curve. So the fusion starts from the classes
    in the other's direction (ends within ``join_near_m``, where a trace stopped at a touching organ
    and went on, overlap: their directions alone decide); the main cordon's pieces, in order along the
    row, are one cordon. Bud pixels cluster into buds (``node_link_m``), each moved onto the nearest
-   cane within ``node_snap_m``; each organ's parent is the nearest organ of a parent type within
+   cane within ``node_snap_m`` unless it sits on the cane's junction with its parent
+   (``node_from_parent_m``); each organ's parent is the nearest organ of a parent type within
    ``parent_snap_m`` of its origin, in metres.
 
 Nothing here needs a simulator: frames, camera poses and masks only, as on a robot.
@@ -93,9 +94,11 @@ class Fusion3DParams:
     node_link_m: float = 0.008
     #: a bud is kept when at least this share of the views that could see it saw it
     node_view_share: float = 0.5
-    #: [m] bud pixels this close to a cane's origin lie on its junction with the parent (a cane's buds
-    #: start 1.5 cm or more up it; the basal buds at the junction are not counted)
-    node_from_origin_m: float = 0.01
+    #: [m] bud pixels this close to the surface of a cane's parent lie on its junction with the parent (a
+    #: cane's buds start 1.5 cm or more up it; the basal buds at the junction are not counted). Measured
+    #: from the parent, not from the traced origin, which may lie a centimetre up the cane where the
+    #: junction's pixels went to the parent's class. A cane with no parent measures from its origin.
+    node_from_parent_m: float = 0.008
     #: [m] beyond the cane's surface a bud's centre may lie (a bud stands a few mm proud of its cane)
     node_snap_m: float = 0.008
     parent_snap_m: float = 0.04
@@ -601,10 +604,11 @@ def _attach_nodes(organs: list[Organ3D], node_points: np.ndarray, node_views: np
     ``node_view_share`` of the views that could see it (it lies in their image, nothing reads nearer
     in front of it) did: a bud seen by one of two views that face it is a detection error more often
     than a bud hidden from the other. Each goes onto the nearest cane within ``node_snap_m`` (its 3D
-    point there) past ``node_from_origin_m``, ordered along the cane from its origin."""
+    point there) at least ``node_from_parent_m`` off its parent, ordered along the cane from its origin."""
     canes = [o for o in organs if o.type == "cane"]
     if len(node_points) == 0 or not canes:
         return
+    by_id = {o.id: o for o in organs}
     n, comp = connected_components(_graph(node_points, params.node_link_m), directed=False)
     found: dict[int, list[tuple[float, np.ndarray]]] = {}
     for k in range(n):
@@ -615,11 +619,21 @@ def _attach_nodes(organs: list[Organ3D], node_points: np.ndarray, node_views: np
         best = min(((nearest_on_polyline(p, c.points_m), c) for c in canes), key=lambda x: x[0][0])
         (d, q, s), cane = best
         radius = float(np.interp(s, polyline_arc_m(cane.points_m), cane.radii_m))
-        if d <= params.node_snap_m + radius and s >= params.node_from_origin_m:
+        if d <= params.node_snap_m + radius and _off_junction(p, cane, by_id, params.node_from_parent_m):
             found.setdefault(cane.id, []).append((s, q))
     for c in canes:
         buds = sorted(found.get(c.id, []), key=lambda x: x[0])
         c.nodes_m = np.asarray([q for _, q in buds]).reshape(-1, 3)
+
+
+def _off_junction(p: np.ndarray, cane: Organ3D, by_id: dict[int, Organ3D], min_m: float) -> bool:
+    """Whether bud point ``p`` lies at least ``min_m`` off the surface of ``cane``'s parent (off its
+    origin, for a cane with no parent)."""
+    parent = by_id.get(cane.parent) if cane.parent is not None else None
+    if parent is None:
+        return nearest_on_polyline(p, cane.points_m)[2] >= min_m
+    d, _, s = nearest_on_polyline(p, parent.points_m)
+    return d - float(np.interp(s, polyline_arc_m(parent.points_m), parent.radii_m)) >= min_m
 
 
 def _views_facing(p: np.ndarray, frames: Sequence[Frame], margin_m: float) -> int:

@@ -273,3 +273,22 @@ def test_the_fused_radius_of_a_slanted_cane_is_unbiased(radius_m):
     fused = [f for f, s, _ in matched if s.organ.type == "cane"]
     assert len(fused) == 1
     assert float(np.median(fused[0].radii_m)) == pytest.approx(radius_m, abs=0.00025)
+
+
+def test_a_first_bud_near_a_traced_origin_is_kept_and_one_on_the_junction_is_not():
+    # The junction's pixels may go to the parent's class, so a cane's traced origin can lie a centimetre
+    # up it: its first bud, 1.7 cm off the parent, then lies under a centimetre from that origin.
+    from pruning.fusion3d import Fusion3DParams, _attach_nodes
+    from pruning.plant3d import Organ3D
+
+    z = np.linspace(0.0, 0.06, 7)[:, None]
+    spur = Organ3D(1, "spur", np.hstack([np.zeros_like(z), np.zeros_like(z), z]), np.full(7, 0.008))
+    s = np.linspace(0.0, 0.30, 31)[:, None]
+    start = np.array([0.008 + 0.010, 0.0, 0.04])  # 1 cm off the spur's surface
+    cane = Organ3D(2, "cane", start + s * np.array([1.0, 0.0, 0.0]), np.full(31, 0.004), parent=1)
+    first_bud = np.array([0.008 + 0.017, 0.0, 0.044])  # 1.7 cm off the spur, 7 mm from the traced origin
+    on_junction = np.array([0.008 + 0.003, 0.0, 0.044])
+    buds = np.vstack([np.repeat(first_bud[None], 5, 0), np.repeat(on_junction[None], 5, 0)])
+    _attach_nodes([spur, cane], buds, np.zeros(len(buds), int), [], Fusion3DParams())
+    assert len(cane.nodes_m) == 1
+    assert np.linalg.norm(cane.nodes_m[0] - first_bud) < 0.006
