@@ -30,7 +30,8 @@ from anywhere, lie on one smooth 3D curve. So the fusion starts from the classes
    row, are one cordon. Bud pixels cluster into buds (``node_link_m``), each moved onto the nearest
    cane within ``node_snap_m`` unless it sits on the cane's junction with its parent
    (``node_from_parent_m``); each organ's parent is the nearest organ of a parent type within
-   ``parent_snap_m`` of its origin, in metres.
+   ``parent_snap_m`` of its origin, in metres, or for a cane whose base is hidden in every view the
+   wood its own line meets going back (:func:`_attach_parents`).
 
 Nothing here needs a simulator: frames, camera poses and masks only, as on a robot.
 """
@@ -92,6 +93,9 @@ class Fusion3DParams:
     join_near_m: float = 0.025
     join_near_deg: float = 45.0
     node_link_m: float = 0.008
+    #: fewest bud pixels per view that saw a bud: a dormant bud 3 mm across covers about 5 pixels at the
+    #: row views' 0.7 m, so fewer are specks of the bud class along a cane
+    node_min_px: int = 3
     #: a bud is kept when at least this share of the views that could see it saw it
     node_view_share: float = 0.5
     #: [m] bud pixels this close to the surface of a cane's parent lie on its junction with the parent (a
@@ -102,6 +106,12 @@ class Fusion3DParams:
     #: [m] beyond the cane's surface a bud's centre may lie (a bud stands a few mm proud of its cane)
     node_snap_m: float = 0.008
     parent_snap_m: float = 0.04
+    #: [m] how far an organ's origin is carried back along its direction to meet its parent's wood
+    parent_reach_m: float = 0.12
+    #: a view sees past a point when its depth there reads this far [m] behind it; a hidden base is
+    #: seen past by no view over more than ``through_share`` of its length
+    through_m: float = 0.03
+    through_share: float = 0.25
 
 
 def class_map(instances: Sequence[Instance], shape: tuple[int, int]) -> np.ndarray:
@@ -448,7 +458,7 @@ def fuse_views(views: Sequence[tuple[Frame, np.ndarray]], params: Fusion3DParams
                 own_from[organs[-1].id] = max(shared - 1, 0)
     organs = _drop_duplicates(_one_cordon(_join_pieces(organs, params)), own_from, params)
     t2 = time.perf_counter()
-    _attach_parents(organs, params)
+    _attach_parents(organs, params, [f for f, _ in views])
     _attach_nodes(organs, points[classes == NODE], view_of[classes == NODE], [f for f, _ in views], params)
     keep = vox.label[vox.of_point] >= 0
     return PlantModel3D(organs, points[keep], np.where(classes == NODE, NODE, vox.label[vox.of_point])[keep],
@@ -576,10 +586,15 @@ def _drop_duplicates(organs: list[Organ3D], own_from: dict[int, int], params: Fu
     return kept
 
 
-def _attach_parents(organs: list[Organ3D], params: Fusion3DParams) -> None:
+def _attach_parents(organs: list[Organ3D], params: Fusion3DParams, frames: Sequence[Frame] = ()) -> None:
     """Each organ's parent: the nearest organ of a parent type within ``parent_snap_m`` (plus both radii)
-    of its origin. An organ whose far end lies nearer such an organ than its origin does (a piece joined,
-    or traced, from its tip) is turned round first."""
+    of its origin. An organ whose far end lies nearer such an organ than its origin does (a piece
+    joined, or traced, from its tip) is turned round first. A cane with none so near has a base hidden
+    in every view (behind the organ it grows from, or another): its origin is carried back along its
+    own direction, up to ``parent_reach_m``, to the first wood of a parent type that line enters, which
+    becomes its parent, and its centreline goes back to there as a straight stub, unless some view
+    sees through that line to what lies behind it (then nothing is there: the cane is a piece past a
+    crossing, or its base went another way)."""
     for o in organs:
         parents = [p for p in organs if p.type in PARENT_TYPES[o.type]]
         if parents:
@@ -587,15 +602,71 @@ def _attach_parents(organs: list[Organ3D], params: Fusion3DParams) -> None:
             if near[1] < near[0]:
                 o.points_m, o.radii_m = o.points_m[::-1].copy(), o.radii_m[::-1].copy()
     for o in organs:
+        parents = [p for p in organs if p.type in PARENT_TYPES[o.type]]
+        if not parents:
+            o.parent = None
+            continue
         best, best_d = None, math.inf
-        for p in organs:
-            if p.type not in PARENT_TYPES[o.type]:
-                continue
+        for p in parents:
             d, _, _ = nearest_on_polyline(o.origin_m, p.points_m)
             d -= float(np.max(p.radii_m)) + float(o.radii_m[0])
             if d <= params.parent_snap_m and d < best_d:
                 best, best_d = p, d
         o.parent = None if best is None else best.id
+        if best is not None or o.type != "cane":
+            continue
+        entry = _parent_along(o, parents, params)
+        if entry is None or _seen_through(o.points_m[0], entry[2], frames, params):
+            continue
+        parent, gap_m, at = entry
+        o.parent = parent.id
+        n = int(math.ceil(gap_m / params.slice_m))
+        back = (o.points_m[0] - at) / max(gap_m, 1e-12)
+        o.points_m = np.vstack([at + back[None] * (gap_m * np.arange(n)[:, None] / n), o.points_m])
+        o.radii_m = np.r_[np.full(n, o.radii_m[0]), o.radii_m]
+
+
+def _seen_through(a: np.ndarray, b: np.ndarray, frames: Sequence[Frame], params: Fusion3DParams) -> bool:
+    """Whether some view sees past the segment from ``a`` to ``b`` [m] (its depth reads more than
+    ``through_m`` behind it) over more than ``through_share`` of the segment's inner part."""
+    gap = float(np.linalg.norm(b - a))
+    if gap <= 2 * params.slice_m or not frames:
+        return False
+    t = np.arange(params.slice_m, gap - params.slice_m, params.voxel_m) / gap
+    pts = a + t[:, None] * (b - a)
+    for f in frames:
+        uv, z = f.project(pts)
+        inside = (z > 0) & np.isfinite(uv).all(axis=1) & (uv[:, 0] >= 0) & (uv[:, 0] < f.width - 0.5) \
+            & (uv[:, 1] >= 0) & (uv[:, 1] < f.height - 0.5)
+        if not inside.any():
+            continue
+        u, v = np.rint(uv[inside]).astype(int).T
+        d = f.depth_m[v, u]
+        if np.mean((d > 0) & (d > z[inside] + params.through_m)) > params.through_share * inside.mean() and inside.mean() > 0.5:
+            return True
+    return False
+
+
+def _parent_along(o: Organ3D, parents: list[Organ3D], params: Fusion3DParams
+                  ) -> tuple[Organ3D, float, np.ndarray] | None:
+    """(parent, distance back [m], the point where the line enters its wood) of the first parent-type
+    organ whose wood the line from ``o``'s origin, back along ``o``'s direction there, enters within
+    ``parent_reach_m``; None where it enters none."""
+    span = max(0.03, 3.0 * float(np.max(o.radii_m)))
+    back = _end_direction(o.points_m, at_start=True, span_m=span)
+    steps = np.arange(0.0, params.parent_reach_m + 1e-9, 0.5 * params.voxel_m)
+    line = o.points_m[0] + steps[:, None] * back
+    best: tuple[Organ3D, float, np.ndarray] | None = None
+    for p in parents:
+        arc = polyline_arc_m(p.points_m)
+        for k, q in enumerate(line):
+            if best is not None and steps[k] >= best[1]:
+                break
+            d, _, s = nearest_on_polyline(q, p.points_m)
+            if d <= float(np.interp(s, arc, p.radii_m)) + params.voxel_m:
+                best = (p, float(steps[k]), q)
+                break
+    return best
 
 
 def _attach_nodes(organs: list[Organ3D], node_points: np.ndarray, node_views: np.ndarray, frames: Sequence[Frame],
@@ -614,6 +685,8 @@ def _attach_nodes(organs: list[Organ3D], node_points: np.ndarray, node_views: np
     for k in range(n):
         p = node_points[comp == k].mean(axis=0)
         seen = len(set(node_views[comp == k].tolist()))
+        if int((comp == k).sum()) < params.node_min_px * seen:
+            continue  # a speck of bud class, not a bud
         if seen < params.node_view_share * _views_facing(p, frames, params.node_link_m):
             continue
         best = min(((nearest_on_polyline(p, c.points_m), c) for c in canes), key=lambda x: x[0][0])

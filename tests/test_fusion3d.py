@@ -292,3 +292,28 @@ def test_a_first_bud_near_a_traced_origin_is_kept_and_one_on_the_junction_is_not
     _attach_nodes([spur, cane], buds, np.zeros(len(buds), int), [], Fusion3DParams())
     assert len(cane.nodes_m) == 1
     assert np.linalg.norm(cane.nodes_m[0] - first_bud) < 0.006
+
+
+def test_a_cane_whose_base_is_hidden_meets_its_parent_along_its_own_line():
+    from perception.base import Frame
+    from pruning.fusion3d import Fusion3DParams, _attach_parents
+    from pruning.plant3d import Organ3D
+
+    def organs():
+        z = np.linspace(1.05, 1.10, 6)[:, None]
+        spur = Organ3D(1, "spur", np.hstack([np.zeros_like(z), np.zeros_like(z), z]), np.full(6, 0.008))
+        s = np.linspace(0.0, 0.30, 21)[:, None]
+        cane = Organ3D(2, "cane", np.array([0.0, 0.0, 1.17]) + s * np.array([0.0, 0.0, 1.0]), np.full(21, 0.004))
+        return spur, cane
+
+    spur, cane = organs()  # the cane's first 6 cm hidden in every view (no view given to see through it)
+    _attach_parents([spur, cane], Fusion3DParams())
+    assert cane.parent == 1
+    assert cane.points_m[0][2] == pytest.approx(1.108, abs=0.005)  # back to the spur's wood
+    assert cane.length_m == pytest.approx(0.36, abs=0.01)
+    # a camera that sees the background through that gap: nothing is there, the cane stays an orphan
+    spur, cane = organs()
+    frame = Frame(np.zeros((480, 640, 3), np.uint8), np.full((480, 640), 3.0, np.float32), K,
+                  look_at(np.array([0.0, -0.7, 1.15]), np.array([0.0, 0.0, 1.15])))
+    _attach_parents([spur, cane], Fusion3DParams(), [frame])
+    assert cane.parent is None and cane.points_m[0][2] == pytest.approx(1.17)
