@@ -317,3 +317,20 @@ def test_a_cane_whose_base_is_hidden_meets_its_parent_along_its_own_line():
                   look_at(np.array([0.0, -0.7, 1.15]), np.array([0.0, 0.0, 1.15])))
     _attach_parents([spur, cane], Fusion3DParams(), [frame])
     assert cane.parent is None and cane.points_m[0][2] == pytest.approx(1.17)
+
+
+def test_a_cane_touching_another_far_from_its_base_does_not_take_that_base():
+    # A cane from elsewhere that touches a cane 15 cm up and goes on upwards beside it is no sibling
+    # of it: its traced branch starts where they touch, not at the other cane's base on the spur.
+    from pruning.fusion3d import Fusion3DParams, _trace
+
+    s = np.arange(0.0, 0.40, 0.003)[:, None]
+    upright = np.hstack([np.zeros_like(s), np.zeros_like(s), s])
+    touching = np.array([0.0, 0.0, 0.15]) + s[s[:, 0] <= 0.25] * np.array([0.5, 0.0, 0.866])
+    centres = np.vstack([upright, touching])
+    params = Fusion3DParams()
+    branches = [np.array([centres[m].mean(axis=0) for m in sections])
+                for sections, _ in _trace(centres, 0, params, params.section_link_m["cane"])]
+    leaning = [b for b in branches if b[-1][0] > 0.05]
+    assert leaning, "the touching cane is traced"
+    assert all(b[0][2] > 0.10 for b in leaning), "the touching cane starts where it touches, not at the base"
