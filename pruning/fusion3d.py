@@ -16,8 +16,8 @@ from anywhere, lie on one smooth 3D curve. So the fusion starts from the classes
    distance) that touch make one cross-section, and the cross-sections form a tree. Its longest
    branch is an organ; every other branch longer than the type's ``min_length_m`` is another organ
    (two sibling canes leaving a spur side by side share their first slices, and each keeps that
-   common base as its own; a branch that leaves another further up than ``sibling_part_m``, or turns
-   back from it, is an organ touching it there and starts where it leaves). Crossing canes that touch in an image lie centimetres apart in depth
+   common base as its own; a branch that leaves another further up than ``sibling_part_m`` at more than
+   ``touch_deg``, or turns back from it, is an organ touching it there and starts where it leaves). Crossing canes that touch in an image lie centimetres apart in depth
    and never link.
 4. **Centrelines and radii.** Each cross-section's points give a centreline point (their mean, moved
    along the viewing rays by pi/4 of the radius: the mean of the points a camera sees on a cylinder
@@ -83,6 +83,8 @@ class Fusion3DParams:
     #: [m] of geodesic distance from the root within which sibling organs leaving one parent part; a
     #: branch of the trace that leaves another further up is an organ touching it there, not a sibling
     sibling_part_m: float = 0.06
+    #: [deg] ... and leaves it at more than this angle (siblings that grow together part slowly)
+    touch_deg: float = 30.0
     #: [deg] a traced organ ends where it turns more than this within a few cross-sections: a cane does
     #: not fold back, so the trace has passed over a point where two organs touch
     max_turn_deg: float = 60.0
@@ -285,12 +287,15 @@ def _trace(centres: np.ndarray, root: int, params: Fusion3DParams, section_link_
             if not kids:
                 break
             key = next_section(path, kids)
-            # a side branch that turns back from the path, or leaves it further from the root than
-            # siblings part, leaves it over a point where two organs touch: it starts anew there rather
-            # than carry the path's sections as its own base
+            # a side branch that turns back from the path, or leaves it at an angle further from the
+            # root than siblings part, leaves it over a point where two organs touch: it starts anew
+            # there rather than carry the path's sections as its own base
             far = len(before) + len(path) > params.sibling_part_m / params.slice_m
-            todo += [(k, before + path if len(path) < 3 or (not far and _turn_deg(mean, path, k) <= params.max_turn_deg) else [])
-                     for k in kids if k != key]
+            for k in kids:
+                if k != key:
+                    turn = _turn_deg(mean, path, k) if len(path) >= 3 else 0.0
+                    anew = turn > params.max_turn_deg or (far and turn > params.touch_deg)
+                    todo.append((k, [] if anew else before + path))
             if len(path) >= 3 and _turn_deg(mean, path, key) > params.max_turn_deg:
                 todo.append((key, []))  # over a touching point onto another organ: that one starts anew
                 break

@@ -326,7 +326,7 @@ def test_a_cane_touching_another_far_from_its_base_does_not_take_that_base():
 
     s = np.arange(0.0, 0.40, 0.003)[:, None]
     upright = np.hstack([np.zeros_like(s), np.zeros_like(s), s])
-    touching = np.array([0.0, 0.0, 0.15]) + s[s[:, 0] <= 0.25] * np.array([0.5, 0.0, 0.866])
+    touching = np.array([0.0, 0.0, 0.15]) + s[s[:, 0] <= 0.25] * np.array([0.707, 0.0, 0.707])
     centres = np.vstack([upright, touching])
     params = Fusion3DParams()
     branches = [np.array([centres[m].mean(axis=0) for m in sections])
