@@ -37,6 +37,9 @@ from pruning.rules import RuleCut, plan_cuts
 
 #: The approach of a cut pose placed on the 3D model: towards +y, from the arm's side of the row.
 ARM_APPROACH = np.array([0.0, 1.0, 0.0])
+#: [m] half the stretch of centreline a cut's tangent is fitted over (about a cane's internode
+#: near its base)
+TANGENT_SPAN_M = 0.02
 #: Node items get ids above every organ id (node j of organ o: NODE_ID_BASE * o + j + 1).
 NODE_ID_BASE = 1000
 
@@ -56,19 +59,29 @@ class Pruning3DOutput:
 
 
 def _point_at(o: Organ3D, s_m: float) -> tuple[np.ndarray, np.ndarray, float]:
-    """(point [m], unit tangent, radius [m]) at arc length ``s_m`` along an organ's centreline (clamped);
-    the tangent over a centimetre either way, since one segment of a traced centreline jitters."""
+    """(point [m], unit tangent, radius [m]) at arc length ``s_m`` along an organ's centreline (clamped).
+    The tangent is the principal direction of the centreline within :data:`TANGENT_SPAN_M` either way
+    (the whole organ for one shorter than twice that), oriented from origin to tip: one segment of a
+    traced centreline jitters by a voxel, most of it across the row where the depth noise is, and
+    the blade is set square to this tangent."""
     arc = polyline_arc_m(o.points_m)
     s = min(max(s_m, 0.0), float(arc[-1]))
-
-    def at(x: float) -> np.ndarray:
-        x = min(max(x, 0.0), float(arc[-1]))
-        return np.array([np.interp(x, arc, o.points_m[:, k]) for k in range(3)])
-
-    tangent = at(s + 0.01) - at(s - 0.01)
-    n = float(np.linalg.norm(tangent))
-    tangent = tangent / n if n > 0 else (o.points_m[-1] - o.points_m[0]) / max(o.length_m, 1e-12)
-    return at(s), tangent, float(np.interp(s, arc, o.radii_m))
+    point = np.array([np.interp(s, arc, o.points_m[:, k]) for k in range(3)])
+    if arc[-1] < 2 * TANGENT_SPAN_M:
+        near = o.points_m
+    else:
+        lo = min(max(s - TANGENT_SPAN_M, 0.0), float(arc[-1]) - 2 * TANGENT_SPAN_M)
+        near = o.points_m[(arc >= lo - 1e-9) & (arc <= lo + 2 * TANGENT_SPAN_M + 1e-9)]
+    chord = o.points_m[-1] - o.points_m[0]
+    if len(near) >= 2:
+        centred = near - near.mean(axis=0)
+        tangent = np.linalg.svd(centred, full_matrices=False)[2][0]
+        ref = near[-1] - near[0]
+        if float(tangent @ (ref if np.linalg.norm(ref) > 0 else chord)) < 0:
+            tangent = -tangent
+    else:
+        tangent = chord / max(float(np.linalg.norm(chord)), 1e-12)
+    return point, tangent, float(np.interp(s, arc, o.radii_m))
 
 
 def _arc_of(o: Organ3D, p: np.ndarray) -> float:

@@ -334,3 +334,25 @@ def test_a_cane_touching_another_far_from_its_base_does_not_take_that_base():
     leaning = [b for b in branches if b[-1][0] > 0.05]
     assert leaning, "the touching cane is traced"
     assert all(b[0][2] > 0.10 for b in leaning), "the touching cane starts where it touches, not at the base"
+
+
+def test_a_cut_tangent_on_a_jittered_centreline_follows_the_organ():
+    # a traced centreline jitters by about a voxel across the row, where the depth noise is: the blade
+    # is set square to the tangent, so it is fitted over a few centimetres (a short spur: all of it),
+    # at the organ's ends as in its middle
+    from pruning.plant3d import Organ3D
+    from pruning.prune3d import _point_at
+
+    direction = np.array([0.3, 0.0, 0.954])
+    for length in (0.04, 0.30):
+        errors = []
+        for k in range(30):
+            rng = np.random.default_rng(k)
+            s = np.arange(0.0, length + 1e-9, 0.005)
+            pts = s[:, None] * direction + np.c_[np.zeros_like(s), rng.normal(0.0, 0.0015, len(s)), np.zeros_like(s)]
+            organ = Organ3D(1, "cane", pts, np.full(len(s), 0.004))
+            for at in (0.0, 0.5 * length, length):
+                tangent = _point_at(organ, at)[1]
+                assert tangent @ direction > 0  # from origin to tip
+                errors.append(np.degrees(np.arccos(min(1.0, float(tangent @ direction)))))
+        assert np.mean(errors) < 3.5, (length, np.mean(errors))
