@@ -53,7 +53,8 @@ from scipy.spatial import cKDTree
 from perception.base import CATEGORIES, Frame, Instance
 from pruning.depth import SIGMA_MIN_M, axial_sigma_m
 from pruning.model import PARENT_TYPES
-from pruning.plant3d import ORGAN_TYPES, Organ3D, PlantModel3D, nearest_on_polyline, polyline_arc_m, resample_polyline
+from pruning.plant3d import (ORGAN_TYPES, Organ3D, PlantModel3D, distances_to_polyline, nearest_on_polyline,
+                             polyline_arc_m, resample_polyline)
 
 NODE = CATEGORIES.index("node")
 CANE = CATEGORIES.index("cane")
@@ -587,7 +588,7 @@ def _drop_duplicates(organs: list[Organ3D], own_from: dict[int, int], params: Fu
         near = np.zeros(len(samples), bool)
         for k in kept:
             if k.type == o.type:
-                d = np.array([nearest_on_polyline(p, k.points_m)[0] for p in samples])
+                d = distances_to_polyline(samples, k.points_m)
                 near |= d <= np.maximum(params.duplicate_m, radii)
         if near.mean() <= params.duplicate_share:
             kept.append(o)

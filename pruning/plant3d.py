@@ -224,3 +224,16 @@ def nearest_on_polyline(p: np.ndarray, points_m: np.ndarray) -> tuple[float, np.
     d = np.linalg.norm(q - p, axis=1)
     k = int(np.argmin(d))
     return float(d[k]), q[k], float(polyline_arc_m(points_m)[k] + t[k] * np.linalg.norm(ab[k]))
+
+
+def distances_to_polyline(ps: np.ndarray, points_m: np.ndarray) -> np.ndarray:
+    """[m] distance from each point of ``ps`` (M x 3) to a polyline (as :func:`nearest_on_polyline`, for
+    many points at once)."""
+    ps = np.asarray(ps, float).reshape(-1, 3)
+    if len(points_m) < 2:
+        return np.linalg.norm(ps - points_m[:1], axis=1)
+    a, ab = points_m[:-1], np.diff(points_m, axis=0)
+    rel = ps[:, None, :] - a[None, :, :]
+    t = np.clip(np.einsum("mij,ij->mi", rel, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0.0, 1.0)
+    return np.linalg.norm(rel - t[:, :, None] * ab[None, :, :], axis=2).min(axis=1)
+

@@ -356,3 +356,13 @@ def test_a_cut_tangent_on_a_jittered_centreline_follows_the_organ():
                 assert tangent @ direction > 0  # from origin to tip
                 errors.append(np.degrees(np.arccos(min(1.0, float(tangent @ direction)))))
         assert np.mean(errors) < 3.5, (length, np.mean(errors))
+
+
+def test_distances_to_a_polyline_agree_with_the_nearest_point_one_by_one():
+    from pruning.plant3d import distances_to_polyline, nearest_on_polyline
+
+    rng = np.random.default_rng(1)
+    line = np.cumsum(rng.normal(0.0, 0.01, (12, 3)), axis=0)
+    points = rng.normal(0.0, 0.03, (40, 3))
+    expected = [nearest_on_polyline(p, line)[0] for p in points]
+    assert distances_to_polyline(points, line) == pytest.approx(expected, abs=1e-12)
