@@ -231,12 +231,15 @@ def _trace(centres: np.ndarray, root: int, params: Fusion3DParams, section_link_
     n = len(centres)
     sub = coo_matrix((np.ones(int(same.sum())), (rows[same], cols[same])), shape=(n, n))
     _, comp = connected_components(sub, directed=False)
-    sections = {}
-    for i in np.flatnonzero(ok):
-        sections.setdefault(int(comp[i]), []).append(i)
+    # voxels by cross-section, sections in the order of their first voxel, voxels in index order
+    idx = np.flatnonzero(ok)
+    by = np.argsort(comp[idx], kind="stable")
+    labels, starts = np.unique(comp[idx][by], return_index=True)
+    groups = np.split(idx[by], starts[1:])
+    sections = {int(labels[g]): groups[g] for g in np.argsort([grp[0] for grp in groups], kind="stable")}
     parent: dict[int, int | None] = {}
     for key, members in sections.items():
-        first = min(members, key=lambda i: geo[i])
+        first = members[int(np.argmin(geo[members]))]
         p = pred[first]
         parent[key] = None if p < 0 else int(comp[p])
     children: dict[int | None, list[int]] = {}
@@ -694,15 +697,24 @@ def _attach_nodes(organs: list[Organ3D], node_points: np.ndarray, node_views: np
     by_id = {o.id: o for o in organs}
     n, comp = connected_components(_graph(node_points, params.node_link_m), directed=False)
     found: dict[int, list[tuple[float, np.ndarray]]] = {}
-    for k in range(n):
-        p = node_points[comp == k].mean(axis=0)
-        seen = len(set(node_views[comp == k].tolist()))
-        if int((comp == k).sum()) < params.node_min_px * seen:
+    by = np.argsort(comp, kind="stable")
+    groups = np.split(by, np.cumsum(np.bincount(comp, minlength=n))[:-1])
+    buds = []
+    for members in groups:
+        p = node_points[members].mean(axis=0)
+        seen = len(set(node_views[members].tolist()))
+        if len(members) < params.node_min_px * seen:
             continue  # a speck of bud class, not a bud
         if seen < params.node_view_share * _views_facing(p, frames, params.node_link_m):
             continue
-        best = min(((nearest_on_polyline(p, c.points_m), c) for c in canes), key=lambda x: x[0][0])
-        (d, q, s), cane = best
+        buds.append(p)
+    if not buds:
+        return
+    buds = np.asarray(buds)
+    nearest = np.argmin(np.stack([distances_to_polyline(buds, c.points_m) for c in canes], axis=1), axis=1)
+    for p, j in zip(buds, nearest):
+        cane = canes[int(j)]
+        d, q, s = nearest_on_polyline(p, cane.points_m)
         radius = float(np.interp(s, polyline_arc_m(cane.points_m), cane.radii_m))
         if d <= params.node_snap_m + radius and _off_junction(p, cane, by_id, params.node_from_parent_m):
             found.setdefault(cane.id, []).append((s, q))
