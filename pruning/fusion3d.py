@@ -16,9 +16,9 @@ from anywhere, lie on one smooth 3D curve. So the fusion starts from the classes
    distance) that touch make one cross-section, and the cross-sections form a tree. Its longest
    branch is an organ; every other branch longer than the type's ``min_length_m`` is another organ
    (two sibling canes leaving a spur side by side share their first slices, and each keeps that
-   common base as its own; a branch that leaves another further up than ``sibling_part_m`` at more than
-   ``touch_deg``, or turns back from it, is an organ touching it there and starts where it leaves). Crossing canes that touch in an image lie centimetres apart in depth
-   and never link.
+   common base as its own; a branch that leaves another further up than ``sibling_part_m`` at more
+   than ``touch_deg``, or turns back from it, is an organ touching it there and starts where it
+   leaves). Crossing canes that touch in an image lie centimetres apart in depth and never link.
 4. **Centrelines and radii.** Each cross-section's points give a centreline point (their mean, moved
    along the viewing rays by pi/4 of the radius: the mean of the points a camera sees on a cylinder
    lies that far in front of its axis) and a radius: half the 5-95 % spread of the points across the
@@ -635,15 +635,16 @@ def _attach_parents(organs: list[Organ3D], params: Fusion3DParams, frames: Seque
             continue
         parent, gap_m, at = entry
         o.parent = parent.id
-        n = int(math.ceil(gap_m / params.slice_m))
+        n = math.ceil(gap_m / params.slice_m)
         back = (o.points_m[0] - at) / max(gap_m, 1e-12)
         o.points_m = np.vstack([at + back[None] * (gap_m * np.arange(n)[:, None] / n), o.points_m])
         o.radii_m = np.r_[np.full(n, o.radii_m[0]), o.radii_m]
 
 
 def _seen_through(a: np.ndarray, b: np.ndarray, frames: Sequence[Frame], params: Fusion3DParams) -> bool:
-    """Whether some view sees past the segment from ``a`` to ``b`` [m] (its depth reads more than
-    ``through_m`` behind it) over more than ``through_share`` of the segment's inner part."""
+    """Whether some view that holds over half of the segment from ``a`` to ``b`` [m] in its image sees
+    past it (its depth reads more than ``through_m`` behind it) over more than ``through_share`` of the
+    segment's inner part in that image."""
     gap = float(np.linalg.norm(b - a))
     if gap <= 2 * params.slice_m or not frames:
         return False
@@ -657,7 +658,8 @@ def _seen_through(a: np.ndarray, b: np.ndarray, frames: Sequence[Frame], params:
             continue
         u, v = np.rint(uv[inside]).astype(int).T
         d = f.depth_m[v, u]
-        if np.mean((d > 0) & (d > z[inside] + params.through_m)) > params.through_share * inside.mean() and inside.mean() > 0.5:
+        past = (d > 0) & (d > z[inside] + params.through_m)
+        if inside.mean() > 0.5 and past.mean() > params.through_share:
             return True
     return False
 
