@@ -721,8 +721,8 @@ def _attach_nodes(organs: list[Organ3D], node_points: np.ndarray, node_views: np
         if d <= params.node_snap_m + radius and _off_junction(p, cane, by_id, params.node_from_parent_m):
             found.setdefault(cane.id, []).append((s, q))
     for c in canes:
-        buds = sorted(found.get(c.id, []), key=lambda x: x[0])
-        c.nodes_m = np.asarray([q for _, q in buds]).reshape(-1, 3)
+        on_cane = sorted(found.get(c.id, []), key=lambda x: x[0])
+        c.nodes_m = np.asarray([q for _, q in on_cane]).reshape(-1, 3)
 
 
 def _off_junction(p: np.ndarray, cane: Organ3D, by_id: dict[int, Organ3D], min_m: float) -> bool:

@@ -215,12 +215,18 @@ def polyline_arc_m(points_m: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points_m, axis=0), axis=1))])
 
 
+def _onto_segments(ps: np.ndarray, points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each point of ``ps`` (M x 3) projected onto each segment of a polyline (N >= 2 points): (t, M x
+    N-1, the clamped fraction along the segment; q, M x N-1 x 3, the projected points; ab, the segments)."""
+    a, ab = points_m[:-1], points_m[1:] - points_m[:-1]
+    rel = ps[:, None, :] - a[None, :, :]
+    t = np.clip(np.einsum("mij,ij->mi", rel, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0.0, 1.0)
+    return t, a[None, :, :] + t[:, :, None] * ab[None, :, :], ab
+
+
 def nearest_on_polyline(p: np.ndarray, points_m: np.ndarray) -> tuple[float, np.ndarray, float]:
     """(distance [m], nearest point [m], its arc length [m] from the first point) from ``p`` to a polyline."""
-    a, b = points_m[:-1], points_m[1:]
-    ab = b - a
-    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0.0, 1.0)
-    q = a + ab * t[:, None]
+    (t,), (q,), ab = _onto_segments(np.asarray(p, float).reshape(1, 3), points_m)
     d = np.linalg.norm(q - p, axis=1)
     k = int(np.argmin(d))
     return float(d[k]), q[k], float(polyline_arc_m(points_m)[k] + t[k] * np.linalg.norm(ab[k]))
@@ -232,8 +238,5 @@ def distances_to_polyline(ps: np.ndarray, points_m: np.ndarray) -> np.ndarray:
     ps = np.asarray(ps, float).reshape(-1, 3)
     if len(points_m) < 2:
         return np.linalg.norm(ps - points_m[:1], axis=1)
-    a, ab = points_m[:-1], np.diff(points_m, axis=0)
-    rel = ps[:, None, :] - a[None, :, :]
-    t = np.clip(np.einsum("mij,ij->mi", rel, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0.0, 1.0)
-    return np.linalg.norm(rel - t[:, :, None] * ab[None, :, :], axis=2).min(axis=1)
-
+    _, q, _ = _onto_segments(ps, points_m)
+    return np.linalg.norm(q - ps[:, None, :], axis=2).min(axis=1)
