@@ -153,6 +153,45 @@ def test_prune_and_trial_take_the_3d_model_from_the_command_line(tmp_path, capsy
     assert exc.value.code == 2 and not (tmp_path / "q").exists()
 
 
+def test_the_default_model_follows_the_masks():
+    """``--model auto``: the 3D model for a network's masks of several views, the per-view 2D models for
+    exact masks and for a single view; a named model is taken as it is, an unknown one refused."""
+    from vinebench.api import resolve_model
+    from vinebench.errors import UsageError
+
+    assert resolve_model("auto", "learned") == "3d"
+    assert resolve_model("auto", "oracle") == "2d"
+    assert resolve_model("auto", "learned", multi=False) == "2d"
+    assert resolve_model("2d", "learned") == "2d" and resolve_model("3d", "oracle") == "3d"
+    with pytest.raises(UsageError, match="4d"):
+        resolve_model("4d", "oracle")
+
+
+def test_prune_with_exact_masks_decides_on_the_2d_models_by_default(tmp_path):
+    from vinebench.cli import main
+
+    assert main(["prune", "--vine", str(VINE), "--out", str(tmp_path / "p")]) == 0
+    doc = json.loads((tmp_path / "p" / "pruning.json").read_text())
+    assert doc["model"] == "2d" and "model" not in doc["source"]
+
+
+def test_resuming_trials_with_auto_keeps_the_runs_model(tmp_path):
+    """A run started before the default was auto (no "model" in options.json: 2d) resumes as 2d, one
+    started on the 3D model as 3d; a fresh learned run resolves to 3d."""
+    import argparse
+
+    from vinebench.commands.trials import _model
+
+    def args(resume: bool) -> argparse.Namespace:
+        return argparse.Namespace(model="auto", perception="learned", resume=resume, out=tmp_path)
+
+    assert _model(args(False)) == "3d" and _model(args(True)) == "3d"  # nothing stored yet
+    (tmp_path / "options.json").write_text(json.dumps({"perception": "learned", "robot": "panda"}))
+    assert _model(args(True)) == "2d" and _model(args(False)) == "3d"
+    (tmp_path / "options.json").write_text(json.dumps({"perception": "learned", "model": "3d"}))
+    assert _model(args(True)) == "3d"
+
+
 @pytest.mark.slow
 def test_a_trial_on_the_3d_model_cuts(tmp_path):
     from vinebench.cli import main

@@ -20,6 +20,25 @@ from pruning.cut_request import CutRequest
 
 #: The plant models the pruning stage can decide on (``--model``).
 MODELS = ("2d", "3d")
+#: ``--model`` choices: a model, or ``auto`` (:func:`resolve_model`).
+MODEL_CHOICES = ("auto", *MODELS)
+
+
+def resolve_model(model: str, perception: str, multi: bool = True) -> str:
+    """The plant model ``model`` names; ``"auto"`` picks it by where the masks come from.
+
+    A network's masks (``perception="learned"``) of several views (``multi``) get the 3D model: their
+    instances are what fails where canes touch and cross, and the fusion regroups their pixels in 3D.
+    Exact masks (the renderer's, or a person's COCO file: ``"oracle"``) get the per-view 2D models, whose
+    instances are right as they stand, and so does a single view (the seed paper's setting). Each is the
+    one ahead on held-out vines (benchmarks/RESULTS.md, "3D plant model")."""
+    if model == "auto":
+        return "3d" if perception == "learned" and multi else "2d"
+    if model not in MODELS:
+        from vinebench.errors import UsageError
+
+        raise UsageError(f"--model {model!r}: choose one of {', '.join(MODEL_CHOICES)}")
+    return model
 
 
 def generate(seed: int, style: str = "cordon-spur", **overrides: Any):
@@ -129,28 +148,27 @@ class PruneFiles:
 
 def prune_views(pairs: Sequence[tuple], policy=None, *, segmenter=None, vine=None,
                 source: dict[str, Any] | None = None, timings: dict[str, float] | None = None,
-                model: str = "2d") -> PruneFiles:
+                model: str = "auto") -> PruneFiles:
     """The pruning stage on (frame, instances) pairs: one view's plant model, or the views fused
     (:mod:`pruning.multiview`). With the simulated ``vine``, the exact ground truth and the scores are added.
 
     ``policy``: :class:`pruning.policy.Policy` (default: the defaults), calibrated for ``segmenter``.
     ``model``: ``"2d"`` the per-view plant models (the seed paper's, fused by region); ``"3d"`` the
-    plant model of the views fused in 3D (:mod:`pruning.prune3d`). Either way the views are fused into
+    plant model of the views fused in 3D (:mod:`pruning.prune3d`); ``"auto"`` (default) 3d with a
+    ``segmenter``'s masks of several views, 2d with exact masks or one view (:func:`resolve_model`). Either way the views are fused into
     the 3D model (``model3d``, ``files["model3d.json"]``), scored against the vine in
     ``document["metrics"]["model3d"]``.
     """
     from pruning.policy import Policy
 
-    if model not in MODELS:
-        from vinebench.errors import UsageError
-
-        raise UsageError(f"--model {model!r}: choose one of {', '.join(MODELS)}")
+    model = resolve_model(model, "oracle" if segmenter is None else "learned", multi=len(pairs) > 1)
     policy = (policy or Policy()).for_segmenter(segmenter)  # a learned segmenter's edge calibration
     timings = dict(timings or {})
     source = dict(source or {})
     if model == "3d":
         return _prune_views_3d(pairs, policy, vine, source, timings, exact_instances=segmenter is None)
     out = _prune_views(pairs, policy, vine, source, timings)
+    out.document["model"] = "2d"
     out.model3d = _model3d(pairs, vine, out.document, timings)
     out.files["model3d.json"] = out.model3d.to_json()
     out.document["timings_s"] = {k: round(v, 4) for k, v in timings.items()}
@@ -262,7 +280,7 @@ def _scored(vine, cuts: list, ground_truth, timings: dict[str, float]):
 
 
 def prune(vine, seed: int = 0, *, views: int | None = None, segmenter=None, policy=None,
-          noise: bool = True, sides: str = "one", model: str = "2d") -> PruneFiles:
+          noise: bool = True, sides: str = "one", model: str = "auto") -> PruneFiles:
     """``vinebench prune --seed S`` / ``--vine FILE`` without the files: render the views (``sides`` as
     :func:`render_views`), segment them (exact masks unless ``segmenter``), run the pruning stage and
     score it against the vine's truth. ``document["metrics"]`` holds the scores (``pp_precision``,

@@ -191,7 +191,7 @@ def _check_trial_args(perception: str, robot: str, views, targets_from: str, sid
 def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle", robot: str = "panda",
               video: bool = False, extra_targets: list[dict] | None = None, motion=None,
               targets_from: str = "pipeline", planner: PlannerParams = PlannerParams(),
-              approach=None, views: int | str = "auto", sides: str = "one", model: str = "2d") -> dict[str, Any]:
+              approach=None, views: int | str = "auto", sides: str = "one", model: str = "auto") -> dict[str, Any]:
     """Run one trial and write its files into ``out`` (an existing folder); returns the results dict.
 
     ``extra_targets`` (tests, experiments): cuts in ``pruning.json``'s format (at least ``position`` and
@@ -209,10 +209,13 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     ``sides``: ``"both"`` adds the row views from the other (y > 0) side of the row
     (:func:`sim.camera.row_views`); the arm still works from the y < 0 side. ``model``: ``"2d"`` the
     per-view plant models fused by region, ``"3d"`` the views fused into one 3D plant model
-    (:mod:`pruning.prune3d`).
+    (:mod:`pruning.prune3d`), ``"auto"`` (default) 3d with learned masks of several views, 2d with exact
+    masks or one view (:func:`vinebench.api.resolve_model`).
     """
+    from vinebench.api import resolve_model
     from vinebench.scoring import score_trial
 
+    model = resolve_model(model, perception, multi=views != 1)
     _check_trial_args(perception, robot, views, targets_from, sides, model)
     out, wall0, clock = Path(out), time.perf_counter(), StageClock()
     ts = trial_scene(vine, seed, robot, views, clock, sides)
@@ -309,6 +312,7 @@ def prune_stage(vine: VineSpec, seed: int, seg: Segmentation, perception: str, *
            else multiview_document(pr, policy, source, gt, gt_regions, metrics) if multi
            else pruning_document(pr, policy, source, gt, gt_regions, metrics))
     doc.pop("timings_s")
+    doc["model"] = model
     return PruningStage(pr, models, pr.cuts, gt, metrics, doc)
 
 

@@ -1,4 +1,4 @@
-"""``vinebench prune (--seed S | --vine FILE | --images DIR [--masks FILE]) [--views N|auto] [--sides one|both] [--model 2d|3d] --out DIR``.
+"""``vinebench prune (--seed S | --vine FILE | --images DIR [--masks FILE]) [--views N|auto] [--sides one|both] [--model auto|2d|3d] --out DIR``.
 
 Runs the pruning stage (plant model, assessments, rules, pruning points and 3D
 poses; docs/pruning.md) and writes, atomically, into DIR: pruning.json
@@ -13,7 +13,9 @@ views along the row a platform camera takes (sim.camera.row_views, ~0.9 m from t
 vine) and fuses the per-view results (pruning.multiview); --views N takes N such
 views; --views 1 is the single whole-vine view of ``vinebench render``. --sides both
 adds as many views from the other (y > 0) side of the row, looking towards -y. --model 3d decides
-the cuts on the 3D plant model of all the views (pruning.prune3d) instead of each view's own.
+the cuts on the 3D plant model of all the views (pruning.prune3d) instead of each view's own
+(2d); --model auto (default) takes 3d with the learned segmenter's masks of several views and 2d
+with exact masks (oracle, COCO files) or one view.
 --images DIR reads a capture (rgb.png, depth.png, camera.json as ``vinebench
 render`` writes them, e.g. a RealSense frame) with masks from --masks (COCO) or the
 learned segmenter; a folder of view_0/, view_1/, ... subfolders is a multi-view
@@ -35,6 +37,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from vinebench.api import MODEL_CHOICES
 from vinebench.errors import UsageError
 from vinebench.io import add_force, add_vine_source, check_output_dir, load_vine_source, output_dir, write_json
 
@@ -52,9 +55,10 @@ def add_parser(sub) -> None:
     p.add_argument("--no-noise", action="store_true", help="with --seed/--vine: exact depth (no sensor noise)")
     p.add_argument("--views", default=None, metavar="N|auto",
                    help="with --seed/--vine: row views along the cordon, N of them or auto (default); 1 = one whole-vine view")
-    p.add_argument("--model", choices=("2d", "3d"), default="2d",
-                   help="the plant model the cuts are decided on: 2d (default), each view's own, fused by region "
-                        "(the seed paper's); 3d, the views fused into one 3D plant model")
+    p.add_argument("--model", choices=MODEL_CHOICES, default="auto",
+                   help="the plant model the cuts are decided on: 2d, each view's own, fused by region (the seed "
+                        "paper's); 3d, the views fused into one 3D plant model; auto (default), 3d with learned "
+                        "masks of several views, else 2d")
     p.add_argument("--sides", choices=("one", "both"), default=None,
                    help="with --seed/--vine: row views from the robot's side of the row (one, default) or from both "
                         "sides (the y > 0 side's views looking towards -y)")
@@ -213,11 +217,12 @@ def run(args: argparse.Namespace) -> int:
             source["views"] = len(pairs)
         if sides != "one":
             source["sides"] = sides
-    from vinebench.api import prune_views
+    from vinebench.api import prune_views, resolve_model
 
-    if args.model != "2d":
-        source["model"] = args.model
-    pruned = prune_views(pairs, policy, segmenter=learned, vine=vine, source=source, timings=timings, model=args.model)
+    model = resolve_model(args.model, perception, multi=len(pairs) > 1)
+    if model != "2d":
+        source["model"] = model
+    pruned = prune_views(pairs, policy, segmenter=learned, vine=vine, source=source, timings=timings, model=model)
     doc, metrics, gt = pruned.document, pruned.document.get("metrics"), pruned.document.get("gt_cuts")
     with output_dir(args.out, command="prune", force=args.force) as tmp:
         write_json(tmp / "pruning.json", doc)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from vinebench.api import MODEL_CHOICES
 from vinebench.errors import UsageError
 from vinebench.io import add_force, add_vine_source
 
@@ -37,9 +38,9 @@ def add_parser(sub) -> None:
     p.add_argument("--views", default="auto", metavar="N|auto",
                    help="pruning views: auto (default) = the platform camera's close views along the row; "
                         "1 = the single whole-vine view")
-    p.add_argument("--model", choices=("2d", "3d"), default="2d",
-                   help="the plant model the cuts are decided on: 2d (default, each view's own) or 3d (the views "
-                        "fused into one 3D plant model)")
+    p.add_argument("--model", choices=MODEL_CHOICES, default="auto",
+                   help="the plant model the cuts are decided on: 2d (each view's own), 3d (the views fused into one "
+                        "3D plant model) or auto (default: 3d with learned masks of several views, else 2d)")
     p.add_argument("--sides", choices=("one", "both"), default="one",
                    help="row views from the arm's side of the row (one, default) or from both sides; the arm works "
                         "from the y < 0 side")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from vinebench.api import MODEL_CHOICES
 from vinebench.io import add_force, parse_seed_range
 
 
@@ -19,8 +20,9 @@ def add_parser(sub) -> None:
                    help="planner parameters, TOML or JSON (vinebench.planner/1; docs/control.md)")
     p.add_argument("--targets", choices=("pipeline", "ground_truth"), default="pipeline",
                    help="cut the pipeline's pruning points (default) or the exact ones (measures the robot alone)")
-    p.add_argument("--model", choices=("2d", "3d"), default="2d",
-                   help="the plant model the cuts are decided on: 2d (default) or 3d (the views fused in 3D)")
+    p.add_argument("--model", choices=MODEL_CHOICES, default="auto",
+                   help="the plant model the cuts are decided on: 2d, 3d (the views fused in 3D) or auto (default: "
+                        "3d with learned masks, 2d with exact ones; with --resume, the run's own)")
     p.add_argument("--sides", choices=("one", "both"), default="one",
                    help="row views from the arm's side of the row (one, default) or from both sides")
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
@@ -33,6 +35,23 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
+def _model(args) -> str:
+    """The run's plant model: ``--model``, where auto resolves by the masks; resuming with auto keeps the
+    model the run was started with (options.json; none stored is 2d)."""
+    import json
+
+    from vinebench.api import resolve_model
+    from vinebench.runner import OPTIONS_FILE
+
+    saved = args.out / OPTIONS_FILE
+    if args.model == "auto" and args.resume and saved.is_file():
+        try:
+            return json.loads(saved.read_text()).get("model", "2d")
+        except (OSError, ValueError, AttributeError):
+            pass  # an unreadable options.json is refused by the resume check itself
+    return resolve_model(args.model, args.perception)
+
+
 def run(args) -> int:
     from vinebench.errors import UsageError
     from vinebench.io import check_output_dir
@@ -43,8 +62,9 @@ def run(args) -> int:
     options = {"perception": args.perception, "robot": args.robot, "targets": args.targets}
     if args.sides != "one":
         options["sides"] = args.sides
-    if args.model != "2d":
-        options["model"] = args.model
+    model = _model(args)
+    if model != "2d":
+        options["model"] = model
     check_options(options)
     if args.workers < 1:
         raise UsageError(f"--workers {args.workers}: need at least 1")
