@@ -165,7 +165,7 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
 
     robot, io = executor.robot, executor.io
     dt = io.control_dt
-    mount = robot.info.mount
+    mount = plan.mount or robot.info.mount
     report = ExecutionReport()
     home = robot.q_home
     q_now, _ = io.read()

@@ -114,6 +114,7 @@ class Plan:
     stops: list[BaseStop]
     refusals: list[Refusal]
     base_start: float  # [m]
+    mount: BaseMount | None = None  # where the platform carries the arm (None: the robot's registry entry)
 
     @property
     def cuts(self) -> list[PlannedCut]:
@@ -638,7 +639,7 @@ class Planner:
                 refusals.append(Refusal(last.target, COLLISION, "no collision-free way back from the pre-cut pose"))
             if stop.cuts:
                 ordered.append(stop)
-        return Plan(ordered, refusals, base_x0)
+        return Plan(ordered, refusals, base_x0, self.mount)
 
     def segment_collision(self, qa: np.ndarray, qb: np.ndarray, base_x: float, target: CutTarget | None,
                           step: float | None = None) -> str | None:

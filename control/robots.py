@@ -9,12 +9,17 @@ the robot's name: a new arm is one more entry in :data:`ROBOTS`.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.metadata
 import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+
+#: The sides of the row an arm works from (:attr:`BaseMount.side`): the registry's (y < 0) first.
+ARM_SIDES = ("-y", "+y")
 
 
 class RobotError(ValueError):
@@ -44,6 +49,17 @@ class BaseMount:
         T[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
         T[:3, 3] = [x, self.y, self.z]
         return T
+
+    @property
+    def side(self) -> str:
+        """The side of the row the arm stands on: ``"-y"`` or ``"+y"`` (:data:`ARM_SIDES`)."""
+        return "-y" if self.y < 0 else "+y"
+
+    def other_side(self) -> BaseMount:
+        """The same platform on the other side of the row, the arm turned to face it (the row plane
+        y = 0 mirrors the base; the base frame turns by pi about z, so the arm's joints and home pose
+        mean the same towards the row)."""
+        return dataclasses.replace(self, y=-self.y, yaw=float(np.arctan2(np.sin(self.yaw + np.pi), np.cos(self.yaw + np.pi))))
 
     def base_from_camera(self, x: float, world_from_camera: np.ndarray) -> np.ndarray:
         """4x4 camera pose (OpenCV axes, as in camera.json) in the arm base frame, platform at ``x`` [m]:

@@ -245,6 +245,14 @@ class ShearCutter:
             self._detach(model, seg.organ_id, float(s))
         return events
 
+    def replay(self, model, cuts: list[tuple[int, float]]) -> None:
+        """Make the cuts (organ id, s [m]) that another model of the same vine saw made: what they detach is
+        inert here too (a second world of the vine, e.g. the robot on the other side of the row)."""
+        for organ_id, s in cuts:
+            if not self.is_detached(organ_id, s):
+                self._detach(model, int(organ_id), float(s))
+        self.release_kerf(model)
+
     def release_kerf(self, model) -> None:
         """Give the stub ends of the last closing their contacts back (the blades have left the kerf)."""
         for g, (contype, conaffinity) in self.kerf.items():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -93,3 +94,105 @@ def test_a_trial_with_both_sides_cuts_from_the_arms_side(tmp_path):
     assert results["source"]["sides"] == "both" and far
     assert any(c["view"] in far for c in results["cuts"])  # some cut placed in a far view ...
     assert results["metrics"]["cuts_succeeded"] >= 1 and results["metrics"]["damaging_cuts"] == 0  # ... and cuts made
+
+
+def _far_cane_vine(tmp_path: Path) -> Path:
+    """The small trial vine with one more cane that grows from the cordon over to y = +0.45 m and then up:
+    out of the arm's reach from the y < 0 side, near it from the other."""
+    doc = json.loads(VINE.read_text())
+    doc["organs"].append({"id": 8, "type": "cane", "parent": 1,
+                          "points": [[0.3, 0.0, 1.068], [0.3, 0.15, 1.1], [0.3, 0.35, 1.15], [0.3, 0.45, 1.25],
+                                     [0.3, 0.45, 1.5]],
+                          "radius": 0.006, "nodes": [0.05, 0.12, 0.2, 0.3]})
+    path = tmp_path / "far_cane.json"
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def _far_cut_attempt(vine, sides: str):
+    """The arm's attempt at one cut on the far cane (y = +0.45 m), planned and executed as a trial does it."""
+    from control.planner import CutTarget
+    from control.planner_params import PlannerParams
+    from vinebench.trial import PlanningStage, StageClock, execute_stage, make_planner, trial_scene
+
+    ts = trial_scene(vine, 0, sides=sides)
+    q_vertical_blade = np.array([0.5, -0.5, -0.5, -0.5])  # tool x = world z (blade plane horizontal), z = world +y
+    target = CutTarget("cut0", np.array([0.3, 0.45, 1.38]), q_vertical_blade, 0.012, organ_id=8)
+    planner = make_planner(ts.world, [], PlannerParams(), None, ts.rng_plan)
+    planning = PlanningStage([target], [], {}, planner.plan([target], ts.x_centre), planner,
+                             {"cut0": target.position.copy()})
+    execution = execute_stage(ts, planning, PlannerParams(), None, None, None, StageClock())
+    ts.renderer.close()
+    return execution
+
+
+def test_a_cut_reachable_only_from_the_far_side_is_made_with_both_sides(tmp_path):
+    """``--sides both`` takes the platform along the y > 0 side too: a cut that the arm on the y < 0 side
+    cannot reach is refused as unreachable with one side, and made from +y with both, its platform moves
+    and time counted."""
+    from sim.spec import load_spec
+
+    vine = load_spec(_far_cane_vine(tmp_path))
+    (one,) = _far_cut_attempt(vine, "one").attempts
+    assert not one.executed and one.reason == "unreachable" and one.side == "-y"
+    both = _far_cut_attempt(vine, "both")
+    (made,) = both.attempts
+    assert made.executed and made.side == "+y" and [c["organ"] for c in made.cuts] == [8]
+    assert [p.mount.side for p in both.plans] == ["+y"] and both.plans[0].base_travel > 0.0
+    assert both.sim_time_s >= made.sim_time_s - 1e-3 and made.sim_time_s > 0.0
+
+
+def test_a_trial_with_both_sides_records_each_cuts_side(tmp_path):
+    out = tmp_path / "t"
+    assert main(["trial", "--vine", str(VINE), "--sides", "both", "--out", str(out)]) == 0
+    r = json.loads((out / "results.json").read_text())
+    executed = [a for a in r["execution"] if a["status"] == "executed"]
+    assert executed and all(a["side"] in ("-y", "+y") for a in executed)
+    by_side = r["metrics"]["cuts_by_side"]
+    assert sum(v["executed"] for v in by_side.values()) == len(executed)
+    assert sum(v["succeeded"] for v in by_side.values()) == r["metrics"]["cuts_succeeded"]
+    assert [p["side"] for p in r["passes"]][0] == "-y" and r["metrics"]["damaging_cuts"] == 0
+
+
+def test_each_cut_goes_to_the_side_that_reaches_it_and_the_first_side_keeps_what_both_reach():
+    from control.planner import BaseStop, CutTarget, Plan, PlannedCut, Refusal
+    from vinebench.two_sides import assign_sides
+
+    home = np.zeros(3)
+    t = {i: CutTarget(f"cut{i}", np.zeros(3), np.array([1.0, 0, 0, 0]), 0.01) for i in range(5)}
+
+    def cut(i, x, q):
+        return PlannedCut(t[i], x, np.eye(4), 0.0, np.full(3, q), None, None)
+
+    near = Plan([BaseStop(0.0, [cut(0, 0.0, 1.0), cut(2, 0.0, 1.0), cut(3, 0.0, 1.0)])],
+                [Refusal(t[1], "unreachable", ""), Refusal(t[4], "collision", "")], 0.0)
+    far = Plan([BaseStop(0.3, [cut(1, 0.3, 1.0), cut(2, 0.3, 0.5)]), BaseStop(0.9, [cut(3, 0.9, 0.1)])],
+               [Refusal(t[0], "collision", ""), Refusal(t[4], "collision", "")], 0.0)
+    got = assign_sides({"-y": near, "+y": far}, t.values(), home)
+    # 1 only the far side reaches; 2 both, and the far side stops there anyway with less travel; 3 both,
+    # but the far side would stop there for it alone; 4 neither: the first side's refusal stands
+    assert got == {"cut0": "-y", "cut1": "+y", "cut2": "+y", "cut3": "-y", "cut4": "-y"}
+
+
+def test_what_one_side_leaves_is_tried_from_the_other_and_both_tries_make_one_record():
+    from control.planner import CutTarget
+    from vinebench.attempts import CutAttempt, TargetRecord
+    from vinebench.two_sides import combine, left_over
+
+    targets = {f"cut{i}": CutTarget(f"cut{i}", np.zeros(3), np.array([1.0, 0, 0, 0]), 0.01, organ_id=3)
+               for i in range(4)}
+    rec = {i: TargetRecord.of(t) for i, t in targets.items()}
+    attempts = [
+        CutAttempt.refused(0, rec["cut0"], "collision", "jaw"),
+        CutAttempt(1, rec["cut1"], "executed", cuts=[{"organ": 3, "s": 0.05}], side="-y"),
+        CutAttempt(2, rec["cut2"], "executed", withheld="a neighbour in the jaw", side="-y"),
+        CutAttempt(3, rec["cut3"], "executed", contacts=[{"with": "post", "organ": None, "peak_force_n": 40.0}],
+                   side="-y"),
+    ]
+    assert left_over(attempts, targets, force_limit_n=5.0) == ["cut0", "cut2"]
+    again = CutAttempt(2, rec["cut2"], "executed", cuts=[{"organ": 3, "s": 0.05}], sim_time_s=3.0, side="+y")
+    merged = combine(attempts[2], again)
+    assert merged.side == "+y" and merged.cuts and merged.retry
+    refused_twice = combine(dataclasses.replace(attempts[0], side="-y"),
+                            CutAttempt(0, rec["cut0"], "refused", "unreachable", "far", side="+y"))
+    assert not refused_twice.executed and refused_twice.reason == "collision" and "+y" in refused_twice.retry

@@ -68,6 +68,7 @@ class CutAttempt:
     withheld: str | None = None  # why the shear was not closed (a neighbour pushed into the jaw)
     stalled: str | None = None  # how the blade stalled in the wood
     retry: str | None = None  # what happened to a second approach
+    side: str | None = None  # the side of the row the arm made it from ("-y", "+y": control.robots.ARM_SIDES)
 
     @property
     def executed(self) -> bool:
@@ -83,7 +84,8 @@ class CutAttempt:
                       "phase_time_s": self.phase_time_s, "sim_time_s": self.sim_time_s})
         else:
             d.update({"detail": self.detail, "cuts": self.cuts, "contacts": self.contacts, "sim_time_s": self.sim_time_s})
-        for key, value in (("withheld", self.withheld), ("stalled", self.stalled), ("retry", self.retry)):
+        for key, value in (("withheld", self.withheld), ("stalled", self.stalled), ("retry", self.retry),
+                           ("side", self.side)):
             if value is not None:
                 d[key] = value
         return d
@@ -98,7 +100,7 @@ class CutAttempt:
                    angle_about_axis_rad=d.get("angle_about_axis_rad"), tracking_error_m=d.get("tracking_error_m"),
                    cuts=list(d.get("cuts", [])), contacts=list(d.get("contacts", [])),
                    phase_time_s=d.get("phase_time_s"), sim_time_s=float(d.get("sim_time_s", 0.0)),
-                   withheld=d.get("withheld"), stalled=d.get("stalled"), retry=d.get("retry"))
+                   withheld=d.get("withheld"), stalled=d.get("stalled"), retry=d.get("retry"), side=d.get("side"))
 
     @classmethod
     def refused(cls, index: int, target: TargetRecord, reason: str, detail: str) -> "CutAttempt":

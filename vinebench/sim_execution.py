@@ -189,15 +189,22 @@ class SimWorld:
     monitor: ContactMonitor
     trigger: CutTrigger
     robot_geoms: np.ndarray
+    mount: Any  # control.robots.BaseMount: where the platform carries the arm
+
+    @property
+    def side(self) -> str:
+        """The side of the row the arm works from (``"-y"`` or ``"+y"``)."""
+        return self.mount.side
 
     @property
     def model(self) -> mujoco.MjModel:
         return self.scene.model
 
 
-def build_sim_world(vine, robot_name: str, rng: np.random.Generator, base_x: float) -> SimWorld:
+def build_sim_world(vine, robot_name: str, rng: np.random.Generator, base_x: float, mount=None) -> SimWorld:
     """Vine world (arena + compliant vine + camera) with ``robot_name`` attached on its platform at ``base_x`` [m],
-    the arm at rest in its home pose. The arena's random looks are drawn from ``rng``.
+    the arm at rest in its home pose. The arena's random looks are drawn from ``rng``. ``mount``
+    (:class:`control.robots.BaseMount`; default the robot's registry entry, on the y < 0 side) places the platform.
     """
     from control.description import SHEAR
     from control.model import load_robot_model
@@ -205,7 +212,7 @@ def build_sim_world(vine, robot_name: str, rng: np.random.Generator, base_x: flo
     from sim.scene import build_world_spec, geom_maps, scene_from_model
 
     world = build_world_spec(vine, rng)
-    attach_robot(world, robot_name, base_x=base_x)
+    attach_robot(world, robot_name, base_x=base_x, mount=mount)
     model = world.compile()
     scene = scene_from_model(model, vine, world)
     data = mujoco.MjData(model)
@@ -220,7 +227,7 @@ def build_sim_world(vine, robot_name: str, rng: np.random.Generator, base_x: flo
     if blade < 0:
         raise ValueError(f"the robot has no body {DEFAULT_PREFIX}shear_blade (control.description names the moving blade so)")
     trigger = CutTrigger(cutter, monitor, blade, sim.tool_body)
-    return SimWorld(scene, data, robot, sim, cutter, monitor, trigger, robot_geoms)
+    return SimWorld(scene, data, robot, sim, cutter, monitor, trigger, robot_geoms, mount or robot.info.mount)
 
 
 def jaw_others(world: SimWorld, point: np.ndarray, normal: np.ndarray, own: set, beyond=()) -> list[int]:

@@ -193,13 +193,19 @@ def withheld_targets(targets: list, plan, attempts: list[CutAttempt], force_limi
     out = []
     for a in attempts:
         cut = planned.get(a.target.id)
-        if cut is None or not a.executed or (a.withheld is None and a.cuts):
+        if cut is None or not cut_nothing_harmlessly(a, by_id[cut.target.id], force_limit_n):
             continue
         t = by_id[cut.target.id]
-        if any(c["peak_force_n"] > force_limit_n and not _removed_wood(t, c) for c in a.contacts):
-            continue
         out.append(dataclasses.replace(t, avoid_angles=(*t.avoid_angles, cut.angle)))
     return out
+
+
+def cut_nothing_harmlessly(attempt: CutAttempt, target, force_limit_n: float) -> bool:
+    """Whether an executed ``attempt`` at ``target`` cut nothing (withheld, or closed on no wood) without
+    pressing kept wood or the trellis harder than ``force_limit_n`` [N]: another approach may still make it."""
+    if not attempt.executed or (attempt.withheld is None and attempt.cuts):
+        return False
+    return not any(c["peak_force_n"] > force_limit_n and not _removed_wood(target, c) for c in attempt.contacts)
 
 
 def _removed_wood(target, contact: dict) -> bool:

@@ -26,6 +26,7 @@ Wall times live under keys named ``wall_*`` or in ``stage_wall_time_s``; the res
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import time
@@ -91,6 +92,10 @@ class TrialScene:
     pviews: list  # their renders (RGB, noisy depth, exact COCO masks)
     x_centre: float  # [m] the platform's first stop: the cordon's mean x
     rng_plan: np.random.Generator  # the planner's stream
+    #: with ``sides="both"``: the same vine world with the arm on the other (y > 0) side of the row, and
+    #: its planner's stream
+    other: Any = None
+    rng_plan_other: np.random.Generator | None = None
 
 
 def trial_scene(vine: VineSpec, seed: int, robot: str = "panda", views: int | str = "auto",
@@ -106,10 +111,15 @@ def trial_scene(vine: VineSpec, seed: int, robot: str = "panda", views: int | st
 
     clock = clock or StageClock()
     multi = views != 1
-    rng_scene, rng_camera, rng_noise, rng_plan = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4))
+    # SeedSequence children do not depend on how many are spawned: the first four are the one-side trial's
+    rng_scene, rng_camera, rng_noise, rng_plan, rng_plan_other = (
+        np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(5))
     with clock("scene"):
         x_centre = float(np.mean(vine.main_cordon.points[:, 0]))
+        rng_other = copy.deepcopy(rng_scene)  # the same arena looks for the other side's world
         world = build_sim_world(vine, robot, rng_scene, x_centre)
+        other = (build_sim_world(vine, robot, rng_other, x_centre, mount=world.mount.other_side())
+                 if sides == "both" else None)
     with clock("render"):
         camera = camera_for_vine(vine, rng_camera)
         renderer = SceneRenderer(world.model, camera.width, camera.height)
@@ -118,7 +128,8 @@ def trial_scene(vine: VineSpec, seed: int, robot: str = "panda", views: int | st
         with hidden_robot(world):
             view = renderer.render(world.data, camera, vine, rng_noise)
             pviews = [renderer.render(world.data, c, vine, rng_noise) for c in cams] if multi else [view]
-    return TrialScene(world, renderer, camera, view, cams, pviews, x_centre, rng_plan)
+    return TrialScene(world, renderer, camera, view, cams, pviews, x_centre, rng_plan, other,
+                      rng_plan_other if other is not None else None)
 
 
 @dataclasses.dataclass
@@ -162,12 +173,17 @@ class PlanningStage:
 
 @dataclasses.dataclass
 class Execution:
-    """The execution stage's output: one attempt record per target (``results.json["execution"]``), the
-    second pass's plan (None when there was none) and the simulated time [s] of both passes."""
+    """The execution stage's output: one attempt record per target (``results.json["execution"]``), the plans
+    executed, per pass of the platform along one side of the row (the plan, then the second pass's when
+    there was one), and the simulated time [s] of them all."""
 
     attempts: list[CutAttempt]
-    retry_plan: Any
+    passes: list[list]  # control.planner.Plan: [plan, retry plan] per side pass, in execution order
     sim_time_s: float
+
+    @property
+    def plans(self) -> list:
+        return [p for ran in self.passes for p in ran]
 
 
 def _check_trial_args(perception: str, robot: str, views, targets_from: str, sides: str = "one",
@@ -229,7 +245,7 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     with clock("planning"):
         planning = plan_stage(ts, pruning, seg, planner, approach)
     recorder = VideoRecorder(ts.world, vine, out) if video else None
-    execution = execute_stage(ts.world, planning, planner, approach, motion, recorder, clock)
+    execution = execute_stage(ts, planning, planner, approach, motion, recorder, clock, pruning.cuts)
     if recorder is not None:
         recorder.close()
     with clock("scoring"):
@@ -320,14 +336,24 @@ def plan_stage(ts: TrialScene, pruning: PruningStage, seg: Segmentation, params:
                approach=None) -> PlanningStage:
     """Planner targets for the cuts (those on the cordon refused as damaging, jaws cleared), then the arm's
     plan: platform stops, poses, order; side approaches only in the last pass."""
-    from control.planner import Planner
-    from sim.robot import clearance_meter, collision_checker, tool_checker
-    from vinebench.sim_execution import CLOSE_SWEEP, jaw_clear_check, tool_pose_blocked, tool_pose_check
-
     world, cuts = ts.world, pruning.cuts
     targets, refused, moved = plan_targets(cuts, pruning.models, seg.frames, seg.instances, world, params)
     if approach is not None:
         targets = [approach.tilt(t) for t in targets]
+    arm_planner = make_planner(world, cuts, params, approach, ts.rng_plan)
+    # side approaches (side_deg) in the last pass: once wood is cut away a cut refused now may have a way in
+    plan = arm_planner.plan(targets, ts.x_centre, sides=not params.replan)
+    requested = {t.id: np.asarray(t.position, float) for t in targets}
+    return PlanningStage(targets, refused, moved, plan, arm_planner, requested)
+
+
+def make_planner(world, cuts: list[CutRequest], params: PlannerParams, approach, rng: np.random.Generator):
+    """The arm's :class:`control.planner.Planner` in ``world`` (a :class:`vinebench.sim_execution.SimWorld`,
+    its platform on its own side of the row), its collision checks on that world's MuJoCo model."""
+    from control.planner import Planner
+    from sim.robot import clearance_meter, collision_checker, tool_checker
+    from vinebench.sim_execution import CLOSE_SWEEP, jaw_clear_check, tool_pose_blocked, tool_pose_check
+
     contacts = collision_checker(world.sim, scene=world.scene)
     checker = jaw_clear_check(world, contacts, params.soft_depth_m, close_sweep=params.close_sweep)
     # the same contacts with only the target's own organ excused: the wood the plan removes counts
@@ -336,8 +362,8 @@ def plan_stage(ts: TrialScene, pruning: PruningStage, seg: Segmentation, params:
     # the closing blade's gap to kept wood counts in a cut pose's room, as its contacts count in the check
     sweep = (tuple(f * world.robot.shear.close_angle for f in CLOSE_SWEEP)
              if params.close_sweep and params.sweep_room else ())
-    arm_planner = Planner(
-        world.robot, collision_check=checker, rng=ts.rng_plan, tilt_deg=params.tilt_deg,
+    return Planner(
+        world.robot, world.mount, collision_check=checker, rng=rng, tilt_deg=params.tilt_deg,
         steep_tilt_deg=params.steep_tilt_deg, plough_check=plough, tool_blocked=tool_pose_blocked,
         order_key=removal_order(world.scene.vine, cuts) if params.removed_first else None,
         clearance=clearance_meter(world.sim, scene=world.scene, sweep=sweep),
@@ -348,10 +374,6 @@ def plan_stage(ts: TrialScene, pruning: PruningStage, seg: Segmentation, params:
         tool_check=tool_pose_check(world, tool_checker(world.sim, scene=world.scene), params.soft_depth_m,
                                    close_sweep=params.close_sweep),
         **(approach.planner_kwargs() if approach is not None else {}))
-    # side approaches (side_deg) in the last pass: once wood is cut away a cut refused now may have a way in
-    plan = arm_planner.plan(targets, ts.x_centre, sides=not params.replan)
-    requested = {t.id: np.asarray(t.position, float) for t in targets}
-    return PlanningStage(targets, refused, moved, plan, arm_planner, requested)
 
 
 class VideoRecorder:
@@ -359,17 +381,26 @@ class VideoRecorder:
     view), one frame every :data:`VIDEO_EVERY` control steps."""
 
     def __init__(self, world, vine: VineSpec, out: Path) -> None:
-        from sim.camera import CameraModel, look_at
-        from sim.render import SceneRenderer
         from vinebench.video import VideoWriter
 
-        lo, hi = vine.bounds()
-        c = 0.5 * (lo + hi)
-        self.camera = CameraModel.d435(look_at(np.array([c[0] + 1.3, -1.3, c[2] + 0.4]),
-                                               np.array([c[0], 0.0, c[2] - 0.1])), *VIDEO_SIZE)
-        self.renderer = SceneRenderer(world.model, *VIDEO_SIZE)
+        self.vine, self.renderer = vine, None
+        self.follow(world)
         self.writer = VideoWriter(out / "video.mp4", fps=1.0 / (VIDEO_EVERY * world.sim.control_dt))
         self.steps = 0
+
+    def follow(self, world) -> None:
+        """Film ``world`` from here on (the arm on the other side of the row: from that side)."""
+        from sim.camera import CameraModel, look_at
+        from sim.render import SceneRenderer
+
+        lo, hi = self.vine.bounds()
+        c = 0.5 * (lo + hi)
+        y = 1.3 if world.side == "+y" else -1.3
+        self.camera = CameraModel.d435(look_at(np.array([c[0] + 1.3, y, c[2] + 0.4]),
+                                               np.array([c[0], 0.0, c[2] - 0.1])), *VIDEO_SIZE)
+        if self.renderer is not None:
+            self.renderer.close()
+        self.renderer = SceneRenderer(world.model, *VIDEO_SIZE)
 
     def __call__(self, data) -> None:
         if self.steps % VIDEO_EVERY == 0:
@@ -381,46 +412,111 @@ class VideoRecorder:
         self.renderer.close()
 
 
-def execute_stage(world, planning: PlanningStage, params: PlannerParams, approach, motion, on_frame,
-                  clock: StageClock) -> Execution:
+def execute_stage(ts: TrialScene, planning: PlanningStage, params: PlannerParams, approach, motion, on_frame,
+                  clock: StageClock, cuts: list[CutRequest] = ()) -> Execution:
     """Every planned cut in MuJoCo; then, with ``params.replan``, a second pass on the vine as the first left
     it: the removed wood is inert now (sim.cutting), so cuts it blocked (jaw, shear body) may be clear, and a
-    withheld cut comes in another way. Attempt records in target order, with the moves each target made."""
-    from vinebench.scoring import ScoringParams
-    from vinebench.sim_execution import MotionParams, execute_in_sim
+    withheld cut comes in another way. With the other side's world (``ts.other``: ``--sides both``) the
+    cuts are shared between the sides and what one side leaves is tried from the other
+    (:mod:`vinebench.two_sides`). Attempt records in target order, with the moves each target made."""
+    from vinebench.sim_execution import MotionParams
 
     if motion is None:
         motion = approach.to_motion_params() if approach is not None else MotionParams()
-    plan, targets = planning.plan, planning.targets
+    if ts.other is None:
+        attempts, ran, sim_time = _side_pass(ts.world, planning.plan, planning.targets, planning.planner, params,
+                                             motion, on_frame, clock)
+        passes = [ran]
+    else:
+        attempts, passes, sim_time = _both_sides(ts, planning, params, approach, motion, on_frame, clock, cuts)
+    with clock("execution"):
+        attempts = sorted(attempts + planning.refused, key=lambda a: a.index)
+        moved = dict(planning.moved)
+        final = {c.target.id: c for ran in passes for plan in ran for c in plan.cuts}
+        for c in final.values():
+            # a fallback point (CutTarget.alternatives) counts as a move, in any pass (the last one made)
+            d = float(np.linalg.norm(np.asarray(c.target.position) - planning.requested[c.target.id]))
+            if d > 1e-9:
+                moved[c.target.id] = round(moved.get(c.target.id, 0.0) + d, 4)
+        for a in attempts:
+            a.target.moved_m = moved.get(a.target.id, 0.0)
+    return Execution(attempts, passes, sim_time)
+
+
+def _side_pass(world, plan, targets: list, planner, params: PlannerParams, motion, on_frame,
+               clock: StageClock) -> tuple[list[CutAttempt], list, float]:
+    """``plan`` executed from ``world``'s side, then (``params.replan``) the second pass there: (attempt per
+    target, in no order; the plans run; simulated time [s])."""
+    from vinebench.scoring import ScoringParams
+    from vinebench.sim_execution import execute_in_sim
+
     t_sim0 = world.sim.time()
     index_of = {t.id: int(t.id[3:]) for t in targets}
     with clock("execution"):
         attempts = execute_in_sim(world, plan, params=motion, on_frame=on_frame, index_of=index_of)
     retry = (replan_targets(plan) + withheld_targets(targets, plan, attempts, ScoringParams().force_limit_n)
              if params.replan else [])
-    retry_plan = None
+    plans = [plan]
     if retry:
         with clock("planning"):
-            retry_plan = planning.planner.plan(retry, world.sim.base_x())
+            plans.append(planner.plan(retry, world.sim.base_x()))
         with clock("execution"):
-            again = {a.target.id: a for a in execute_in_sim(world, retry_plan, params=motion, on_frame=on_frame,
+            again = {a.target.id: a for a in execute_in_sim(world, plans[-1], params=motion, on_frame=on_frame,
                                                             index_of=index_of)}
         firsts = {a.target.id: a for a in attempts}
         attempts = [a for a in attempts if a.target.id not in again]
         attempts += [merge_retry(firsts[i], a) if firsts[i].executed else a for i, a in again.items()]
-    with clock("execution"):
-        attempts = sorted(attempts + planning.refused, key=lambda a: a.index)
-        moved = dict(planning.moved)
-        final = {c.target.id: c for c in plan.cuts + (retry_plan.cuts if retry_plan is not None else [])}
-        for c in final.values():
-            # a fallback point (CutTarget.alternatives) counts as a move, in either pass (the last one made)
-            d = float(np.linalg.norm(np.asarray(c.target.position) - planning.requested[c.target.id]))
-            if d > 1e-9:
-                moved[c.target.id] = round(moved.get(c.target.id, 0.0) + d, 4)
+    side = world.side
+    return [dataclasses.replace(a, side=side) for a in attempts], plans, world.sim.time() - t_sim0
+
+
+def _both_sides(ts: TrialScene, planning: PlanningStage, params: PlannerParams, approach, motion,
+                on_frame: VideoRecorder | None, clock: StageClock,
+                cuts: list[CutRequest]) -> tuple[list[CutAttempt], list[list], float]:
+    """The two passes of ``--sides both`` (:mod:`vinebench.two_sides`): each target planned from both sides on
+    the untouched vine and given to the side that reaches it with the least joint travel; the first side's
+    pass, then the other side's with what the first left, then the first side again for what the other
+    side was given and could not make. Every pass's platform moves and simulated time count."""
+    from vinebench.scoring import ScoringParams
+    from vinebench.two_sides import assign_sides, combine, facing_side, left_over
+
+    worlds = {ts.world.side: ts.world, ts.other.side: ts.other}
+    first, second = ts.world.side, ts.other.side
+    with clock("planning"):
+        planners = {first: planning.planner,
+                    second: make_planner(ts.other, cuts, params, approach, ts.rng_plan_other)}
+        targets = {t.id: t for t in planning.targets}
+        other_plan = planners[second].plan([facing_side(t, second) for t in targets.values()], ts.x_centre,
+                                           sides=not params.replan)
+        owner = assign_sides({first: planning.plan, second: other_plan}, targets.values(), ts.world.robot.q_home)
+    records: dict[str, CutAttempt] = {}
+    passes: list[list] = []
+    sim_time = 0.0
+    made: list[tuple[int, float]] = []  # every cut made so far, replayed on the other world before its pass
+    force_limit = ScoringParams().force_limit_n
+    todo = {first: [i for i in targets if owner[i] == first], second: [i for i in targets if owner[i] == second]}
+    for side, other in ((first, second), (second, first), (first, second)):
+        ids, todo[side] = todo[side], []
+        if not ids:
+            continue
+        world = worlds[side]
+        world.cutter.replay(world.model, made)
+        if on_frame is not None:
+            on_frame.follow(world)  # the VideoRecorder
+        asked = [facing_side(targets[i], side) for i in ids]
+        with clock("planning"):
+            plan = (planning.plan if side == first and not passes and len(ids) == len(targets)
+                    else planners[side].plan(asked, world.sim.base_x(), sides=not params.replan))
+        attempts, ran, t = _side_pass(world, plan, asked, planners[side], params, motion, on_frame, clock)
+        passes.append(ran)
+        sim_time += t
         for a in attempts:
-            a.target.moved_m = moved.get(a.target.id, 0.0)
-        sim_time = world.sim.time() - t_sim0
-    return Execution(attempts, retry_plan, sim_time)
+            records[a.target.id] = combine(records[a.target.id], a) if a.target.id in records else a
+            made += [(c["organ"], c["s"]) for c in a.cuts]
+        # what this side was given and left goes to the other side; a target never comes back to a side
+        todo[other] += [i for i in left_over(attempts, {i: targets[i] for i in ids}, force_limit) if owner[i] == side]
+    ts.world.cutter.replay(ts.world.model, made)  # after.png is rendered in the first side's world
+    return list(records.values()), passes, sim_time
 
 
 def write_after(ts: TrialScene, vine: VineSpec, seg: Segmentation, pruning: PruningStage, execution: Execution,
@@ -461,12 +557,13 @@ def trial_metrics(scoring: TrialScore, planning: PlanningStage, execution: Execu
     """``results.json["metrics"]``: the scoring's, simulated time, base travel, tracking error, wall times."""
     m = scoring.metrics.to_json()
     executed = scoring.metrics.cuts_attempted
-    retry = execution.retry_plan
+    plans = execution.plans or [planning.plan]
     return {
         **m,
         "sim_time_s": round(execution.sim_time_s, 4),
         "time_per_cut_s": round(execution.sim_time_s / executed, 4) if executed else None,
-        "base_travel_m": round(planning.plan.base_travel + (retry.base_travel if retry else 0.0), 4),
+        "base_travel_m": round(sum(p.base_travel for p in plans), 4),
+        "cuts_by_side": cuts_by_side(scoring, execution.attempts),
         "pruning_cuts": len(pruning.cuts),
         "max_tracking_error_m": max((a.tracking_error_m or 0.0 for a in execution.attempts), default=0.0),
         "wall_time_s": round(time.perf_counter() - wall0, 3),
@@ -475,13 +572,35 @@ def trial_metrics(scoring: TrialScore, planning: PlanningStage, execution: Execu
     }
 
 
+def cuts_by_side(scoring: TrialScore, attempts: list[CutAttempt]) -> dict[str, dict[str, int]]:
+    """``metrics.cuts_by_side``: per side of the row (:data:`control.robots.ARM_SIDES`) the executed attempts
+    made from it and the ground-truth cuts they made."""
+    from control.robots import ARM_SIDES
+
+    side_of = {a.index: a.side for a in attempts if a.executed}
+    out = {side: {"executed": 0, "succeeded": 0} for side in ARM_SIDES}
+    for side in side_of.values():
+        if side in out:
+            out[side]["executed"] += 1
+    for g in scoring.gt:
+        side = side_of.get(g.get("attempt"))
+        if g.get("success") and side in out:
+            out[side]["succeeded"] += 1
+    return out
+
+
+def _side_of(plan, ts: TrialScene) -> str:
+    return (plan.mount or ts.world.mount).side
+
+
 def trial_results(pruning: PruningStage, ts: TrialScene, planning: PlanningStage, execution: Execution,
                   scoring: TrialScore, metrics: dict[str, Any], *, seed: int, robot: str, targets_from: str,
                   approach=None, planner: PlannerParams = PlannerParams()) -> dict[str, Any]:
     """The ``vinebench.trial/1`` document (results.json): the pruning document, then the trial's keys."""
     from vinebench.approach import ApproachParams
 
-    retry = execution.retry_plan
+    first = execution.passes[0] if execution.passes else [planning.plan]
+    retry = first[1] if len(first) > 1 else None
     results = {
         **pruning.document,
         "format": FORMAT,
@@ -493,7 +612,10 @@ def trial_results(pruning: PruningStage, ts: TrialScene, planning: PlanningStage
         "planner": planner.to_dict(),
         "camera": ts.camera.to_json(),
         "camera_in_base": _camera_in_base(ts.world.robot, ts.x_centre, ts.camera.world_from_camera),
-        "plan": {**planning.plan.summary().to_json(), "retry": retry.summary().to_json() if retry else None},
+        "plan": {**first[0].summary().to_json(), "retry": retry.summary().to_json() if retry else None},
+        **({"passes": [{"side": _side_of(ran[0], ts), "plan": ran[0].summary().to_json(),
+                        "retry": ran[1].summary().to_json() if len(ran) > 1 else None} for ran in execution.passes]}
+           if ts.other is not None else {}),
         "execution": [a.to_json() for a in execution.attempts],
         "scoring": {"gt": scoring.gt, "damaging": scoring.damaging},
         "metrics": metrics,
