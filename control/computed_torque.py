@@ -28,10 +28,20 @@ class ComputedTorque:
         self.robot = robot
         self.gains = gains
 
+    def demand(
+        self, q: np.ndarray, dq: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray, ddq_ref: np.ndarray
+    ) -> np.ndarray:
+        """Joint torques [N m] the law asks for to track (q_ref [rad], dq_ref [rad/s], ddq_ref [rad/s^2])
+        from state (q, dq), before saturation: above a joint's effort limit when the motion needs more."""
+        a = ddq_ref + self.gains.kp * (q_ref - q) + self.gains.kd * (dq_ref - dq)
+        return self.robot.inverse_dynamics(q, dq, a)
+
+    def saturate(self, tau: np.ndarray) -> np.ndarray:
+        """``tau`` [N m] clipped to the effort limits: what the joints are commanded."""
+        return np.clip(tau, -self.robot.tau_max, self.robot.tau_max)
+
     def torque(
         self, q: np.ndarray, dq: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray, ddq_ref: np.ndarray
     ) -> np.ndarray:
-        """Joint torques [N m] tracking (q_ref [rad], dq_ref [rad/s], ddq_ref [rad/s^2]) from state (q, dq)."""
-        a = ddq_ref + self.gains.kp * (q_ref - q) + self.gains.kd * (dq_ref - dq)
-        tau = self.robot.inverse_dynamics(q, dq, a)
-        return np.clip(tau, -self.robot.tau_max, self.robot.tau_max)
+        """The commanded joint torques [N m]: :meth:`demand` saturated at the effort limits."""
+        return self.saturate(self.demand(q, dq, q_ref, dq_ref, ddq_ref))

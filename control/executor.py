@@ -21,7 +21,10 @@ from control.trajectory import JointTrajectory, scalar_profile
 
 @dataclass(frozen=True)
 class StepInfo:
-    """What ``on_step`` sees each control period (joints [rad], [rad/s], torques [N m], time [s])."""
+    """What ``on_step`` sees each control period (joints [rad], [rad/s], torques [N m], time [s]).
+
+    ``tau`` is what the joints are commanded (saturated at the effort limits), ``tau_demand`` what the
+    torque law asked for (None: not known; then ``tau``)."""
 
     t: float
     q: np.ndarray
@@ -29,6 +32,7 @@ class StepInfo:
     q_ref: np.ndarray
     tau: np.ndarray
     phase: str
+    tau_demand: np.ndarray | None = None
 
 
 OnStep = Callable[[StepInfo], "bool | None"]
@@ -55,13 +59,14 @@ class Executor:
 
     def _track(self, q_ref, dq_ref, ddq_ref, phase: str, log: TrackingLog, on_step: OnStep | None) -> bool:
         q, dq = self.io.read()
-        tau = self.law.torque(q, dq, q_ref, dq_ref, ddq_ref)
+        demand = self.law.demand(q, dq, q_ref, dq_ref, ddq_ref)
+        tau = self.law.saturate(demand)
         self.io.command_torque(tau)
         log.t.append(self.io.time())
         log.q.append(q)
         log.q_ref.append(np.asarray(q_ref, float).copy())
         log.tau.append(tau)
-        abort = bool(on_step(StepInfo(self.io.time(), q, dq, q_ref, tau, phase))) if on_step else False
+        abort = bool(on_step(StepInfo(self.io.time(), q, dq, q_ref, tau, phase, demand))) if on_step else False
         self.io.step()
         return abort
 

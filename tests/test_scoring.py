@@ -143,3 +143,18 @@ def test_refusal_of_the_organs_own_attempt_wins_over_a_neighbours_cut():
     attempts = [attempt(0, 2, [], status="refused", reason="collision"), attempt(1, 1, [cut(1, 0.03)])]
     r = score_trial(small_vine(), GT[:1], attempts)
     assert r.gt[0]["reason"] == "collision" and r.gt[0]["attempt"] == 0
+
+
+def test_a_cut_made_with_a_joint_torque_over_its_limit_fails_as_torque_limit():
+    within = {**attempt(0, 2, [cut(2, 0.095)]), "peak_torque_ratio": [0.4, 1.0, 0.2]}
+    over = {**attempt(1, 3, [cut(3, 0.01)]), "peak_torque_ratio": [0.4, 1.7, 0.2]}
+    r = score_trial(small_vine(), GT, [within, over])
+    assert [g["success"] for g in r.gt] == [True, False]
+    assert r.gt[1]["reason"] == "torque_limit" and "joint 2" in r.gt[1]["detail"]
+    assert r.metrics.failures == {"torque_limit": 1}
+
+
+def test_a_collision_still_wins_over_a_torque_over_its_limit():
+    hit = [{"with": "post", "organ": None, "s": None, "peak_force_n": 20.0}]
+    r = score_trial(small_vine(), GT[:1], [{**attempt(0, 2, [cut(2, 0.095)], hit), "peak_torque_ratio": [2.0]}])
+    assert r.gt[0]["reason"] == "collision"

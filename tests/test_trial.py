@@ -59,6 +59,39 @@ def test_computed_torque_tracking_at_the_cut_within_2_mm(trial):
     assert executed and max(a["tracking_error_m"] for a in executed) <= 0.002
 
 
+def test_the_arm_stays_inside_its_limits_on_every_executed_cut(trial):
+    results, out = trial
+    executed = [a for a in results["execution"] if a["status"] == "executed"]
+    for a in executed:
+        assert len(a["peak_torque_ratio"]) == 7 and max(a["peak_torque_ratio"]) <= 1.0
+        assert a["min_joint_margin_rad"] > 0 and a["self_collisions"] == 0
+    assert results["metrics"]["limit_violations"] == 0
+    telemetry = json.loads((out / "telemetry.json").read_text())
+    assert telemetry["format"] == "vinebench.telemetry/1" and len(telemetry["joints"]) == 7
+    k = len(telemetry["t_s"])
+    assert k > 10 and len(telemetry["phase"]) == len(telemetry["torque_ratio"]) == len(telemetry["contact_force_n"]) == k
+    assert {"approach", "close", "retreat"} <= set(telemetry["phase"])
+    assert max(telemetry["tracking_error_m"]) < 0.05
+
+
+def test_a_joint_torque_over_its_limit_is_reported(tmp_path, monkeypatch):
+    """The limits checked set to a tenth of the URDF's (the controller and MuJoCo keep the real ones, so the
+    same cuts are made): every executed cut is over its torque limit, counts as a limit violation, and its
+    ground-truth cut fails as torque_limit."""
+    from control.limits import JointLimits
+    from control.planner_params import PlannerParams
+
+    real = JointLimits.of.__func__
+    monkeypatch.setattr(JointLimits, "of", classmethod(lambda cls, robot: (lambda lim: cls(
+        lim.effort_nm * 0.1, lim.lower_rad, lim.upper_rad))(real(cls, robot))))
+    results = run_trial(load_spec(VINE), 0, tmp_path, planner=PlannerParams(replan=False))
+    executed = [a for a in results["execution"] if a["status"] == "executed"]
+    assert executed and all(max(a["peak_torque_ratio"]) > 1.0 for a in executed)
+    assert results["metrics"]["limit_violations"] == len(executed)
+    assert {g["reason"] for g in results["scoring"]["gt"]} == {"torque_limit"}
+    assert results["metrics"]["failures"] == {"torque_limit": results["metrics"]["gt_cuts"]}
+
+
 def test_target_inside_the_cordon_is_refused_as_damaging(trial):
     results, _ = trial
     refused = [a for a in results["execution"] if a["reason"] == "damaging"]

@@ -68,10 +68,26 @@ class CutAttempt:
     withheld: str | None = None  # why the shear was not closed (a neighbour pushed into the jaw)
     stalled: str | None = None  # how the blade stalled in the wood
     retry: str | None = None  # what happened to a second approach
+    #: per arm joint the largest |tau| / tau_limit [-] over the attempt, tau the torque law's demand
+    #: before saturation (control.limits): above 1 the joint was asked for more than its URDF limit
+    peak_torque_ratio: list[float] | None = None
+    min_joint_margin_rad: float | None = None  # [rad] nearest any arm joint came to a URDF limit; < 0 outside
+    self_collisions: int | None = None  # control steps in which the arm touched itself (the planner's check)
 
     @property
     def executed(self) -> bool:
         return self.status == "executed"
+
+    @property
+    def over_torque(self) -> bool:
+        """True when a joint's torque demand exceeded its limit (:func:`over_torque`)."""
+        return over_torque(self.to_json())
+
+    @property
+    def limit_violation(self) -> bool:
+        """True when an executed attempt exceeded a torque limit, left a joint range or touched itself."""
+        return self.executed and (self.over_torque or (self.min_joint_margin_rad or 0.0) < 0.0
+                                  or (self.self_collisions or 0) > 0)
 
     def to_json(self) -> dict[str, Any]:
         """The ``results.json["execution"]`` item."""
@@ -83,7 +99,9 @@ class CutAttempt:
                       "phase_time_s": self.phase_time_s, "sim_time_s": self.sim_time_s})
         else:
             d.update({"detail": self.detail, "cuts": self.cuts, "contacts": self.contacts, "sim_time_s": self.sim_time_s})
-        for key, value in (("withheld", self.withheld), ("stalled", self.stalled), ("retry", self.retry)):
+        for key, value in (("withheld", self.withheld), ("stalled", self.stalled), ("retry", self.retry),
+                           ("peak_torque_ratio", self.peak_torque_ratio),
+                           ("min_joint_margin_rad", self.min_joint_margin_rad), ("self_collisions", self.self_collisions)):
             if value is not None:
                 d[key] = value
         return d
@@ -98,8 +116,15 @@ class CutAttempt:
                    angle_about_axis_rad=d.get("angle_about_axis_rad"), tracking_error_m=d.get("tracking_error_m"),
                    cuts=list(d.get("cuts", [])), contacts=list(d.get("contacts", [])),
                    phase_time_s=d.get("phase_time_s"), sim_time_s=float(d.get("sim_time_s", 0.0)),
-                   withheld=d.get("withheld"), stalled=d.get("stalled"), retry=d.get("retry"))
+                   withheld=d.get("withheld"), stalled=d.get("stalled"), retry=d.get("retry"),
+                   peak_torque_ratio=d.get("peak_torque_ratio"), min_joint_margin_rad=d.get("min_joint_margin_rad"),
+                   self_collisions=d.get("self_collisions"))
 
     @classmethod
     def refused(cls, index: int, target: TargetRecord, reason: str, detail: str) -> "CutAttempt":
         return cls(index, target, "refused", reason, detail)
+
+
+def over_torque(attempt: Mapping[str, Any]) -> bool:
+    """True when an attempt's JSON form (results.json's ``execution`` item) has a ``peak_torque_ratio`` over 1."""
+    return max(attempt.get("peak_torque_ratio") or (), default=0.0) > 1.0

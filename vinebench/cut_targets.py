@@ -106,13 +106,20 @@ def replan_targets(plan) -> list:
 
 def merge_retry(first: CutAttempt, again: CutAttempt) -> CutAttempt:
     """One attempt record for a target tried twice: the second approach's record with the first one's
-    contacts and time added (the scoring judges both approaches), or the first one with the reason the
+    contacts, time and limits (peak torque ratios, smallest margin, self-collision steps) added (the
+    scoring judges both approaches), or the first one with the reason the
     second was refused."""
     if not again.executed:
         return dataclasses.replace(first, retry=f"refused: {again.reason}: {again.detail or ''}")
     phases = dict(first.phase_time_s or {})
     for k, v in (again.phase_time_s or {}).items():
         phases[k] = round(phases.get(k, 0.0) + v, 3)
+    ratios = [r for r in (first.peak_torque_ratio, again.peak_torque_ratio) if r is not None]
+    margins = [m for m in (first.min_joint_margin_rad, again.min_joint_margin_rad) if m is not None]
+    touches = [n for n in (first.self_collisions, again.self_collisions) if n is not None]
     return dataclasses.replace(again, contacts=first.contacts + again.contacts, phase_time_s=dict(sorted(phases.items())),
                                sim_time_s=round(first.sim_time_s + again.sim_time_s, 4),
+                               peak_torque_ratio=[max(r) for r in zip(*ratios)] if ratios else None,
+                               min_joint_margin_rad=min(margins, default=None),
+                               self_collisions=sum(touches) if touches else None,
                                retry=f"first approach {first.withheld or 'closed without cutting'}")

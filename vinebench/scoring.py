@@ -17,7 +17,9 @@ Inputs, all in their JSON form (as results.json holds them, so a file can be sco
 A ground-truth cut succeeds iff a cut was made on its organ inside its window,
 with the blade plane within ``angle_limit_deg`` of perpendicular to the organ's
 axis, by an attempt that touched no protected structure with more than
-``force_limit_n``. Protected: posts, wires, the trunk, the main cordon, and
+``force_limit_n`` and whose torque demand stayed within every joint's effort limit
+(``peak_torque_ratio`` at most 1). A cut made so but with a torque over a limit fails as
+``torque_limit``: the arm could not have made it as commanded. Protected: posts, wires, the trunk, the main cordon, and
 every vine part the ground truth keeps other than the attempt's own organ.
 
 A *damaging cut* is any cut on the main cordon or one that removes a bud the
@@ -34,10 +36,11 @@ import numpy as np
 
 from sim.cutting import removed_by_cut
 from sim.spec import VineSpec
+from vinebench.attempts import over_torque
 
 #: Failure reasons, in the issue's words.
 FAILURE_REASONS = ("missed", "outside_window", "wrong_organ", "collision", "unreachable", "too_thick", "blade_angle",
-           "damaging")
+           "damaging", "torque_limit")
 
 
 @dataclass(frozen=True)
@@ -167,10 +170,15 @@ def score_gt_cut(vine: VineSpec, g: dict, attempts: list[dict], kept: set[int], 
             a, c = min(inside, key=lambda ac: float(ac[1]["blade_angle_deg"]))
             return {**result, "success": False, "reason": "blade_angle", "attempt": a["index"], "cut": c,
                     "detail": f"blade plane {c['blade_angle_deg']:.1f} deg from square (limit {params.angle_limit_deg:.0f})"}
-        for a, c in square:
-            hits = _collisions(vine, a, organ_id, kept, kept_to, params)
-            if not hits:
+        clear = [(a, c) for a, c in square if not _collisions(vine, a, organ_id, kept, kept_to, params)]
+        for a, c in clear:
+            if not over_torque(a):
                 return {**result, "success": True, "reason": None, "attempt": a["index"], "cut": c}
+        if clear:
+            a, c = clear[0]
+            worst = max(range(len(a["peak_torque_ratio"])), key=lambda j: a["peak_torque_ratio"][j])
+            return {**result, "success": False, "reason": "torque_limit", "attempt": a["index"], "cut": c,
+                    "detail": f"joint {worst + 1} asked for {a['peak_torque_ratio'][worst]:.2f} x its torque limit"}
         a, c = square[0]
         hits = _collisions(vine, a, organ_id, kept, kept_to, params)
         return {**result, "success": False, "reason": "collision", "attempt": a["index"], "cut": c,

@@ -18,6 +18,7 @@ The attempt records are the input of :mod:`vinebench.scoring`.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -68,7 +69,8 @@ class ContactPeak:
 
 
 class ContactMonitor:
-    """Watches the robot's contacts each step; :meth:`take` returns and clears the peaks so far."""
+    """Watches the robot's contacts each step; :meth:`take` returns and clears the peaks so far.
+    ``vine_force_n`` [N]: the largest robot-vine contact normal force of the last :meth:`step`."""
 
     def __init__(self, model: mujoco.MjModel, robot_geoms: np.ndarray, geom_organ: np.ndarray, cutter: ShearCutter):
         self.model = model
@@ -81,6 +83,7 @@ class ContactMonitor:
         self._bud_s = {g: float(cutter.vine.organ(o).nodes[j]) for o, geoms in cutter.node_geoms.items()
                        for j, g in enumerate(geoms)}
         self.peaks: dict[tuple[str, int | None], ContactPeak] = {}
+        self.vine_force_n = 0.0
 
     def take(self) -> list[dict[str, Any]]:
         out = [p.to_dict() for _, p in sorted(self.peaks.items(), key=lambda kv: (kv[0][0], -1 if kv[0][1] is None else kv[0][1]))]
@@ -101,6 +104,7 @@ class ContactMonitor:
         return out
 
     def step(self, data: mujoco.MjData, phase: str) -> None:
+        self.vine_force_n = 0.0
         n = data.ncon
         if n == 0:
             return
@@ -115,6 +119,8 @@ class ContactMonitor:
             f = abs(float(self._force[0]))
             kind = _CODE_KIND[code]
             organ = int(self.geom_organ[other]) if kind == "vine" else None
+            if kind == "vine":
+                self.vine_force_n = max(self.vine_force_n, f)
             key = (kind, organ)
             old = self.peaks.get(key)
             if old is not None and old.peak_force_n >= f:
@@ -193,6 +199,13 @@ class SimWorld:
     @property
     def model(self) -> mujoco.MjModel:
         return self.scene.model
+
+    @functools.cached_property
+    def self_collision(self):
+        """The planner's self-collision check of the arm (:class:`control.self_collision.SelfCollision`)."""
+        from control.self_collision import SelfCollision
+
+        return SelfCollision(self.robot)
 
 
 def build_sim_world(vine, robot_name: str, rng: np.random.Generator, base_x: float) -> SimWorld:
@@ -407,19 +420,31 @@ class _AttemptLog:
     :func:`control.executor.execute_plan` runs, per cut, ``to_pre`` moves, ``approach``,
     ``close``, ``open``, ``retreat``; ``base`` (platform) moves come before a stop's first cut and
     ``home`` after its last. Platform moves count to the next attempt, the way home to the last.
+    The same split holds for the limits (:class:`control.limits.LimitWatch`, one per attempt) and,
+    with ``telemetry`` (:class:`vinebench.telemetry.Telemetry`), every step is sampled for the plots.
     """
 
     ARM_PHASES = ("to_pre", "approach")
 
-    def __init__(self, world: SimWorld, dt: float):
-        self.world, self.dt = world, dt
+    def __init__(self, world: SimWorld, dt: float, telemetry=None):
+        from control.limits import JointLimits
+
+        self.world, self.dt, self.telemetry = world, dt, telemetry
+        self.limits = JointLimits.of(world.robot)
         self.phase: str | None = None
         self.attempts: list[dict[str, Any]] = []
         self.pending: dict[str, Any] = self._empty()
 
-    @staticmethod
-    def _empty() -> dict[str, Any]:
-        return {"contacts": [], "cuts": [], "phase_time": {}}
+    def _empty(self) -> dict[str, Any]:
+        from control.limits import LimitWatch
+
+        return {"contacts": [], "cuts": [], "phase_time": {},
+                "limits": LimitWatch(self.limits, self.world.self_collision.check)}
+
+    def _tool_error_m(self, info) -> float:
+        """[m] the tool's distance between the measured and the reference joints (kinematic model)."""
+        robot = self.world.robot
+        return float(np.linalg.norm(robot.tool_pose(info.q)[:3, 3] - robot.tool_pose(np.asarray(info.q_ref))[:3, 3]))
 
     def on_step(self, info) -> None:
         w = self.world
@@ -435,7 +460,10 @@ class _AttemptLog:
             self.attempts[-1]["contacts"] += w.monitor.take()  # the way home belongs to the last cut
         current = self.attempts[-1] if self.attempts and info.phase != "base" else self.pending
         current["phase_time"][info.phase] = current["phase_time"].get(info.phase, 0.0) + self.dt
+        ratio = current["limits"].step(info.q, info.tau if info.tau_demand is None else info.tau_demand)
         w.monitor.step(w.data, info.phase)
+        if self.telemetry is not None:
+            self.telemetry.step(info.t, info.phase, lambda: self._tool_error_m(info), w.monitor.vine_force_n, ratio)
         if info.phase == "close":
             if self.phase != "close":
                 w.trigger.arm(w.model)
@@ -453,7 +481,8 @@ class _AttemptLog:
 
 
 def execute_in_sim(world: SimWorld, plan, *, params: MotionParams = MotionParams(),
-                 on_frame=None, index_of: dict[str, int] | None = None, verify_jaw: bool = True) -> list[CutAttempt]:
+                 on_frame=None, index_of: dict[str, int] | None = None, verify_jaw: bool = True,
+                 telemetry=None) -> list[CutAttempt]:
     """Run ``plan`` (a :class:`control.planner.Plan`) with :func:`control.executor.execute_plan`
     in the simulation, watching contacts and cutting when the shear closes.
 
@@ -462,13 +491,14 @@ def execute_in_sim(world: SimWorld, plan, *, params: MotionParams = MotionParams
     (the video writer subsamples). ``index_of`` maps target ids to attempt indices. ``verify_jaw``: at
     the end of each approach the shear closes only if no organ but the target's (and its ``touch_ok``)
     lies between the blades (:func:`jaw_others` on the vine as the approach left it); otherwise the
-    attempt is executed without a cut and says why in ``withheld``.
+    attempt is executed without a cut and says why in ``withheld``. ``telemetry``: a
+    :class:`vinebench.telemetry.Telemetry` that samples the steps (None: none kept).
     """
     from control.executor import Executor, execute_plan as run_plan
     from control.trajectory import Limits
 
     sim, robot = world.sim, world.robot
-    log = _AttemptLog(world, sim.control_dt)
+    log = _AttemptLog(world, sim.control_dt, telemetry)
 
     def on_step(info) -> None:
         log.on_step(info)
@@ -497,6 +527,7 @@ def execute_in_sim(world: SimWorld, plan, *, params: MotionParams = MotionParams
     attempts: list[CutAttempt] = []
     for rec, part in zip(report.cuts, log.attempts):
         cut = planned[rec.id]
+        limits = part["limits"].take()
         attempts.append(CutAttempt(
             index_of.get(rec.id, len(attempts)), TargetRecord.of(cut.target), "executed",
             base_x_m=round(float(rec.base_x), 5), angle_about_axis_rad=round(float(cut.angle), 5),
@@ -504,7 +535,8 @@ def execute_in_sim(world: SimWorld, plan, *, params: MotionParams = MotionParams
             phase_time_s={k: round(v, 3) for k, v in sorted(part["phase_time"].items())},
             sim_time_s=round(sum(part["phase_time"].values()), 4),
             withheld=f"not closed: organ(s) {withheld[rec.id]} pushed into the jaw" if rec.id in withheld else None,
-            stalled=part.get("stalled") or None))
+            stalled=part.get("stalled") or None, peak_torque_ratio=list(limits.peak_torque_ratio),
+            min_joint_margin_rad=limits.min_joint_margin_rad, self_collisions=limits.self_collisions))
     for r in plan.refusals:
         attempts.append(CutAttempt.refused(index_of.get(r.target.id, len(attempts)), TargetRecord.of(r.target),
                                            r.reason, r.detail))

@@ -16,7 +16,8 @@ Stages (wall time of each in ``metrics.stage_wall_time_s``):
 6. ``execution``: every planned cut in MuJoCo (:mod:`vinebench.sim_execution`).
 7. ``scoring``: per ground-truth cut (:mod:`vinebench.scoring`).
 8. ``images``: before.png (the perception view), after.png (same camera, after the
-   trial, robot hidden), overlay.png, report.html, optional video.mp4.
+   trial, robot hidden), overlay.png, robot.png (the arm at its last cut), telemetry.json
+   (:mod:`vinebench.telemetry`), report.html, optional video.mp4.
 
 All randomness comes from one seed: ``np.random.SeedSequence(seed)`` spawns one
 generator per consumer, so adding draws in one stage does not shift another.
@@ -163,11 +164,15 @@ class PlanningStage:
 @dataclasses.dataclass
 class Execution:
     """The execution stage's output: one attempt record per target (``results.json["execution"]``), the
-    second pass's plan (None when there was none) and the simulated time [s] of both passes."""
+    second pass's plan (None when there was none), the simulated time [s] of both passes, their
+    telemetry (``telemetry.json``) and the arm's joints [rad] and platform position [m] at the last
+    executed cut's cut pose (None when no cut was executed; ``robot.png``)."""
 
     attempts: list[CutAttempt]
     retry_plan: Any
     sim_time_s: float
+    telemetry: Any = None  # vinebench.telemetry.Telemetry
+    last_cut_pose: tuple[np.ndarray, float] | None = None
 
 
 def _check_trial_args(perception: str, robot: str, views, targets_from: str, sides: str = "one",
@@ -354,19 +359,42 @@ def plan_stage(ts: TrialScene, pruning: PruningStage, seg: Segmentation, params:
     return PlanningStage(targets, refused, moved, plan, arm_planner, requested)
 
 
+def work_camera(vine: VineSpec):
+    """The camera of ``video.mp4`` and ``robot.png``: from the robot's side, behind and above its right
+    shoulder (arm, shear and vine in one view), :data:`VIDEO_SIZE` pixels."""
+    from sim.camera import CameraModel, look_at
+
+    lo, hi = vine.bounds()
+    c = 0.5 * (lo + hi)
+    return CameraModel.d435(look_at(np.array([c[0] + 1.3, -1.3, c[2] + 0.4]),
+                                    np.array([c[0], 0.0, c[2] - 0.1])), *VIDEO_SIZE)
+
+
+def robot_image(world, vine: VineSpec, q: np.ndarray, base_x: float) -> np.ndarray:
+    """RGB of the arm at joints ``q`` [rad] (shear open) with the platform at ``base_x`` [m], the vine as it
+    is now, seen by :func:`work_camera`."""
+    import mujoco
+
+    from sim.render import SceneRenderer
+    from sim.robot import _place
+
+    scratch = mujoco.MjData(world.model)
+    _place(world.sim, scratch, q, base_x)
+    renderer = SceneRenderer(world.model, *VIDEO_SIZE)
+    try:
+        return renderer.render_raw(scratch, work_camera(vine))[0]
+    finally:
+        renderer.close()
+
+
 class VideoRecorder:
-    """``video.mp4``: from the robot's side, behind and above its right shoulder (arm, shear and vine in one
-    view), one frame every :data:`VIDEO_EVERY` control steps."""
+    """``video.mp4``: :func:`work_camera`'s view, one frame every :data:`VIDEO_EVERY` control steps."""
 
     def __init__(self, world, vine: VineSpec, out: Path) -> None:
-        from sim.camera import CameraModel, look_at
         from sim.render import SceneRenderer
         from vinebench.video import VideoWriter
 
-        lo, hi = vine.bounds()
-        c = 0.5 * (lo + hi)
-        self.camera = CameraModel.d435(look_at(np.array([c[0] + 1.3, -1.3, c[2] + 0.4]),
-                                               np.array([c[0], 0.0, c[2] - 0.1])), *VIDEO_SIZE)
+        self.camera = work_camera(vine)
         self.renderer = SceneRenderer(world.model, *VIDEO_SIZE)
         self.writer = VideoWriter(out / "video.mp4", fps=1.0 / (VIDEO_EVERY * world.sim.control_dt))
         self.steps = 0
@@ -388,14 +416,16 @@ def execute_stage(world, planning: PlanningStage, params: PlannerParams, approac
     withheld cut comes in another way. Attempt records in target order, with the moves each target made."""
     from vinebench.scoring import ScoringParams
     from vinebench.sim_execution import MotionParams, execute_in_sim
+    from vinebench.telemetry import Telemetry
 
     if motion is None:
         motion = approach.to_motion_params() if approach is not None else MotionParams()
     plan, targets = planning.plan, planning.targets
     t_sim0 = world.sim.time()
     index_of = {t.id: int(t.id[3:]) for t in targets}
+    telemetry = Telemetry(world.robot.joint_names, world.sim.control_dt)
     with clock("execution"):
-        attempts = execute_in_sim(world, plan, params=motion, on_frame=on_frame, index_of=index_of)
+        attempts = execute_in_sim(world, plan, params=motion, on_frame=on_frame, index_of=index_of, telemetry=telemetry)
     retry = (replan_targets(plan) + withheld_targets(targets, plan, attempts, ScoringParams().force_limit_n)
              if params.replan else [])
     retry_plan = None
@@ -404,7 +434,7 @@ def execute_stage(world, planning: PlanningStage, params: PlannerParams, approac
             retry_plan = planning.planner.plan(retry, world.sim.base_x())
         with clock("execution"):
             again = {a.target.id: a for a in execute_in_sim(world, retry_plan, params=motion, on_frame=on_frame,
-                                                            index_of=index_of)}
+                                                            index_of=index_of, telemetry=telemetry)}
         firsts = {a.target.id: a for a in attempts}
         attempts = [a for a in attempts if a.target.id not in again]
         attempts += [merge_retry(firsts[i], a) if firsts[i].executed else a for i, a in again.items()]
@@ -420,12 +450,16 @@ def execute_stage(world, planning: PlanningStage, params: PlannerParams, approac
         for a in attempts:
             a.target.moved_m = moved.get(a.target.id, 0.0)
         sim_time = world.sim.time() - t_sim0
-    return Execution(attempts, retry_plan, sim_time)
+    executed = {a.target.id: a for a in attempts if a.executed}
+    last = [c for c in plan.cuts + (retry_plan.cuts if retry_plan is not None else []) if c.target.id in executed]
+    pose = (np.asarray(last[-1].q_cut, float), float(executed[last[-1].target.id].base_x_m)) if last else None
+    return Execution(attempts, retry_plan, sim_time, telemetry, pose)
 
 
 def write_after(ts: TrialScene, vine: VineSpec, seg: Segmentation, pruning: PruningStage, execution: Execution,
                 scoring: TrialScore, *, multi: bool, out: Path) -> None:
-    """``after.png`` (the same camera after the trial, robot hidden), ``pruned_vine.json`` and ``overlay.png``."""
+    """``after.png`` (the same camera after the trial, robot hidden), ``pruned_vine.json``, ``telemetry.json``,
+    ``robot.png`` and ``overlay.png``."""
     import cv2
 
     from pruning.overlay import draw_overlay
@@ -441,6 +475,10 @@ def write_after(ts: TrialScene, vine: VineSpec, seg: Segmentation, pruning: Prun
     cv2.imwrite(str(out / "after.png"), cv2.cvtColor(after.rgb, cv2.COLOR_RGB2BGR))
     made = [(c["organ"], c["s"]) for a in execution.attempts for c in a.cuts]
     write_json(out / "pruned_vine.json", prune_spec(vine, made).to_dict())
+    if execution.telemetry is not None:
+        write_json(out / "telemetry.json", execution.telemetry.to_json())
+    if execution.last_cut_pose is not None:
+        cv2.imwrite(str(out / "robot.png"), cv2.cvtColor(robot_image(world, vine, *execution.last_cut_pose), cv2.COLOR_RGB2BGR))
     if multi:
         # The plant models live in the row views' pixels: on the whole-vine image draw the cuts,
         # projected into it, without the per-view models.
@@ -458,7 +496,8 @@ def write_after(ts: TrialScene, vine: VineSpec, seg: Segmentation, pruning: Prun
 
 def trial_metrics(scoring: TrialScore, planning: PlanningStage, execution: Execution, pruning: PruningStage,
                   wall0: float, clock: StageClock) -> dict[str, Any]:
-    """``results.json["metrics"]``: the scoring's, simulated time, base travel, tracking error, wall times."""
+    """``results.json["metrics"]``: the scoring's, simulated time, base travel, tracking error, the executed
+    cuts that broke a limit (:attr:`vinebench.attempts.CutAttempt.limit_violation`), wall times."""
     m = scoring.metrics.to_json()
     executed = scoring.metrics.cuts_attempted
     retry = execution.retry_plan
@@ -469,6 +508,7 @@ def trial_metrics(scoring: TrialScore, planning: PlanningStage, execution: Execu
         "base_travel_m": round(planning.plan.base_travel + (retry.base_travel if retry else 0.0), 4),
         "pruning_cuts": len(pruning.cuts),
         "max_tracking_error_m": max((a.tracking_error_m or 0.0 for a in execution.attempts), default=0.0),
+        "limit_violations": sum(1 for a in execution.attempts if a.limit_violation),
         "wall_time_s": round(time.perf_counter() - wall0, 3),
         "stage_wall_time_s": clock.times,
         "pruning": pruning.metrics,
