@@ -118,7 +118,9 @@ def test_results_hold_the_pruning_document_and_the_files_exist(trial):
     for name in ("before.png", "after.png", "overlay.png", "report.html", "camera.json", "pruned_vine.json"):
         assert (out / name).is_file(), name
     html = (out / "report.html").read_text()
-    assert html.count("data:image/png;base64,") == 3 and 'src="http' not in html
+    # before, overlay, after, robot and the telemetry plot, all inlined
+    assert html.count("data:image/png;base64,") == 5 and 'src="http' not in html
+    assert "Cut success rate" in html and "<video" not in html
     before, after = imageio.imread(out / "before.png"), imageio.imread(out / "after.png")
     assert before.shape == after.shape and np.abs(before.astype(int) - after.astype(int)).sum() > 0
 
