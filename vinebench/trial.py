@@ -16,7 +16,8 @@ Stages (wall time of each in ``metrics.stage_wall_time_s``):
 6. ``execution``: every planned cut in MuJoCo (:mod:`vinebench.sim_execution`).
 7. ``scoring``: per ground-truth cut (:mod:`vinebench.scoring`).
 8. ``images``: before.png (the perception view), after.png (same camera, after the
-   trial, robot hidden), overlay.png, report.html, optional video.mp4.
+   trial, robot hidden), overlay.png, robot.png (the arm at its last cut), telemetry.json
+   (:mod:`vinebench.telemetry`), report.html, optional video.mp4.
 
 All randomness comes from one seed: ``np.random.SeedSequence(seed)`` spawns one
 generator per consumer, so adding draws in one stage does not shift another.
@@ -175,11 +176,15 @@ class PlanningStage:
 class Execution:
     """The execution stage's output: one attempt record per target (``results.json["execution"]``), the plans
     executed, per pass of the platform along one side of the row (the plan, then the second pass's when
-    there was one), and the simulated time [s] of them all."""
+    there was one), the simulated time [s] of them all, their telemetry (``telemetry.json``) and the arm's
+    joints [rad], platform position [m] and side of the row at the last executed cut's cut pose (None when
+    no cut was executed; ``robot.png``)."""
 
     attempts: list[CutAttempt]
     passes: list[list]  # control.planner.Plan: [plan, retry plan] per side pass, in execution order
     sim_time_s: float
+    telemetry: Any = None  # vinebench.telemetry.Telemetry
+    last_cut_pose: tuple[np.ndarray, float, str] | None = None
 
     @property
     def plans(self) -> list:
@@ -376,9 +381,36 @@ def make_planner(world, cuts: list[CutRequest], params: PlannerParams, approach,
         **(approach.planner_kwargs() if approach is not None else {}))
 
 
+def work_camera(vine: VineSpec, side: str = "-y"):
+    """The camera of ``video.mp4`` and ``robot.png``: from the robot's ``side`` of the row, behind and above
+    its shoulder (arm, shear and vine in one view), :data:`VIDEO_SIZE` pixels."""
+    from sim.camera import CameraModel, look_at
+
+    lo, hi = vine.bounds()
+    c = 0.5 * (lo + hi)
+    return CameraModel.d435(look_at(np.array([c[0] + 1.3, 1.3 if side == "+y" else -1.3, c[2] + 0.4]),
+                                    np.array([c[0], 0.0, c[2] - 0.1])), *VIDEO_SIZE)
+
+
+def robot_image(world, vine: VineSpec, q: np.ndarray, base_x: float) -> np.ndarray:
+    """RGB of the arm at joints ``q`` [rad] (shear open) with the platform at ``base_x`` [m], the vine as it
+    is now, seen by :func:`work_camera` from ``world``'s side."""
+    import mujoco
+
+    from sim.render import SceneRenderer
+    from sim.robot import _place
+
+    scratch = mujoco.MjData(world.model)
+    _place(world.sim, scratch, q, base_x)
+    renderer = SceneRenderer(world.model, *VIDEO_SIZE)
+    try:
+        return renderer.render_raw(scratch, work_camera(vine, world.side))[0]
+    finally:
+        renderer.close()
+
+
 class VideoRecorder:
-    """``video.mp4``: from the robot's side, behind and above its right shoulder (arm, shear and vine in one
-    view), one frame every :data:`VIDEO_EVERY` control steps."""
+    """``video.mp4``: :func:`work_camera`'s view, one frame every :data:`VIDEO_EVERY` control steps."""
 
     def __init__(self, world, vine: VineSpec, out: Path) -> None:
         from vinebench.video import VideoWriter
@@ -390,14 +422,9 @@ class VideoRecorder:
 
     def follow(self, world) -> None:
         """Film ``world`` from here on (the arm on the other side of the row: from that side)."""
-        from sim.camera import CameraModel, look_at
         from sim.render import SceneRenderer
 
-        lo, hi = self.vine.bounds()
-        c = 0.5 * (lo + hi)
-        y = 1.3 if world.side == "+y" else -1.3
-        self.camera = CameraModel.d435(look_at(np.array([c[0] + 1.3, y, c[2] + 0.4]),
-                                               np.array([c[0], 0.0, c[2] - 0.1])), *VIDEO_SIZE)
+        self.camera = work_camera(self.vine, world.side)
         if self.renderer is not None:
             self.renderer.close()
         self.renderer = SceneRenderer(world.model, *VIDEO_SIZE)
@@ -420,15 +447,18 @@ def execute_stage(ts: TrialScene, planning: PlanningStage, params: PlannerParams
     cuts are shared between the sides and what one side leaves is tried from the other
     (:mod:`vinebench.two_sides`). Attempt records in target order, with the moves each target made."""
     from vinebench.sim_execution import MotionParams
+    from vinebench.telemetry import Telemetry
 
     if motion is None:
         motion = approach.to_motion_params() if approach is not None else MotionParams()
+    telemetry = Telemetry(ts.world.robot.joint_names, ts.world.sim.control_dt)
     if ts.other is None:
         attempts, ran, sim_time = _side_pass(ts.world, planning.plan, planning.targets, planning.planner, params,
-                                             motion, on_frame, clock)
+                                             motion, on_frame, clock, telemetry)
         passes = [ran]
     else:
-        attempts, passes, sim_time = _both_sides(ts, planning, params, approach, motion, on_frame, clock, cuts)
+        attempts, passes, sim_time = _both_sides(ts, planning, params, approach, motion, on_frame, clock, cuts,
+                                                 telemetry)
     with clock("execution"):
         attempts = sorted(attempts + planning.refused, key=lambda a: a.index)
         moved = dict(planning.moved)
@@ -440,20 +470,31 @@ def execute_stage(ts: TrialScene, planning: PlanningStage, params: PlannerParams
                 moved[c.target.id] = round(moved.get(c.target.id, 0.0) + d, 4)
         for a in attempts:
             a.target.moved_m = moved.get(a.target.id, 0.0)
-    return Execution(attempts, passes, sim_time)
+    return Execution(attempts, passes, sim_time, telemetry, _last_cut_pose(passes, attempts, ts.world.mount))
+
+
+def _last_cut_pose(passes: list[list], attempts: list[CutAttempt], mount) -> tuple[np.ndarray, float, str] | None:
+    """(joints [rad], platform x [m], side) of the last cut executed, in the pass that made it (``robot.png``)."""
+    side_of = {a.target.id: a.side for a in attempts if a.executed}
+    for ran in reversed(passes):
+        side = (ran[0].mount or mount).side
+        last = [c for plan in ran for c in plan.cuts if side_of.get(c.target.id) == side]
+        if last:
+            return np.asarray(last[-1].q_cut, float), float(last[-1].base_x), side
+    return None
 
 
 def _side_pass(world, plan, targets: list, planner, params: PlannerParams, motion, on_frame,
-               clock: StageClock) -> tuple[list[CutAttempt], list, float]:
+               clock: StageClock, telemetry) -> tuple[list[CutAttempt], list, float]:
     """``plan`` executed from ``world``'s side, then (``params.replan``) the second pass there: (attempt per
-    target, in no order; the plans run; simulated time [s])."""
+    target, in no order; the plans run; simulated time [s]). ``telemetry`` samples the steps."""
     from vinebench.scoring import ScoringParams
     from vinebench.sim_execution import execute_in_sim
 
     t_sim0 = world.sim.time()
     index_of = {t.id: int(t.id[3:]) for t in targets}
     with clock("execution"):
-        attempts = execute_in_sim(world, plan, params=motion, on_frame=on_frame, index_of=index_of)
+        attempts = execute_in_sim(world, plan, params=motion, on_frame=on_frame, index_of=index_of, telemetry=telemetry)
     retry = (replan_targets(plan) + withheld_targets(targets, plan, attempts, ScoringParams().force_limit_n)
              if params.replan else [])
     plans = [plan]
@@ -462,7 +503,7 @@ def _side_pass(world, plan, targets: list, planner, params: PlannerParams, motio
             plans.append(planner.plan(retry, world.sim.base_x()))
         with clock("execution"):
             again = {a.target.id: a for a in execute_in_sim(world, plans[-1], params=motion, on_frame=on_frame,
-                                                            index_of=index_of)}
+                                                            index_of=index_of, telemetry=telemetry)}
         firsts = {a.target.id: a for a in attempts}
         attempts = [a for a in attempts if a.target.id not in again]
         attempts += [merge_retry(firsts[i], a) if firsts[i].executed else a for i, a in again.items()]
@@ -471,8 +512,8 @@ def _side_pass(world, plan, targets: list, planner, params: PlannerParams, motio
 
 
 def _both_sides(ts: TrialScene, planning: PlanningStage, params: PlannerParams, approach, motion,
-                on_frame: VideoRecorder | None, clock: StageClock,
-                cuts: list[CutRequest]) -> tuple[list[CutAttempt], list[list], float]:
+                on_frame: VideoRecorder | None, clock: StageClock, cuts: list[CutRequest],
+                telemetry) -> tuple[list[CutAttempt], list[list], float]:
     """The two passes of ``--sides both`` (:mod:`vinebench.two_sides`): each target planned from both sides on
     the untouched vine and given to the side that reaches it with the least joint travel; the first side's
     pass, then the other side's with what the first left, then the first side again for what the other
@@ -503,11 +544,12 @@ def _both_sides(ts: TrialScene, planning: PlanningStage, params: PlannerParams, 
         world.cutter.replay(world.model, made)
         if on_frame is not None:
             on_frame.follow(world)  # the VideoRecorder
+        telemetry.offset_s = sim_time - world.sim.time()  # one time line over the passes
         asked = [facing_side(targets[i], side) for i in ids]
         with clock("planning"):
             plan = (planning.plan if side == first and not passes and len(ids) == len(targets)
                     else planners[side].plan(asked, world.sim.base_x(), sides=not params.replan))
-        attempts, ran, t = _side_pass(world, plan, asked, planners[side], params, motion, on_frame, clock)
+        attempts, ran, t = _side_pass(world, plan, asked, planners[side], params, motion, on_frame, clock, telemetry)
         passes.append(ran)
         sim_time += t
         for a in attempts:
@@ -521,7 +563,8 @@ def _both_sides(ts: TrialScene, planning: PlanningStage, params: PlannerParams, 
 
 def write_after(ts: TrialScene, vine: VineSpec, seg: Segmentation, pruning: PruningStage, execution: Execution,
                 scoring: TrialScore, *, multi: bool, out: Path) -> None:
-    """``after.png`` (the same camera after the trial, robot hidden), ``pruned_vine.json`` and ``overlay.png``."""
+    """``after.png`` (the same camera after the trial, robot hidden), ``pruned_vine.json``, ``telemetry.json``,
+    ``robot.png`` and ``overlay.png``."""
     import cv2
 
     from pruning.overlay import draw_overlay
@@ -537,6 +580,12 @@ def write_after(ts: TrialScene, vine: VineSpec, seg: Segmentation, pruning: Prun
     cv2.imwrite(str(out / "after.png"), cv2.cvtColor(after.rgb, cv2.COLOR_RGB2BGR))
     made = [(c["organ"], c["s"]) for a in execution.attempts for c in a.cuts]
     write_json(out / "pruned_vine.json", prune_spec(vine, made).to_dict())
+    if execution.telemetry is not None:
+        write_json(out / "telemetry.json", execution.telemetry.to_json())
+    if execution.last_cut_pose is not None:
+        q, base_x, side = execution.last_cut_pose
+        where = ts.other if ts.other is not None and side == ts.other.side else world
+        cv2.imwrite(str(out / "robot.png"), cv2.cvtColor(robot_image(where, vine, q, base_x), cv2.COLOR_RGB2BGR))
     if multi:
         # The plant models live in the row views' pixels: on the whole-vine image draw the cuts,
         # projected into it, without the per-view models.
@@ -554,7 +603,8 @@ def write_after(ts: TrialScene, vine: VineSpec, seg: Segmentation, pruning: Prun
 
 def trial_metrics(scoring: TrialScore, planning: PlanningStage, execution: Execution, pruning: PruningStage,
                   wall0: float, clock: StageClock) -> dict[str, Any]:
-    """``results.json["metrics"]``: the scoring's, simulated time, base travel, tracking error, wall times."""
+    """``results.json["metrics"]``: the scoring's, simulated time, base travel, tracking error, the executed
+    cuts that broke a limit (:attr:`vinebench.attempts.CutAttempt.limit_violation`), wall times."""
     m = scoring.metrics.to_json()
     executed = scoring.metrics.cuts_attempted
     plans = execution.plans or [planning.plan]
@@ -566,6 +616,7 @@ def trial_metrics(scoring: TrialScore, planning: PlanningStage, execution: Execu
         "cuts_by_side": cuts_by_side(scoring, execution.attempts),
         "pruning_cuts": len(pruning.cuts),
         "max_tracking_error_m": max((a.tracking_error_m or 0.0 for a in execution.attempts), default=0.0),
+        "limit_violations": sum(1 for a in execution.attempts if a.limit_violation),
         "wall_time_s": round(time.perf_counter() - wall0, 3),
         "stage_wall_time_s": clock.times,
         "pruning": pruning.metrics,
