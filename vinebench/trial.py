@@ -388,7 +388,8 @@ def work_camera(vine: VineSpec, side: str = "-y"):
 
     lo, hi = vine.bounds()
     c = 0.5 * (lo + hi)
-    return CameraModel.d435(look_at(np.array([c[0] + 1.3, 1.3 if side == "+y" else -1.3, c[2] + 0.4]),
+    sign = 1.0 if side == "+y" else -1.0  # the other side's arm is this one turned by pi: so is its camera
+    return CameraModel.d435(look_at(np.array([c[0] - 1.3 * sign, 1.3 * sign, c[2] + 0.4]),
                                     np.array([c[0], 0.0, c[2] - 0.1])), *VIDEO_SIZE)
 
 
@@ -402,6 +403,7 @@ def robot_image(world, vine: VineSpec, q: np.ndarray, base_x: float) -> np.ndarr
 
     scratch = mujoco.MjData(world.model)
     _place(world.sim, scratch, q, base_x)
+    mujoco.mj_camlight(world.model, scratch)  # the kinematics leave the lights' directions unset
     renderer = SceneRenderer(world.model, *VIDEO_SIZE)
     try:
         return renderer.render_raw(scratch, work_camera(vine, world.side))[0]
