@@ -11,7 +11,7 @@ approach along world +y (the camera and robot side), and checked against the kep
 (its first 15 cm as spheres along the centreline): a position is clear when no blade or the
 housing comes within 1 mm of it and none of it lies between the open blades. Prints, per
 cut, which of the 6 points have a clear position, and how many cuts have one anywhere.
-The shear's boxes come from :class:`control.description.ShearSpec`; the robot arm, the other
+The shear's boxes come from its :class:`control.tool_spec.ToolSpec` (the default bypass25); the robot arm, the other
 wood and the approach path are left out, so this is an upper bound on what the planner finds.
 """
 
@@ -26,23 +26,21 @@ import pinocchio as pin
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from control.description import SHEAR, ShearSpec  # noqa: E402
+from control.description import SHEAR  # noqa: E402
+from control.tool_spec import ToolSpec  # noqa: E402
 from sim.generator import generate  # noqa: E402
 from vinebench.evaluation.ground_truth import gt_cuts_and_regions  # noqa: E402
 from vinebench.io import parse_seed_range  # noqa: E402
 
 
-def shear_boxes(shear: ShearSpec) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(centre, half-size) [m] of the fixed blade, the open moving blade and the housing, in the tool frame
+def shear_boxes(shear: ToolSpec) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(centre, half-size) [m] of the tool's boxes (the body's, the open moving blade's) in the tool frame
     (x blade-plane normal, y closing direction, z approach; origin at the cutting point)."""
-    to_tool = np.array([0.0, 0.0, -shear.tool_offset])
-    pivot = np.array([0.0, 0.0, shear.pivot_z])
-    blade_half = np.asarray(shear.blade_size) / 2
-    return [
-        (np.asarray(shear.fixed_blade_centre) + to_tool, blade_half),
-        (np.asarray(shear.moving_blade_centre) + pivot + to_tool, blade_half),
-        (np.asarray(shear.housing_centre) + to_tool, np.asarray(shear.housing_size) / 2),
-    ]
+    to_tool = -np.asarray(shear.tool_frame_m)
+    pivot = np.asarray(shear.moving.origin_m)
+    return ([(np.asarray(s.centre_m) + to_tool, np.asarray(s.size_m) / 2) for s in shear.body.shapes if s.type == "box"]
+            + [(np.asarray(s.centre_m) + pivot + to_tool, np.asarray(s.size_m) / 2)
+               for s in shear.moving.shapes if s.type == "box"])
 
 
 def _box_distance(p: np.ndarray, centre: np.ndarray, half: np.ndarray) -> np.ndarray:
@@ -50,12 +48,13 @@ def _box_distance(p: np.ndarray, centre: np.ndarray, half: np.ndarray) -> np.nda
     return np.linalg.norm(np.maximum(d, 0.0), axis=-1) + np.minimum(d.max(axis=-1), 0.0)
 
 
-def clear_poses(centre: np.ndarray, axis: np.ndarray, pts: np.ndarray, radii: np.ndarray, shear: ShearSpec,
+def clear_poses(centre: np.ndarray, axis: np.ndarray, pts: np.ndarray, radii: np.ndarray, shear: ToolSpec,
                 turns_deg=range(-90, 91, 15), tilts_deg=(0.0, 15.0, 25.0), margin_m: float = 0.001) -> int:
     """Number of shear placements at ``centre`` (blade-plane normal ``axis``) clear of the wood ``pts``, ``radii``."""
     boxes = shear_boxes(shear)
-    jaw_lo = shear.pivot_z - shear.tool_offset  # [m] the jaw along z, pivot to blade tips
-    jaw_hi = jaw_lo + shear.blade_size[2]
+    blade = shear.moving.shapes[0].size_m  # the moving blade's box: thickness, width, length
+    jaw_lo = shear.moving.origin_m[2] - shear.tool_frame_m[2]  # [m] the jaw along z, pivot to blade tips
+    jaw_hi = jaw_lo + blade[2]
     z0 = np.array([0.0, 1.0, 0.0]) - axis[1] * axis
     z0 /= np.linalg.norm(z0)
     n = 0
@@ -68,7 +67,7 @@ def clear_poses(centre: np.ndarray, axis: np.ndarray, pts: np.ndarray, radii: np
                     p = (pts - centre) @ (R0 @ pin.exp3(tilt_axis * np.deg2rad(sign * tilt)))
                     if min((_box_distance(p, c, h) - radii).min() for c, h in boxes) <= margin_m:
                         continue
-                    in_jaw = ((np.abs(p[:, 0]) < shear.blade_size[0] + radii) & (np.abs(p[:, 1]) < shear.jaw_opening / 2)
+                    in_jaw = ((np.abs(p[:, 0]) < blade[0] + radii) & (np.abs(p[:, 1]) < shear.jaw_opening_m / 2)
                               & (p[:, 2] > jaw_lo) & (p[:, 2] < jaw_hi))
                     n += not in_jaw.any()
     return n

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from control.description import SHEAR, SHEAR_JOINT, TOOL_LINK, ShearSpec, robot_urdf_file
+from control.description import SHEAR, SHEAR_JOINT, TOOL_LINK, robot_urdf_file
+from control.tool_spec import ToolSpec
 from control.robots import RobotInfo, robot_info
 
 
@@ -22,7 +23,7 @@ class RobotModel:
     """Pinocchio model and data of one arm (joints: the arm's, in URDF order)."""
 
     info: RobotInfo
-    shear: ShearSpec
+    tool: ToolSpec
     model: pin.Model
     data: pin.Data
     tool_frame: int
@@ -74,10 +75,10 @@ class RobotModel:
         return bool(np.all(q >= self.q_lower + margin) and np.all(q <= self.q_upper - margin))
 
 
-def load_robot_model(name: str, shear: ShearSpec = SHEAR) -> RobotModel:
-    """Build the Pinocchio model of robot ``name`` from the shared URDF, blade locked open."""
+def load_robot_model(name: str, tool: ToolSpec = SHEAR) -> RobotModel:
+    """Build the Pinocchio model of robot ``name`` carrying ``tool`` from the shared URDF, the moving part locked open."""
     info = robot_info(name)
-    full = pin.buildModelFromUrdf(str(robot_urdf_file(name, shear)))
+    full = pin.buildModelFromUrdf(str(robot_urdf_file(name, tool)))
     blade = full.getJointId(SHEAR_JOINT)
     model = pin.buildReducedModel(full, [blade], pin.neutral(full))
     names = tuple(model.names[i] for i in range(1, model.njoints))
@@ -85,17 +86,17 @@ def load_robot_model(name: str, shear: ShearSpec = SHEAR) -> RobotModel:
     if len(info.accel_max) != n or len(info.jerk_max) != n or len(info.q_home) != n:
         raise ValueError(f"robot {name!r}: registry limits/home have the wrong length (arm has {n} joints)")
     # Triangle inequality: the tool is at most the sum of the link offsets after joint 1 away from it.
-    tool = model.frames[model.getFrameId(TOOL_LINK)]
+    frame = model.frames[model.getFrameId(TOOL_LINK)]
     chain = []
-    j = tool.parentJoint
+    j = frame.parentJoint
     while j > 1:
         chain.append(j)
         j = model.parents[j]
     radius = sum(float(np.linalg.norm(model.jointPlacements[k].translation)) for k in chain)
-    radius += float(np.linalg.norm(tool.placement.translation))
+    radius += float(np.linalg.norm(frame.placement.translation))
     return RobotModel(
         info=info,
-        shear=shear,
+        tool=tool,
         model=model,
         data=model.createData(),
         tool_frame=model.getFrameId(TOOL_LINK),

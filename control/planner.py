@@ -24,12 +24,13 @@ from control.model import RobotModel
 from control.planner_params import PlannerParams
 from control.robots import BaseMount
 from control.self_collision import SelfCollision
+from control.tool_spec import CULTIVAR_STRENGTH_N_PER_MM2, beyond_tool_note
 from control.trajectory import LinePath, TrajectoryError, line_path
 
 UNREACHABLE = "unreachable"
-TOO_THICK = "too_thick"
+INSUFFICIENT_FORCE = "insufficient_force"
 COLLISION = "collision"
-REFUSAL_REASONS = (UNREACHABLE, TOO_THICK, COLLISION)
+REFUSAL_REASONS = (UNREACHABLE, INSUFFICIENT_FORCE, COLLISION)
 
 
 @dataclass(frozen=True)
@@ -578,9 +579,10 @@ class Planner:
         refusals: list[Refusal] = []
         todo: list[CutTarget] = []
         for t in targets:
-            if t.diameter > robot.shear.capacity:
-                refusals.append(Refusal(t, TOO_THICK, f"diameter {t.diameter * 1000:.1f} mm exceeds the shear's "
-                                                      f"{robot.shear.capacity * 1000:.0f} mm capacity"))
+            # refused only when certain to fail: even the softest wood of the cultivar range is beyond the tool
+            if not robot.tool.can_cut(t.diameter, CULTIVAR_STRENGTH_N_PER_MM2[0]):
+                refusals.append(Refusal(t, INSUFFICIENT_FORCE, beyond_tool_note(robot.tool, t.diameter,
+                                                                                CULTIVAR_STRENGTH_N_PER_MM2[0])))
             else:
                 todo.append(t)
         lo, hi = self.mount.x_range
@@ -672,7 +674,7 @@ class Planner:
 
 
 __all__ = [
-    "COLLISION", "REFUSAL_REASONS", "TOO_THICK", "UNREACHABLE", "BaseStop", "CollisionCheck", "Plan", "CutTarget",
+    "COLLISION", "INSUFFICIENT_FORCE", "REFUSAL_REASONS", "UNREACHABLE", "BaseStop", "CollisionCheck", "Plan", "CutTarget",
     "PlanSummary", "PlannedCut", "Planner", "Refusal", "RefusalSummary", "StopSummary", "ToolCheck",
     "joint_limits_check", "order_cuts", "target_from_axes",
 ]

@@ -21,7 +21,7 @@ class SelfCollision:
 
     def __init__(self, robot: RobotModel) -> None:
         self.robot = robot
-        self.geom = pin.buildGeomFromUrdf(robot.model, str(robot_urdf_file(robot.info.name, robot.shear)),
+        self.geom = pin.buildGeomFromUrdf(robot.model, str(robot_urdf_file(robot.info.name, robot.tool)),
                                           pin.GeometryType.COLLISION)
         objs = self.geom.geometryObjects
         for go in objs:

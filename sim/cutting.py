@@ -32,6 +32,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from control.description import SHEAR
+from control.tool_spec import ToolSpec
 from sim.spec import Organ, VineSpec
 
 #: [m] how far either blade reaches from the cutting plane: a 4 mm blade 0.5 mm off it (control.description).
@@ -142,30 +144,36 @@ class ShearCutter:
     """Cuts the compiled vine where the closing shear's blade plane crosses it.
 
     segments: every vine capsule (see :class:`Segment`); node_geoms: organ id ->
-    bud geom ids by node index; jaw_radius_m: how far from the tool point (the
-    cutting point between the blades) a centreline crossing still lies between
-    the blades [m] (half the 25 mm jaw opening by default); capacity_m: the largest
-    diameter [m] the blades cut through: a closing that meets thicker wood stalls and
-    cuts nothing (:attr:`stalled` says on what), as a hand shear does.
+    bud geom ids by node index; tool: the :class:`control.tool_spec.ToolSpec` that cuts. A centreline
+    crossing within half the tool's jaw opening of the tool point (the cutting point) lies between
+    the blades. The blade cuts an organ there when the tool's ``max_force_n`` covers the force the wood
+    needs (``tool.force_needed_n`` with the vine's cutting strength: F = factor k pi d^2 / 4) and the
+    wood fits the opening; a closing that meets wood it cannot cut stalls and cuts nothing
+    (:attr:`stalled` says on what), as a hand shear does.
     """
 
     vine: VineSpec
     segments: list[Segment]
     node_geoms: dict[int, list[int]]
-    jaw_radius_m: float = 0.0125
-    capacity_m: float = math.inf
-    #: the last closing's stall: (organ id, s [m], diameter [m]) of each organ over capacity_m in the jaw
-    stalled: list[tuple[int, float, float]] = field(default_factory=list)
+    tool: ToolSpec = SHEAR
+    #: the last closing's stall: (organ id, s [m], diameter [m], needed force [N]) of each organ in the
+    #: jaw the tool could not cut
+    stalled: list[tuple[int, float, float, float]] = field(default_factory=list)
     detached_organs: set[int] = field(default_factory=set)
     cut_at: dict[int, float] = field(default_factory=dict)  # organ id -> shortest cut s [m]
     kerf: dict[int, tuple[int, int]] = field(default_factory=dict)  # stub geom id -> its (contype, conaffinity)
 
     @classmethod
-    def from_scene(cls, scene, jaw_radius_m: float = 0.0125, capacity_m: float = math.inf) -> "ShearCutter":
-        """The cutter of a compiled :class:`sim.scene.VineScene` (robot attached or not)."""
+    def from_scene(cls, scene, tool: ToolSpec = SHEAR) -> "ShearCutter":
+        """The cutter of ``tool`` in a compiled :class:`sim.scene.VineScene` (robot attached or not)."""
         segments = [Segment(organ_id, b, g, s0, s1)
                     for organ_id, segs in scene.organ_segments.items() for b, g, s0, s1 in segs]
-        return cls(scene.vine, segments, dict(scene.node_geoms), jaw_radius_m, capacity_m)
+        return cls(scene.vine, segments, dict(scene.node_geoms), tool)
+
+    @property
+    def jaw_radius_m(self) -> float:
+        """[m] how far from the cutting point a crossing still lies between the blades: half the opening."""
+        return self.tool.jaw_opening_m / 2.0
 
     def segment_of(self, geom_id: int) -> Segment | None:
         return self._by_geom().get(geom_id)
@@ -228,12 +236,14 @@ class ShearCutter:
     def close(self, model, data, tool_pos: np.ndarray, blade_normal: np.ndarray) -> list[CutEvent]:
         """Cut everything between the blades and detach what lies beyond; returns the cuts made.
 
-        Nothing is cut when wood thicker than :attr:`capacity_m` lies between the blades (a stall)."""
+        Nothing is cut when the jaw holds wood the tool cannot cut (a stall: too hard for its force or
+        too thick for its opening)."""
         events = []
         n = np.asarray(blade_normal, dtype=float)
         crossing = self.crossings(model, data, tool_pos, blade_normal)
+        k = self.vine.cutting_strength_n_per_mm2
         thickness = [(seg.organ_id, float(s), 2 * self.vine.organ(seg.organ_id).radius_at(s)) for seg, s, _ in crossing]
-        self.stalled = [t for t in thickness if t[2] > self.capacity_m]
+        self.stalled = [(o, s, d, self.tool.force_needed_n(d, k)) for o, s, d in thickness if not self.tool.can_cut(d, k)]
         if self.stalled:
             return events
         for seg, s, x in crossing:

@@ -32,8 +32,9 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
+from control.tool_spec import CULTIVAR_STRENGTH_N_PER_MM2
 from sim.geometry import exit_arc_length
-from sim.spec import Organ, VineSpec, validate_spec
+from sim.spec import WOOD_KEY, WOOD_STRENGTH_KEY, Organ, VineSpec, validate_spec
 
 Range = tuple[float, float]
 IntRange = tuple[int, int]
@@ -45,6 +46,9 @@ class StyleError(ValueError):
     def __init__(self, message: str, key: str | None = None):
         super().__init__(message)
         self.key = key
+
+#: The wood's cutting strength per vine, from its own random stream (seed, WOOD_STREAM).
+WOOD_STREAM = 1
 
 
 @dataclass(frozen=True)
@@ -139,6 +143,10 @@ class CordonSpurStyle:
     """Base diameter of a too-thick cane [m]."""
     thick_threshold_m: float = 0.014
     """Canes with a base diameter above this are tagged ``too_thick`` [m]."""
+    cutting_strength_n_per_mm2: Range = CULTIVAR_STRENGTH_N_PER_MM2
+    """The cultivar's cutting strength k [N per mm^2 of cross-section, flat blade]; one k per vine, drawn
+    from a stream of its own (the organs' draws are unchanged). A blade needs F = k pi d^2 / 4
+    (control.tool_spec.CULTIVAR_STRENGTH_N_PER_MM2 gives the sources)."""
     cane_taper: Range = (0.45, 0.7)
     """Tip radius / base radius of a cane."""
     cane_tilt_deg: float = 15.0
@@ -672,7 +680,8 @@ def generate(seed: int, style: str | CordonSpurStyle = "cordon-spur", overrides:
     _geometric_tags(st, b.organs, roots)
 
     trellis, scene = _trellis(rng, st, b.organs, cz), _scene(rng, st)
-    extra = {"seed": int(seed), "style": {"name": name, **st.to_dict()}}
+    wood = {WOOD_STRENGTH_KEY: round(_u(np.random.default_rng((int(seed), WOOD_STREAM)), st.cutting_strength_n_per_mm2), 3)}
+    extra = {"seed": int(seed), "style": {"name": name, **st.to_dict()}, WOOD_KEY: wood}
     spec = VineSpec(f"{name}-{int(seed):06d}", b.organs, trellis=trellis, scene=scene, extra=extra)
     # Round-trip through the file form so the returned object is exactly what a saved file loads to.
     spec = VineSpec.from_dict(spec.to_dict(), validate=False)

@@ -10,7 +10,8 @@ limits agree. MuJoCo-only additions, none of which enter the arm's mass matrix:
   mass :data:`PLATFORM_MASS`, position servo ``{prefix}platform``; its
   stiffness keeps the arm's reaction forces from moving it more than ~0.1 mm.
 * ``{prefix}motor/{joint}`` torque motors with the URDF effort limits.
-* ``{prefix}shear`` position servo on ``{prefix}shear_joint``.
+* ``{prefix}shear`` position servo on ``{prefix}shear_joint`` (the tool's moving part: a shear's blade
+  on a revolute joint, a rotary cutter's bit on a prismatic one; constants per joint type below).
 
 Names carry ``prefix`` (default ``robot/``): bodies are ``robot/panda_link3``,
 ``robot/tool``, ...; robot geoms use the ROBOT contact bits of :mod:`sim.arena`
@@ -24,9 +25,10 @@ from typing import Callable
 import mujoco
 import numpy as np
 
-from control.description import SHEAR_JOINT, TOOL_LINK, robot_urdf_file
+from control.description import SHEAR, SHEAR_JOINT, TOOL_LINK, robot_urdf_file
 from control.model import RobotModel
 from control.robots import BaseMount, robot_info
+from control.tool_spec import ToolSpec
 from sim.arena import CONTACT_ROBOT, CONTACT_VINE, CONTACT_WORLD
 
 PLATFORM_MASS = 300.0  # [kg] platform carrying the arm
@@ -39,6 +41,19 @@ SHEAR_TORQUE = 5.0  # [N m] blade servo torque limit, closing
 #: [N m] torque that opens the blade (as a pneumatic or electric shear's return spring does): weak, so
 #: that a kept cane in the opening blade's way is pushed aside at a few newtons, not struck at tens.
 SHEAR_OPEN_TORQUE = 0.15
+#: A prismatic moving part (a rotary cutter's bit swept across the cutting point): its carriage servo
+#: [N/m], the carriage's reflected mass [kg], damping [N s/m], the closing force limit and the weak
+#: return force [N], in the roles of the blade's constants above.
+SWEEP_KP = 4000.0
+SWEEP_ARMATURE = 0.05
+SWEEP_DAMPING = 20.0
+SWEEP_FORCE = 15.0
+SWEEP_OPEN_FORCE = 1.5
+#: joint type -> (kp, armature, damping, closing limit, opening limit) of the moving part's servo
+MOVING_SERVO = {"revolute": (SHEAR_KP, SHEAR_ARMATURE, SHEAR_DAMPING, SHEAR_TORQUE, SHEAR_OPEN_TORQUE),
+                "prismatic": (SWEEP_KP, SWEEP_ARMATURE, SWEEP_DAMPING, SWEEP_FORCE, SWEEP_OPEN_FORCE)}
+#: joint type -> how near ``closed`` [rad or m] the moving part counts as closed
+CLOSED_TOLERANCE = {"revolute": 0.03, "prismatic": 0.002}
 DEFAULT_PREFIX = "robot/"
 
 
@@ -52,22 +67,24 @@ def attach_robot(
     base_x: float = 0.0,
     mount: BaseMount | None = None,
     prefix: str = DEFAULT_PREFIX,
+    tool: ToolSpec = SHEAR,
 ) -> mujoco.MjsBody:
-    """Attach robot ``robot_name`` with its shear to ``world`` on a platform at ``base_x`` [m].
+    """Attach robot ``robot_name`` carrying ``tool`` to ``world`` on a platform at ``base_x`` [m].
 
     ``mount`` (default: the robot's registry entry) places the arm base at
     (x, mount.y, mount.z) with ``mount.yaw`` about z. Returns the platform body.
     """
     info = robot_info(robot_name)
     mount = mount or info.mount
-    arm = mujoco.MjSpec.from_file(str(robot_urdf_file(robot_name)))
+    arm = mujoco.MjSpec.from_file(str(robot_urdf_file(robot_name, tool)))
+    kp, armature, damping, close_limit, open_limit = MOVING_SERVO[tool.moving.joint]
     for g in arm.geoms:
         g.contype, g.conaffinity = CONTACT_ROBOT, CONTACT_WORLD | CONTACT_VINE
         g.group = 2
     for j in arm.joints:
         j.damping, j.armature, j.frictionloss = [0.0, 0.0, 0.0], 0.0, 0.0
     blade = arm.joint(SHEAR_JOINT)
-    blade.armature, blade.damping = SHEAR_ARMATURE, [SHEAR_DAMPING, 0.0, 0.0]
+    blade.armature, blade.damping = armature, [damping, 0.0, 0.0]
 
     platform = world.worldbody.add_body(name=f"{prefix}platform", pos=[base_x, mount.y, 0.0])
     lo, hi = mount.x_range
@@ -92,8 +109,8 @@ def attach_robot(
         act.ctrlrange = [-efforts[jn], efforts[jn]]
         act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
     shear = world.add_actuator(name=f"{prefix}shear", target=f"{prefix}{SHEAR_JOINT}", trntype=mujoco.mjtTrn.mjTRN_JOINT)
-    shear.set_to_position(kp=SHEAR_KP)
-    shear.forcerange = [-SHEAR_OPEN_TORQUE, SHEAR_TORQUE]  # + closes
+    shear.set_to_position(kp=kp)
+    shear.forcerange = [-open_limit, close_limit]  # + closes
     shear.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
     drive = world.add_actuator(name=f"{prefix}platform", target=f"{prefix}platform_x", trntype=mujoco.mjtTrn.mjTRN_JOINT)
     drive.set_to_position(kp=PLATFORM_KP, kv=PLATFORM_KV)
@@ -146,10 +163,10 @@ class MujocoRobot:
         self.data.ctrl[self.motor] = tau
 
     def command_shear(self, closed: bool) -> None:
-        self.data.ctrl[self.shear_act] = self.robot.shear.close_angle if closed else 0.0
+        self.data.ctrl[self.shear_act] = self.robot.tool.moving.closed if closed else 0.0
 
     def shear_closed(self) -> bool:
-        return bool(self.data.qpos[self.blade_qadr] >= self.robot.shear.close_angle - 0.03)
+        return bool(self.data.qpos[self.blade_qadr] >= self.robot.tool.moving.closed - CLOSED_TOLERANCE[self.robot.tool.moving.joint])
 
     def base_x(self) -> float:
         return self.base_x0 + float(self.data.qpos[self.base_qadr])

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from control.tool_spec import CULTIVAR_STRENGTH_N_PER_MM2
 from perception.base import CATEGORIES  # the COCO categories (ids 1..5), perception's classes
 from sim import spec_limits as lim
 
@@ -173,6 +174,13 @@ class Organ:
         return d
 
 
+#: The optional top-level block of the wood's properties and its cutting-strength key.
+WOOD_KEY = "wood"
+WOOD_STRENGTH_KEY = "cutting_strength_n_per_mm2"
+#: [N/mm^2] the cutting strength of a spec without a ``wood`` block: the middle of the cultivar range.
+DEFAULT_CUTTING_STRENGTH = sum(CULTIVAR_STRENGTH_N_PER_MM2) / 2.0
+
+
 @dataclass
 class VineSpec:
     """A whole vine: organs plus optional ``trellis``, ``camera`` and ``scene`` blocks."""
@@ -209,6 +217,12 @@ class VineSpec:
                 out.append(c)
                 stack.append(c.id)
         return out
+
+    @property
+    def cutting_strength_n_per_mm2(self) -> float:
+        """The wood's cutting strength k [N per mm^2 of cross-section, flat blade]: ``wood.cutting_strength_n_per_mm2``,
+        or :data:`DEFAULT_CUTTING_STRENGTH` for a spec without it."""
+        return float(self.extra.get(WOOD_KEY, {}).get(WOOD_STRENGTH_KEY, DEFAULT_CUTTING_STRENGTH))
 
     @property
     def main_cordon(self) -> Organ:
@@ -504,6 +518,7 @@ def validate_spec(spec: VineSpec) -> None:
                     f"origin lies {outside * 1000:.1f} mm outside the surface of parent {p.id} (max {ORIGIN_TOLERANCE_M * 1000:.0f} mm)",
                 )
     _check_trellis(spec.trellis)
+    _check_wood(spec.extra.get(WOOD_KEY))
     _check_scene(spec.scene)
     _check_camera(spec.camera)
 
@@ -555,6 +570,15 @@ def _check_organ_values(o: Organ, k: int) -> None:
     _at_most(len(o.nodes), lim.MAX_NODES_PER_CANE, o.id, "nodes", "nodes")
     for s in o.nodes:
         _number(s, o.id, "nodes")
+
+
+def _check_wood(w: Any) -> None:
+    """The optional ``wood`` block: its cutting strength within :data:`sim.spec_limits.CUTTING_STRENGTH_N_PER_MM2`."""
+    if w is None:
+        return
+    w = _obj(w, WOOD_KEY)
+    if WOOD_STRENGTH_KEY in w:
+        _real(w[WOOD_STRENGTH_KEY], f"{WOOD_KEY}.{WOOD_STRENGTH_KEY}", *lim.CUTTING_STRENGTH_N_PER_MM2, " N/mm^2")
 
 
 def _check_trellis(t: Any) -> None:

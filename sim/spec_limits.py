@@ -85,3 +85,8 @@ MAX_FILE_BYTES: int = 64 * 2**20
 MAX_DEPTH: int = 64
 #: Longest integer literal [digits]: 19 holds every int64, seeds up to MAX_SEED included.
 MAX_INT_DIGITS: int = 19
+
+# -- wood block -----------------------------------------------------------------------------
+#: ``wood.cutting_strength_n_per_mm2`` [N per mm^2 of cross-section]: around the cultivars measured
+#: (about 10-18) with room for softer and harder wood.
+CUTTING_STRENGTH_N_PER_MM2: tuple[float, float] = (1.0, 100.0)

@@ -8,7 +8,7 @@ import pytest
 from control.description import SHEAR, robot_urdf
 from control.ik import solve_cut_pose, solve_from, pose_error
 from control.model import load_robot_model
-from control.planner import (COLLISION, TOO_THICK, UNREACHABLE, Planner, order_cuts,
+from control.planner import (COLLISION, INSUFFICIENT_FORCE, UNREACHABLE, Planner, order_cuts,
                              target_from_axes)
 from control.planner_params import PlannerParams
 from control.robots import ROBOTS, RobotError, robot_info
@@ -39,10 +39,16 @@ def test_generated_urdf_has_shear_instead_of_gripper_and_absolute_meshes():
     assert 'fusestatic="false"' in text
 
 
-def test_shear_spec_matches_the_issue():
-    assert SHEAR.jaw_opening == pytest.approx(0.025)
-    assert SHEAR.capacity == pytest.approx(0.020)
-    assert 0.3 <= SHEAR.mass <= 0.5
+def test_the_default_shear_matches_the_issue():
+    """A 25 mm bypass shear of about 0.4 kg that cuts 20 mm wood of typical strength (the middle of the
+    cultivar range), as the fixed 20 mm capacity it replaces did, but not of the hardest."""
+    from control.tool_spec import CULTIVAR_STRENGTH_N_PER_MM2
+
+    lo, hi = CULTIVAR_STRENGTH_N_PER_MM2
+    assert SHEAR.name == "bypass25" and SHEAR.kind == "bypass"
+    assert SHEAR.jaw_opening_m == pytest.approx(0.025)
+    assert SHEAR.can_cut(0.020, (lo + hi) / 2) and not SHEAR.can_cut(0.020, hi)
+    assert 0.3 <= SHEAR.mass_kg <= 0.5
 
 
 def test_ik_reaches_random_reachable_tool_poses_within_1mm_1deg(robot):
@@ -194,11 +200,16 @@ def test_unreachable_target_is_reported_unreachable(robot):
     assert [(r.target.id, r.reason) for r in plan.refusals] == [("far", UNREACHABLE)]
 
 
-def test_too_thick_target_is_refused_as_too_thick(robot):
-    thick = target_from_axes("thick", [0.0, 0.0, 1.1], [1, 0, 0], [0, 1, 0], 0.025)
-    plan = Planner(robot).plan([thick])
-    assert [(r.target.id, r.reason) for r in plan.refusals] == [("thick", TOO_THICK)]
-    assert "20 mm" in plan.refusals[0].detail
+def test_a_target_beyond_the_tool_even_in_the_softest_wood_is_refused_as_insufficient_force(robot):
+    """The planner refuses only what is certain to fail: wood thicker than the opening, or needing more
+    than the tool's force at the low end of the cultivar range; a 22 mm cane that soft wood allows is tried."""
+    thick = target_from_axes("thick", [0.0, 0.0, 1.1], [1, 0, 0], [0, 1, 0], 0.026)
+    hard = target_from_axes("hard", [0.0, 0.0, 1.1], [1, 0, 0], [0, 1, 0], 0.024)
+    plan = Planner(robot).plan([thick, hard])
+    assert [(r.target.id, r.reason) for r in plan.refusals] == [("thick", INSUFFICIENT_FORCE), ("hard", INSUFFICIENT_FORCE)]
+    assert "25 mm opening" in plan.refusals[0].detail and "4500 N" in plan.refusals[1].detail
+    tried = Planner(robot).plan([target_from_axes("soft", [0.0, 0.0, 1.1], [1, 0, 0], [0, 1, 0], 0.022)])
+    assert all(r.reason != INSUFFICIENT_FORCE for r in tried.refusals)
 
 
 def test_colliding_target_is_refused_as_collision():

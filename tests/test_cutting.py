@@ -101,20 +101,25 @@ def test_stub_end_in_the_kerf_loses_contacts_until_released(scene):
             assert (int(model.geom_contype[g]), int(model.geom_conaffinity[g])) == before[g]
 
 
-def test_a_closing_on_wood_over_the_shear_capacity_stalls_and_cuts_nothing(scene):
-    """A hand shear stalls on a branch thicker than it cuts: nothing is cut or detached, and the
-    cutter says on what it stalled. With the capacity above the diameter the same closing cuts."""
+def test_a_closing_on_wood_needing_more_than_the_tools_force_stalls_and_cuts_nothing(scene):
+    """A hand shear stalls on a branch harder than its force cuts: nothing is cut or detached, and the
+    cutter says on what it stalled and the force it needed. With the force above that the same closing cuts."""
+    import dataclasses
+
+    from control.description import SHEAR
+
     fresh = build_scene(scene.vine, np.random.default_rng(0))
     model, data = fresh.model, mujoco.MjData(fresh.model)
     mujoco.mj_forward(model, data)
     cane, s = fresh.vine.organ(3), 0.1
     d = 2 * cane.radius_at(s)
     contacts = model.geom_contype.copy()
-    stalled = ShearCutter.from_scene(fresh, capacity_m=0.9 * d)
+    need = SHEAR.force_needed_n(d, fresh.vine.cutting_strength_n_per_mm2)
+    stalled = ShearCutter.from_scene(fresh, dataclasses.replace(SHEAR, max_force_n=0.9 * need))
     assert stalled.close(model, data, cane.point_at(s), cane.tangent_at(s)) == []
-    assert [(o, round(x, 6)) for o, _, x in stalled.stalled] == [(3, round(d, 6))]
+    assert [(o, round(x, 6), round(f, 3)) for o, _, x, f in stalled.stalled] == [(3, round(d, 6), round(need, 3))]
     assert np.array_equal(model.geom_contype, contacts) and not stalled.cut_at
-    cutter = ShearCutter.from_scene(fresh, capacity_m=1.1 * d)
+    cutter = ShearCutter.from_scene(fresh, dataclasses.replace(SHEAR, max_force_n=1.1 * need))
     assert [e.organ for e in cutter.close(model, data, cane.point_at(s), cane.tangent_at(s))] == [3]
     assert cutter.stalled == []
 

@@ -11,24 +11,28 @@ from control.interface import RobotInterface
 from control.model import load_robot_model
 from control.planner import COLLISION, Planner, target_from_axes
 from control.robots import ROBOTS
+from control.tool_spec import load_tool, shipped_tools
 from control.trajectory import Limits, point_to_point, time_line
 from sim.robot import MujocoRobot, attach_robot, collision_checker
 
 ROBOT_NAMES = sorted(ROBOTS)
 
 
-def _bare_world(name: str, base_x: float = 0.0):
-    """Ground plane and the robot only, on the scene's physics settings (2 ms Euler)."""
+def _bare_world(name: str, base_x: float = 0.0, tool=None):
+    """Ground plane and the robot (carrying ``tool``, default the shear) only, on the scene's physics
+    settings (2 ms Euler)."""
+    from control.description import SHEAR
     from sim.scene import TIMESTEP_S
 
+    tool = tool or SHEAR
     world = mujoco.MjSpec()
     world.option.timestep = TIMESTEP_S
     world.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
     world.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[5.0, 5.0, 0.1])
-    attach_robot(world, name, base_x)
+    attach_robot(world, name, base_x, tool=tool)
     model = world.compile()
     data = mujoco.MjData(model)
-    robot = load_robot_model(name)
+    robot = load_robot_model(name, tool)
     sim = MujocoRobot(model, data, robot)
     sim.reset(robot.q_home, base_x)
     return robot, sim
@@ -67,6 +71,45 @@ def test_tool_fk_and_mass_matrix_agree_between_pinocchio_and_mujoco(name):
         assert np.max(np.abs(M[np.ix_(sim.vadr, sim.vadr)] - robot.mass_matrix(q))) <= 1e-6
 
 
+@pytest.mark.parametrize("tool_name", shipped_tools())
+def test_every_tools_urdf_and_its_mujoco_model_agree_on_forward_kinematics(tool_name):
+    """The tool's URDF (Pinocchio: the tool frame; the moving part's link with it open and closed) and
+    its MuJoCo model (the tool body, the moving part's body) put them in the same place."""
+    import pinocchio as pin
+
+    from control.description import robot_urdf_file
+
+    tool = load_tool(tool_name)
+    robot, sim = _bare_world("panda", 0.1, tool)
+    full = pin.buildModelFromUrdf(str(robot_urdf_file("panda", tool)))
+    fdata, blade_frame = full.createData(), full.getFrameId("shear_blade")
+    blade_body = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_BODY, "robot/shear_blade")
+    lo, hi = np.maximum(robot.q_lower, -np.pi), np.minimum(robot.q_upper, np.pi)
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        q = rng.uniform(lo, hi)
+        sim.reset(q, 0.1)
+        world_from_base = robot.info.mount.world_from_base(0.1)
+        assert np.max(np.abs(world_from_base @ robot.tool_pose(q) - sim.tool_pose())) <= 1e-6
+        for moving in (0.0, tool.moving.closed):
+            sim.data.qpos[sim.blade_qadr] = moving
+            mujoco.mj_kinematics(sim.model, sim.data)
+            pin.framesForwardKinematics(full, fdata, np.append(q, moving))
+            p_pin = (world_from_base @ fdata.oMf[blade_frame].homogeneous)[:3, 3]
+            assert np.max(np.abs(p_pin - sim.data.xpos[blade_body])) <= 1e-6
+
+
+@pytest.mark.parametrize("tool_name", shipped_tools())
+def test_every_tools_moving_part_closes_and_opens_on_command(tool_name):
+    robot, sim = _bare_world("panda", tool=load_tool(tool_name))
+    ex = Executor(robot, sim)
+    assert not sim.shear_closed()
+    ex.shear(True, robot.q_home)
+    assert sim.shear_closed()
+    ex.shear(False, robot.q_home, timeout=0.5)
+    assert not sim.shear_closed()
+
+
 def test_mujoco_robot_implements_the_robot_interface():
     _, sim = _bare_world("panda")
     assert isinstance(sim, RobotInterface)
@@ -89,16 +132,6 @@ def test_computed_torque_tracking_error_at_the_cut_is_below_2mm(name):
         ex.follow(time_line(cut.approach, limits, sim.control_dt))
         err = np.linalg.norm(sim.tool_pose()[:3, 3] - t.position)
         assert err <= 2e-3, f"{name} cut {i}: {err * 1000:.2f} mm"
-
-
-def test_shear_closes_and_opens_on_command():
-    robot, sim = _bare_world("panda")
-    ex = Executor(robot, sim)
-    assert not sim.shear_closed()
-    ex.shear(True, robot.q_home)
-    assert sim.shear_closed()
-    ex.shear(False, robot.q_home, timeout=0.5)
-    assert not sim.shear_closed()
 
 
 def test_the_blade_opens_on_a_weak_torque_and_is_open_within_half_a_second():
@@ -289,7 +322,7 @@ def test_collision_checker_sees_the_closing_blade_sweep():
     robot, sim, T = _probe_world("arena/post/probe", -0.01)
     check = collision_checker(sim)
     assert check(robot.q_home, 0.0, None) is None
-    assert "shear_blade would touch arena/post/probe" in check(robot.q_home, 0.0, None, blade=robot.shear.close_angle)
+    assert "shear_blade would touch arena/post/probe" in check(robot.q_home, 0.0, None, blade=robot.tool.moving.closed)
 
 
 def test_clearance_meter_measures_the_gap_to_what_the_shear_must_not_touch():
@@ -318,7 +351,7 @@ def test_clearance_meter_counts_the_closing_blade_at_a_cut_pose():
     robot, sim, T = _probe_world("vine/o7/s0", -0.01)
     here = target_from_axes("t", T[:3, 3], T[:3, 0], T[:3, 2], 0.01, organ_id=3)
     away = target_from_axes("t", T[:3, 3] + 0.05 * T[:3, 2], T[:3, 0], T[:3, 2], 0.01, organ_id=3)
-    sweep = tuple(f * robot.shear.close_angle for f in (0.25, 0.5, 0.75, 1.0))
+    sweep = tuple(f * robot.tool.moving.closed for f in (0.25, 0.5, 0.75, 1.0))
     open_gap = clearance_meter(sim, reach_m=0.05)(robot.q_home, 0.0, here)
     assert open_gap > 0.002
     assert clearance_meter(sim, reach_m=0.05, sweep=sweep)(robot.q_home, 0.0, here) <= 0.0

@@ -100,12 +100,12 @@ def test_wrong_organ_missed_and_refusals():
     assert missed.gt[0]["reason"] == "missed" and missed.gt[0]["detail"] == "the shear closed without cutting"
     withheld = score_trial(vine, GT[:1], [{**attempt(0, 2, []), "withheld": "not closed: organ(s) [3] pushed into the jaw"}])
     assert withheld.gt[0]["reason"] == "missed" and "pushed into the jaw" in withheld.gt[0]["detail"]
-    note = "stalled on organ 2 (22.4 mm): over the shear's 20 mm capacity"
+    note = "stalled on organ 2 (22.4 mm at 14 N/mm^2 needs 5518 N, over bypass25's 4500 N)"
     stalled = score_trial(vine, GT[:1], [{**attempt(0, 2, []), "stalled": note}])
-    assert stalled.gt[0]["reason"] == "too_thick" and stalled.gt[0]["detail"] == f"the shear {note}"
+    assert stalled.gt[0]["reason"] == "insufficient_force" and stalled.gt[0]["detail"] == f"the shear {note}"
     unplanned = score_trial(vine, GT[:1], [])
     assert unplanned.gt[0]["reason"] == "missed" and unplanned.metrics.cut_success_rate == 0.0
-    for reason in ("unreachable", "too_thick"):
+    for reason in ("unreachable", "insufficient_force"):
         r = score_trial(vine, GT[:1], [attempt(0, 2, [], status="refused", reason=reason)])
         assert r.gt[0]["reason"] == reason and r.metrics.cuts_attempted == 0
     assert score_trial(vine, GT[:1], [attempt(0, 2, [], status="refused", reason="unreachable")]).metrics.unreachable == 1
@@ -143,3 +143,30 @@ def test_refusal_of_the_organs_own_attempt_wins_over_a_neighbours_cut():
     attempts = [attempt(0, 2, [], status="refused", reason="collision"), attempt(1, 1, [cut(1, 0.03)])]
     r = score_trial(small_vine(), GT[:1], attempts)
     assert r.gt[0]["reason"] == "collision" and r.gt[0]["attempt"] == 0
+
+
+def test_a_ground_truth_cut_beyond_the_tool_is_left_for_hand_and_counted_apart():
+    """Cane 3 made 24 mm thick: over narrow_nose's 18 mm opening and, at the vine's strength, over
+    bypass25's force, within the rotary cutter's reach. Beyond the tool it fails as ``beyond_tool``
+    (what the attempt met kept as ``attempt_reason``), is listed in ``left_for_hand_cuts``, and
+    ``cut_success_rate_within_tool`` leaves it out while ``cut_success_rate`` does not."""
+    from control.tool_spec import load_tool
+
+    doc = small_vine().to_dict()
+    doc["organs"][3]["radius"] = 0.012
+    doc["wood"] = {"cutting_strength_n_per_mm2": 14.0}
+    vine = VineSpec.from_dict(doc)
+    attempts = [attempt(0, 2, [cut(2, 0.095)]), {**attempt(1, 3, []), "stalled": "stalled on organ 3"}]
+    for name, why in (("narrow_nose", "18 mm opening"), ("bypass25", "over bypass25's 4500 N")):
+        r = score_trial(vine, GT, attempts, tool=load_tool(name))
+        assert r.gt[0]["success"] and r.gt[1]["reason"] == "beyond_tool" and why in r.gt[1]["detail"]
+        assert r.gt[1]["attempt_reason"] == "insufficient_force"
+        m = r.metrics
+        assert m.left_for_hand == 1 and m.left_for_hand_cuts[0]["organ"] == 3
+        assert m.left_for_hand_cuts[0]["diameter_mm"] == pytest.approx(24.0)
+        assert m.cut_success_rate == 0.5 and m.cut_success_rate_within_tool == 1.0 and m.failures == {"beyond_tool": 1}
+        assert TrialScore.from_json(json.loads(json.dumps(r.to_json()))) == r
+    rotary = score_trial(vine, GT, attempts, tool=load_tool("rotary")).metrics
+    assert rotary.left_for_hand == 0 and rotary.cut_success_rate_within_tool == rotary.cut_success_rate == 0.5
+    only_thick = score_trial(vine, GT[1:], attempts[1:], tool=load_tool("narrow_nose")).metrics
+    assert only_thick.cut_success_rate == 0.0 and only_thick.cut_success_rate_within_tool is None

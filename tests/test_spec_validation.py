@@ -316,6 +316,18 @@ def test_generated_vines_are_valid_and_round_trip_through_a_file(tmp_path):
         assert load_spec(f).to_dict() == vine.to_dict()
 
 
+def test_the_wood_strength_is_optional_and_checked_against_its_limits():
+    """A spec without a ``wood`` block (every committed vine written before it) has the middle of the cultivar
+    range; a strength outside the limits is refused naming the field."""
+    from sim.spec import DEFAULT_CUTTING_STRENGTH, SpecError
+
+    doc = load_spec(ROOT / "assets" / "vines" / "trial_small.json").to_dict()
+    assert "wood" not in doc and VineSpec.from_dict(doc).cutting_strength_n_per_mm2 == DEFAULT_CUTTING_STRENGTH == 14.0
+    assert VineSpec.from_dict({**doc, "wood": {"cutting_strength_n_per_mm2": 11.5}}).cutting_strength_n_per_mm2 == 11.5
+    with pytest.raises(SpecError, match="wood.cutting_strength_n_per_mm2"):
+        VineSpec.from_dict({**doc, "wood": {"cutting_strength_n_per_mm2": 500.0}})
+
+
 def test_documented_limits_are_those_of_spec_limits():
     doc = (ROOT / "docs" / "vine-spec.md").read_text()
     for text in [
@@ -333,5 +345,6 @@ def test_documented_limits_are_those_of_spec_limits():
         f"| {lim.DISTRACTOR_VINES_PER_ROW[0]} to {lim.DISTRACTOR_VINES_PER_ROW[1]} |",
         f"{lim.ROW_SPACING_M[0]:g} to {lim.ROW_SPACING_M[1]:g}", f"{lim.PLANT_SPACING_M[0]:g} to {lim.PLANT_SPACING_M[1]:g}",
         f"at least {lim.MIN_LOOK_DISTANCE_M * 1000:g} mm apart", f"orthonormal within {lim.RIGID_TOLERANCE:g}",
+        f"{lim.CUTTING_STRENGTH_N_PER_MM2[0]:g} to {lim.CUTTING_STRENGTH_N_PER_MM2[1]:g} N/mm²",
     ]:
         assert text in doc, text

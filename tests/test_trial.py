@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -117,22 +118,50 @@ def test_trial_scene_gives_the_trials_own_views_the_same_each_time(trial):
         assert np.array_equal(r.depth_m, s.depth_m) and np.array_equal(r.rgb, s.rgb)
 
 
-def test_a_shear_closing_on_wood_over_its_capacity_stalls_and_scores_too_thick(tmp_path, monkeypatch):
-    """The planner judges thickness from the estimated diameter; the simulated shear cuts only what the
-    true diameter allows. With the simulated capacity set to 1 mm every closing stalls: nothing is cut,
-    each attempt says on what it stalled, and its ground-truth cut fails as too thick."""
-    from sim.cutting import ShearCutter
+def test_a_cane_needing_more_than_the_tools_force_fails_as_insufficient_force_and_stays_on_the_vine(tmp_path):
+    """trial_small's ground-truth cuts lie on canes of 11.7 mm (organs 3 and 6) and 10.9 mm (4 and 7); at the
+    vine's 14 N/mm^2 they need about 1,500 and 1,300 N. A shear of 1,400 N: the planner tries every cut (soft
+    wood would allow each), the thick canes stall the blade (nothing cut, insufficient force, beyond the
+    tool in the scoring, left for hand), the thin ones are cut; after.png and pruned_vine.json keep the
+    thick canes whole and lose the thin ones' tips."""
+    import cv2
 
-    real = ShearCutter.from_scene.__func__
-    monkeypatch.setattr(ShearCutter, "from_scene", classmethod(lambda cls, scene, jaw_radius_m=0.0125, capacity_m=0.0:
-                                                               real(cls, scene, jaw_radius_m, 0.001)))
+    from control.description import SHEAR
     from control.planner_params import PlannerParams
 
-    results = run_trial(load_spec(VINE), 0, tmp_path, planner=PlannerParams(replan=False))
-    executed = [a for a in results["execution"] if a["status"] == "executed"]
-    assert executed and all(not a["cuts"] and "over the shear's 1 mm capacity" in a["stalled"] for a in executed)
-    reasons = {g["reason"] for g in results["scoring"]["gt"]}
-    assert reasons == {"too_thick"} and results["metrics"]["cuts_succeeded"] == 0
+    vine = load_spec(VINE)
+    tool = dataclasses.replace(SHEAR, name="weak", max_force_n=1400.0)
+    results = run_trial(vine, 0, tmp_path, planner=PlannerParams(replan=False), tool=tool)
+    assert results["tool"]["max_force_n"] == 1400.0
+    by_organ = {a["target"]["organ"]: a for a in results["execution"] if a["status"] == "executed"}
+    assert sorted(by_organ) == [3, 4, 6, 7]
+    for o in (3, 6):
+        assert not by_organ[o]["cuts"] and "over weak's 1400 N" in by_organ[o]["stalled"]
+    assert all(by_organ[o]["cuts"] and not by_organ[o].get("stalled") for o in (4, 7))
+    gt = {g["organ"]: g for g in results["scoring"]["gt"]}
+    assert {o: (g["reason"], g.get("attempt_reason")) for o, g in gt.items() if not g["success"]} == \
+        {3: ("beyond_tool", "insufficient_force"), 6: ("beyond_tool", "insufficient_force")}
+    m = results["metrics"]
+    assert m["left_for_hand"] == 2 and sorted(c["organ"] for c in m["left_for_hand_cuts"]) == [3, 6]
+    assert m["cut_success_rate"] == 0.5 and m["cut_success_rate_within_tool"] == 1.0
+
+    pruned = load_spec(tmp_path / "pruned_vine.json")
+    for o in (3, 6):
+        assert pruned.organ(o).length == pytest.approx(vine.organ(o).length)
+    for o in (4, 7):
+        assert pruned.organ(o).length < vine.organ(o).length - 0.05
+    cam = results["camera"]
+    K, world_from_camera = np.asarray(cam["K"]), np.asarray(cam["world_from_camera"])
+    before, after = (cv2.imread(str(tmp_path / f)).astype(float) for f in ("before.png", "after.png"))
+
+    def change_beyond_cut(o: int) -> float:
+        """Mean colour change [0-255] on a 5 x 5 px patch 4 cm beyond the cut on organ ``o``."""
+        p = np.linalg.inv(world_from_camera) @ np.append(vine.organ(o).point_at(gt[o]["window"]["s_max"] + 0.04), 1.0)
+        u, v = (K @ p[:3])[:2] / p[2]
+        return float(np.mean(np.abs(after - before)[int(v) - 2:int(v) + 3, int(u) - 2:int(u) + 3]))
+
+    for kept, cut in ((3, 4), (6, 7)):
+        assert change_beyond_cut(kept) < 10.0 < change_beyond_cut(cut)
 
 
 def test_video_writer_writes_a_readable_mp4(tmp_path):
@@ -213,11 +242,11 @@ def test_the_shears_own_blocks_are_told_from_the_arms():
 
 
 def test_second_pass_replans_only_collision_refusals_of_a_plan_that_cut():
-    from control.planner import COLLISION, TOO_THICK, UNREACHABLE, BaseStop, Plan, Refusal, target_from_axes
+    from control.planner import COLLISION, INSUFFICIENT_FORCE, UNREACHABLE, BaseStop, Plan, Refusal, target_from_axes
     from vinebench.cut_targets import replan_targets
 
     t = [target_from_axes(f"cut{i}", [0.0, 0.0, 1.0], [1, 0, 0], [0, 1, 0], 0.01) for i in range(3)]
-    refusals = [Refusal(t[0], COLLISION, "jaw"), Refusal(t[1], UNREACHABLE, "far"), Refusal(t[2], TOO_THICK, "thick"),
+    refusals = [Refusal(t[0], COLLISION, "jaw"), Refusal(t[1], UNREACHABLE, "far"), Refusal(t[2], INSUFFICIENT_FORCE, "thick"),
                 Refusal(t[0], COLLISION, "every reachable cut pose collides (robot/shear would touch arena/wire/cordon)")]
     assert replan_targets(Plan([], refusals, 0.0)) == []
     made = Plan([BaseStop(0.0, cuts=[object()])], refusals, 0.0)

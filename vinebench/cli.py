@@ -20,7 +20,7 @@ from vinebench.errors import BAD_INPUT_EXIT, UsageError
 
 # Module names under vinebench.commands, in the order `vinebench --help` lists them.
 COMMANDS = (
-    "generate", "export_mjcf", "render", "dataset", "prune", "trial", "trials",
+    "generate", "export_mjcf", "render", "dataset", "prune", "trial", "trials", "tools",
     "train", "eval_seg", "tune",
 )
 

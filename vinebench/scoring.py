@@ -9,7 +9,7 @@ Inputs, all in their JSON form (as results.json holds them, so a file can be sco
 * attempts, one per planned cut, as :mod:`vinebench.sim_execution` writes them::
 
     {"index": k, "target": {"organ": id | None, "point": [x, y, z]},
-     "status": "executed" | "refused", "reason": None | "unreachable" | "too_thick" | "collision" | "damaging",
+     "status": "executed" | "refused", "reason": None | "unreachable" | "insufficient_force" | "collision" | "damaging",
      "cuts": [CutEvent.to_dict(), ...],
      "contacts": [{"with": "post" | "wire" | "trunk" | "ground" | "vine", "organ": id | None,
                    "s": m | None, "peak_force_n": N}, ...]}
@@ -22,6 +22,12 @@ every vine part the ground truth keeps other than the attempt's own organ.
 
 A *damaging cut* is any cut on the main cordon or one that removes a bud the
 ground truth keeps; damaging cuts are counted on their own.
+
+With the trial's tool (a :class:`control.tool_spec.ToolSpec`), a ground-truth cut that the tool cannot
+make (wood thicker than its opening, or needing more force than its ``max_force_n`` with the vine's
+true cutting strength) fails as ``beyond_tool`` and is listed in ``left_for_hand_cuts``: work left for
+a hand pruner, not hidden. ``cut_success_rate`` stays over all ground-truth cuts;
+``cut_success_rate_within_tool`` is over the others (None when there are none).
 """
 
 from __future__ import annotations
@@ -36,8 +42,8 @@ from sim.cutting import removed_by_cut
 from sim.spec import VineSpec
 
 #: Failure reasons, in the issue's words.
-FAILURE_REASONS = ("missed", "outside_window", "wrong_organ", "collision", "unreachable", "too_thick", "blade_angle",
-           "damaging")
+FAILURE_REASONS = ("missed", "outside_window", "wrong_organ", "collision", "unreachable", "insufficient_force",
+                   "blade_angle", "damaging", "beyond_tool")
 
 
 @dataclass(frozen=True)
@@ -199,7 +205,7 @@ def score_gt_cut(vine: VineSpec, g: dict, attempts: list[dict], kept: set[int], 
     if executed:
         a = executed[0]
         if a.get("stalled"):
-            return {**result, "success": False, "reason": "too_thick", "attempt": a["index"],
+            return {**result, "success": False, "reason": "insufficient_force", "attempt": a["index"],
                     "detail": f"the shear {a['stalled']}"}
         return {**result, "success": False, "reason": "missed", "attempt": a["index"],
                 "detail": f"the shear was {a['withheld']}" if a.get("withheld") else "the shear closed without cutting"}
@@ -221,18 +227,31 @@ class ScoreMetrics:
     unreachable: int
     refused: int
     failures: dict[str, int]
+    #: the ground-truth cuts beyond the tool (organ, s [m], diameter_mm, force_needed_n): left for a hand pruner
+    left_for_hand_cuts: tuple[dict[str, Any], ...] = ()
+    #: cut_success_rate over the ground-truth cuts the tool could make; None when there are none
+    cut_success_rate_within_tool: float | None = None
+
+    @property
+    def left_for_hand(self) -> int:
+        """How many ground-truth cuts are beyond the tool."""
+        return len(self.left_for_hand_cuts)
 
     def to_json(self) -> dict[str, Any]:
         return {"gt_cuts": self.gt_cuts, "cut_success_rate": self.cut_success_rate,
+                "cut_success_rate_within_tool": self.cut_success_rate_within_tool,
                 "cuts_attempted": self.cuts_attempted, "cuts_succeeded": self.cuts_succeeded,
                 "damaging_cuts": self.damaging_cuts, "collisions": self.collisions, "unreachable": self.unreachable,
-                "refused": self.refused, "failures": dict(self.failures)}
+                "refused": self.refused, "failures": dict(self.failures), "left_for_hand": self.left_for_hand,
+                "left_for_hand_cuts": [dict(c) for c in self.left_for_hand_cuts]}
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> "ScoreMetrics":
+        within = d.get("cut_success_rate_within_tool", d["cut_success_rate"])
         return cls(int(d["gt_cuts"]), float(d["cut_success_rate"]), int(d["cuts_attempted"]),
                    int(d["cuts_succeeded"]), int(d["damaging_cuts"]), int(d["collisions"]), int(d["unreachable"]),
-                   int(d["refused"]), {str(k): int(v) for k, v in d.get("failures", {}).items()})
+                   int(d["refused"]), {str(k): int(v) for k, v in d.get("failures", {}).items()},
+                   tuple(d.get("left_for_hand_cuts", ())), None if within is None else float(within))
 
 
 @dataclass(frozen=True)
@@ -255,15 +274,38 @@ class TrialScore:
         return cls(list(d["gt"]), list(d["damaging"]), ScoreMetrics.from_json(d["metrics"]))
 
 
+def beyond_tool(vine: VineSpec, g: dict, tool) -> dict[str, Any] | None:
+    """The record of ground-truth cut ``g`` when ``tool`` cannot make it with the vine's true cutting
+    strength (organ, s [m], diameter_mm, force_needed_n, detail); None when it can."""
+    from control.tool_spec import beyond_tool_note
+
+    organ = int(g["window"]["organ"])
+    s = float(g.get("s", g["window"]["s_min"]))
+    d, k = 2.0 * vine.organ(organ).radius_at(s), vine.cutting_strength_n_per_mm2
+    if tool.can_cut(d, k):
+        return None
+    return {"organ": organ, "s": round(s, 5), "diameter_mm": round(d * 1000, 2),
+            "force_needed_n": round(tool.force_needed_n(d, k), 1), "detail": beyond_tool_note(tool, d, k)}
+
+
 def score_trial(vine: VineSpec, gt_cuts: list[dict], attempts: list[dict],
-                params: ScoringParams = ScoringParams()) -> TrialScore:
+                params: ScoringParams = ScoringParams(), tool=None) -> TrialScore:
     """Per ground-truth cut results, damaging cuts, and the trial's cut metrics. ``attempts`` in their JSON
     form (:meth:`vinebench.attempts.CutAttempt.to_json`, results.json's ``execution``), so a trial's file
-    can be scored again."""
+    can be scored again. ``tool`` (:class:`control.tool_spec.ToolSpec`, None: none judged): the ground-truth
+    cuts it cannot make fail as ``beyond_tool``."""
     kept, kept_buds, kept_to = kept_parts(vine, gt_cuts)
     per_gt = [score_gt_cut(vine, g, attempts, kept, kept_to, params) for g in gt_cuts]
+    hand = []
+    for i, g in enumerate(gt_cuts):
+        left = None if tool is None or per_gt[i]["success"] else beyond_tool(vine, g, tool)
+        if left is not None:
+            hand.append({k: v for k, v in left.items() if k != "detail"})
+            per_gt[i] = {**per_gt[i], "reason": "beyond_tool", "detail": left["detail"],
+                         "attempt_reason": per_gt[i]["reason"]}
     damaging = damaging_cuts(vine, attempts, kept_buds)
     succeeded = sum(1 for r in per_gt if r["success"])
+    within = len(gt_cuts) - len(hand)
     reasons = {r: sum(1 for x in per_gt if x["reason"] == r) for r in FAILURE_REASONS}
     collisions = sum(1 for a in attempts if _collisions(vine, a, (a.get("target") or {}).get("organ"), kept, kept_to, params))
     return TrialScore(per_gt, damaging, ScoreMetrics(
@@ -276,4 +318,6 @@ def score_trial(vine: VineSpec, gt_cuts: list[dict], attempts: list[dict],
         unreachable=sum(1 for a in attempts if a.get("status") == "refused" and a.get("reason") == "unreachable"),
         refused=sum(1 for a in attempts if a.get("status") == "refused"),
         failures={k: v for k, v in reasons.items() if v},
+        left_for_hand_cuts=tuple(hand),
+        cut_success_rate_within_tool=succeeded / within if within else None,
     ))

@@ -157,11 +157,14 @@ class CutTrigger:
         self.cutter.stalled = []
 
     def stall_note(self) -> str | None:
-        """Why the last closing cut nothing, when it stalled on wood over the shear's capacity."""
+        """Why the last closing cut nothing, when it stalled on wood the tool cannot cut."""
+        from control.tool_spec import beyond_tool_note
+
         if not self.cutter.stalled:
             return None
-        what = ", ".join(f"organ {o} ({d * 1000:.1f} mm)" for o, _, d in self.cutter.stalled)
-        return f"stalled on {what}: over the shear's {self.cutter.capacity_m * 1000:.0f} mm capacity"
+        k = self.cutter.vine.cutting_strength_n_per_mm2
+        what = "; ".join(f"organ {o} ({beyond_tool_note(self.cutter.tool, d, k)})" for o, _, d, _ in self.cutter.stalled)
+        return f"stalled on {what}"
 
     def step(self, model: mujoco.MjModel, data: mujoco.MjData, closed: bool) -> None:
         if self.fired:
@@ -195,8 +198,9 @@ class SimWorld:
         return self.scene.model
 
 
-def build_sim_world(vine, robot_name: str, rng: np.random.Generator, base_x: float) -> SimWorld:
-    """Vine world (arena + compliant vine + camera) with ``robot_name`` attached on its platform at ``base_x`` [m],
+def build_sim_world(vine, robot_name: str, rng: np.random.Generator, base_x: float, tool=None) -> SimWorld:
+    """Vine world (arena + compliant vine + camera) with ``robot_name`` carrying ``tool`` (a
+    :class:`control.tool_spec.ToolSpec`; None: the default shear) attached on its platform at ``base_x`` [m],
     the arm at rest in its home pose. The arena's random looks are drawn from ``rng``.
     """
     from control.description import SHEAR
@@ -205,14 +209,15 @@ def build_sim_world(vine, robot_name: str, rng: np.random.Generator, base_x: flo
     from sim.scene import build_world_spec, geom_maps, scene_from_model
 
     world = build_world_spec(vine, rng)
-    attach_robot(world, robot_name, base_x=base_x)
+    tool = tool or SHEAR
+    attach_robot(world, robot_name, base_x=base_x, tool=tool)
     model = world.compile()
     scene = scene_from_model(model, vine, world)
     data = mujoco.MjData(model)
-    robot = load_robot_model(robot_name)
+    robot = load_robot_model(robot_name, tool)
     sim = MujocoRobot(model, data, robot)
     sim.reset(robot.q_home, base_x)
-    cutter = ShearCutter.from_scene(scene, jaw_radius_m=SHEAR.jaw_opening / 2, capacity_m=SHEAR.capacity)
+    cutter = ShearCutter.from_scene(scene, tool)
     geom_organ, _ = geom_maps(model)
     robot_geoms = sim.robot_geoms()
     monitor = ContactMonitor(model, robot_geoms, geom_organ, cutter)
@@ -315,7 +320,7 @@ def _jaw_verdict(world: SimWorld, T: np.ndarray, own: set, closing=None) -> str 
     if others:
         return f"{JAW_OTHERS} organ(s) {others} (inside the jaw)"
     for frac in CLOSE_SWEEP if closing is not None else ():
-        msg = closing(frac * world.robot.shear.close_angle)
+        msg = closing(frac * world.robot.tool.moving.closed)
         if msg is not None:
             return f"{CLOSING}{msg}"
     return None

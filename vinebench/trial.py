@@ -61,6 +61,20 @@ def check_options(options: dict[str, Any]) -> None:
         robot_info(options.get("robot", "panda"))
     except RobotError as exc:
         raise UsageError(str(exc)) from None
+    if options.get("tool") is not None:
+        options_tool(options)
+
+
+def options_tool(options: dict[str, Any]):
+    """The :class:`control.tool_spec.ToolSpec` of a run's options (its ``tool`` document), None for the default."""
+    from control.tool_spec import ToolError, ToolSpec
+
+    if options.get("tool") is None:
+        return None
+    try:
+        return ToolSpec.from_json(options["tool"], "options tool")
+    except ToolError as exc:
+        raise UsageError(str(exc)) from None
 
 
 class StageClock:
@@ -94,11 +108,11 @@ class TrialScene:
 
 
 def trial_scene(vine: VineSpec, seed: int, robot: str = "panda", views: int | str = "auto",
-                clock: StageClock | None = None, sides: str = "one") -> TrialScene:
+                clock: StageClock | None = None, sides: str = "one", tool=None) -> TrialScene:
     """The trial's world and views for ``seed``, from the trial's own random streams (scene looks,
     camera poses, depth noise, planner), so a benchmark sees exactly what :func:`run_trial` sees.
 
-    ``views`` and ``sides`` as in :func:`run_trial`. Times the ``scene`` and ``render`` stages on ``clock``.
+    ``views``, ``sides`` and ``tool`` as in :func:`run_trial`. Times the ``scene`` and ``render`` stages on ``clock``.
     """
     from sim.camera import camera_for_vine, row_views
     from sim.render import SceneRenderer
@@ -109,7 +123,7 @@ def trial_scene(vine: VineSpec, seed: int, robot: str = "panda", views: int | st
     rng_scene, rng_camera, rng_noise, rng_plan = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4))
     with clock("scene"):
         x_centre = float(np.mean(vine.main_cordon.points[:, 0]))
-        world = build_sim_world(vine, robot, rng_scene, x_centre)
+        world = build_sim_world(vine, robot, rng_scene, x_centre, tool)
     with clock("render"):
         camera = camera_for_vine(vine, rng_camera)
         renderer = SceneRenderer(world.model, camera.width, camera.height)
@@ -191,7 +205,8 @@ def _check_trial_args(perception: str, robot: str, views, targets_from: str, sid
 def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle", robot: str = "panda",
               video: bool = False, extra_targets: list[dict] | None = None, motion=None,
               targets_from: str = "pipeline", planner: PlannerParams = PlannerParams(),
-              approach=None, views: int | str = "auto", sides: str = "one", model: str = "auto") -> dict[str, Any]:
+              approach=None, views: int | str = "auto", sides: str = "one", model: str = "auto",
+              tool=None) -> dict[str, Any]:
     """Run one trial and write its files into ``out`` (an existing folder); returns the results dict.
 
     ``extra_targets`` (tests, experiments): cuts in ``pruning.json``'s format (at least ``position`` and
@@ -210,15 +225,18 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     (:func:`sim.camera.row_views`); the arm still works from the y < 0 side. ``model``: ``"2d"`` the
     per-view plant models fused by region, ``"3d"`` the views fused into one 3D plant model
     (:mod:`pruning.prune3d`), ``"auto"`` (default) 3d with learned masks of several views, 2d with exact
-    masks or one view (:func:`vinebench.api.resolve_model`).
+    masks or one view (:func:`vinebench.api.resolve_model`). ``tool``: the :class:`control.tool_spec.ToolSpec`
+    the arm carries (None: the default shear, :data:`control.description.SHEAR`).
     """
+    from control.description import SHEAR
     from vinebench.api import resolve_model
     from vinebench.scoring import score_trial
 
     model = resolve_model(model, perception, multi=views != 1)
     _check_trial_args(perception, robot, views, targets_from, sides, model)
     out, wall0, clock = Path(out), time.perf_counter(), StageClock()
-    ts = trial_scene(vine, seed, robot, views, clock, sides)
+    tool = tool or SHEAR
+    ts = trial_scene(vine, seed, robot, views, clock, sides, tool)
     with clock("render"):
         write_before(ts, out)
     with clock("perception"):
@@ -233,7 +251,7 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     if recorder is not None:
         recorder.close()
     with clock("scoring"):
-        scoring = score_trial(vine, pruning.gt, [a.to_json() for a in execution.attempts])
+        scoring = score_trial(vine, pruning.gt, [a.to_json() for a in execution.attempts], tool=tool)
     with clock("images"):
         write_after(ts, vine, seg, pruning, execution, scoring, multi=views != 1 or model == "3d", out=out)
     metrics = trial_metrics(scoring, planning, execution, pruning, wall0, clock)
@@ -334,7 +352,7 @@ def plan_stage(ts: TrialScene, pruning: PruningStage, seg: Segmentation, params:
     plough = ((lambda q, x, t: contacts(q, x, dataclasses.replace(t, touch_ok=(), touch_beyond=())))
               if params.prefer_clean_approach else None)
     # the closing blade's gap to kept wood counts in a cut pose's room, as its contacts count in the check
-    sweep = (tuple(f * world.robot.shear.close_angle for f in CLOSE_SWEEP)
+    sweep = (tuple(f * world.robot.tool.moving.closed for f in CLOSE_SWEEP)
              if params.close_sweep and params.sweep_room else ())
     arm_planner = Planner(
         world.robot, collision_check=checker, rng=ts.rng_plan, tilt_deg=params.tilt_deg,
@@ -488,6 +506,7 @@ def trial_results(pruning: PruningStage, ts: TrialScene, planning: PlanningStage
         "pruning_format": pruning.document["format"],
         "seed": seed,
         "robot": robot,
+        "tool": ts.world.robot.tool.to_json(),
         "targets_from": targets_from,
         "approach": (approach if approach is not None else ApproachParams()).to_dict(),
         "planner": planner.to_dict(),
@@ -531,4 +550,4 @@ def trial_for_seed(seed: int, out: Path, options: dict) -> dict[str, Any]:
                      planner=PlannerParams.from_dict(options["planner"]) if options.get("planner") else PlannerParams(),
                      approach=ApproachParams.from_dict(options["approach"]) if options.get("approach") else None,
                      views=options.get("views", "auto"), sides=options.get("sides", "one"),
-                     model=options.get("model", "2d"))
+                     model=options.get("model", "2d"), tool=options_tool(options))

@@ -21,6 +21,25 @@ def load_planner(path: Path | None):
         raise UsageError(str(exc)) from None
 
 
+def load_tool_arg(text: str):
+    """``--tool NAME|FILE`` as :class:`control.tool_spec.ToolSpec` (a bad file: one line, exit status 2)."""
+    from control.tool_spec import ToolError, load_tool
+
+    try:
+        return load_tool(text)
+    except ToolError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def add_tool(p) -> None:
+    """The ``--tool`` option of the commands that run the arm."""
+    from control.tool_spec import DEFAULT_TOOL, shipped_tools
+
+    p.add_argument("--tool", default=DEFAULT_TOOL, metavar="NAME|FILE",
+                   help=f"the cutting tool: a shipped one ({', '.join(shipped_tools())}; default {DEFAULT_TOOL}) or a "
+                        "vinebench.tool/1 JSON file (docs/tools.md)")
+
+
 def add_parser(sub) -> None:
     p = sub.add_parser("trial", help="run one cut trial: perception, pruning points, the arm cuts in MuJoCo, a score")
     add_vine_source(p)
@@ -46,6 +65,7 @@ def add_parser(sub) -> None:
                         "from the y < 0 side")
     p.add_argument("--out", type=Path, required=True,
                    help="output folder, written atomically; an existing one is replaced only if vinebench wrote it")
+    add_tool(p)
     add_force(p)
     p.set_defaults(func=run)
 
@@ -61,13 +81,14 @@ def run(args) -> int:
 
     approach = ApproachParams.from_json(args.approach) if args.approach is not None else None
     planner = load_planner(args.planner)
+    tool = load_tool_arg(args.tool)
     n_views = parse_views(args.views)
     check_output_dir(args.out, force=args.force)
     vine, seed = load_vine_source(args)
     with output_dir(args.out, command="trial", force=args.force) as tmp:
         results = run_trial(vine, seed, tmp, perception=args.perception, robot=args.robot, video=args.video,
                             approach=approach, views="auto" if n_views is None else n_views, targets_from=args.targets,
-                            planner=planner, sides=args.sides, model=args.model)
+                            planner=planner, sides=args.sides, model=args.model, tool=tool)
         write_json(tmp / "results.json", results)
     m = results["metrics"]
     print(f"{vine.name}: cut success {m['cut_success_rate']:.2f} ({m['cuts_succeeded']}/{m['gt_cuts']}), "

@@ -31,6 +31,9 @@ def add_parser(sub) -> None:
     p.add_argument("--out", type=Path, required=True,
                    help="output folder (trials/NNNNNN/ per vine, summary.json); a non-empty folder that is not a "
                         "trials run is refused")
+    from vinebench.commands.trial import add_tool
+
+    add_tool(p)
     add_force(p)
     p.set_defaults(func=run)
 
@@ -65,6 +68,12 @@ def run(args) -> int:
     model = _model(args)
     if model != "2d":
         options["model"] = model
+    from control.tool_spec import DEFAULT_TOOL
+    from vinebench.commands.trial import load_tool_arg
+
+    tool = load_tool_arg(args.tool)
+    if args.tool != DEFAULT_TOOL:  # the default stays out of options.json, so older runs resume
+        options["tool"] = tool.to_json()
     check_options(options)
     if args.workers < 1:
         raise UsageError(f"--workers {args.workers}: need at least 1")

@@ -38,6 +38,7 @@ limit, ``damage_penalty``); truncated after ``time_limit_s`` of simulated time.
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -110,7 +111,8 @@ def _angle(Ra: np.ndarray, Rb: np.ndarray) -> float:
 
 class ApproachCutEnv(gym.Env):
     """See the module docstring. ``vine``: spec or file (default: the small generated vine of ``vine_seed``);
-    ``scene_seed`` draws the arena's looks (fixed for the environment's life)."""
+    ``scene_seed`` draws the arena's looks (fixed for the environment's life); ``tool``: a shipped tool's
+    name or a ``vinebench.tool/1`` file (docs/tools.md)."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
 
@@ -119,7 +121,7 @@ class ApproachCutEnv(gym.Env):
                  control_dt: float = 0.02, time_limit_s: float = 3.0, image_size: tuple[int, int] = (128, 96),
                  render_size: tuple[int, int] = (320, 240), scene_seed: int = 0, max_tool_speed: float = 0.15,
                  max_tool_rate: float = 0.6, weights: RewardWeights | dict | None = None,
-                 tolerances: Tolerances | dict | None = None) -> None:
+                 tolerances: Tolerances | dict | None = None, tool: str = "bypass25") -> None:
         if obs_mode not in OBS_MODES:
             raise ValueError(f"obs_mode {obs_mode!r}: choose one of {', '.join(OBS_MODES)}")
         if action_type not in ACTION_TYPES:
@@ -137,7 +139,7 @@ class ApproachCutEnv(gym.Env):
                             render_mode=render_mode, control_dt=control_dt, time_limit_s=time_limit_s,
                             image_size=tuple(image_size), render_size=tuple(render_size), scene_seed=scene_seed,
                             max_tool_speed=max_tool_speed, max_tool_rate=max_tool_rate, weights=asdict(weights),
-                            tolerances=asdict(tolerances))
+                            tolerances=asdict(tolerances), tool=str(tool))
         self.vine = resolve_vine(vine, vine_seed)
         self.obs_mode, self.action_type, self.render_mode = obs_mode, action_type, render_mode
         self.n_sub, self.time_limit_s = n_sub, float(time_limit_s)
@@ -148,12 +150,14 @@ class ApproachCutEnv(gym.Env):
         from control.computed_torque import ComputedTorque
         from vinebench.scoring import ScoringParams, kept_parts
 
-        self.world = CutWorld.build(self.vine, robot, np.random.default_rng(scene_seed))
+        from control.tool_spec import load_tool
+
+        self.world = CutWorld.build(self.vine, robot, np.random.default_rng(scene_seed), load_tool(tool))
         w = self.world.sim_world
         self.robot = w.robot
         self.law = ComputedTorque(self.robot)
         self.gt, targets = cut_targets(self.vine)
-        key = (vine_key(self.vine), robot, int(scene_seed))
+        key = (vine_key(self.vine), robot, int(scene_seed), json.dumps(self.robot.tool.to_json(), sort_keys=True))
         if key not in _PLANS:
             from control.planner import Planner
 
@@ -369,7 +373,7 @@ class ApproachCutEnv(gym.Env):
                    "status": "executed", "reason": None, "cuts": [e.to_dict() for e in w.trigger.events],
                    "contacts": list(self.contacts.values()),
                    **({"stalled": note} if note else {})}
-        result = score_trial(self.vine, [self.g], [attempt], self.scoring).to_json()
+        result = score_trial(self.vine, [self.g], [attempt], self.scoring, tool=self.robot.tool).to_json()
         result["cuts"] = attempt["cuts"]
         return result
 

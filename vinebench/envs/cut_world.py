@@ -70,13 +70,14 @@ class CutWorld:
     geom_rest: tuple[np.ndarray, ...] = ()  # the geom fields a cut changes (sim.cutting._make_inert), as built
 
     @classmethod
-    def build(cls, vine: VineSpec, robot: str, rng: np.random.Generator) -> "CutWorld":
-        """Arena looks from ``rng``; the arm at home, the platform at the cordon's centre (as in a trial)."""
+    def build(cls, vine: VineSpec, robot: str, rng: np.random.Generator, tool=None) -> "CutWorld":
+        """Arena looks from ``rng``; the arm carrying ``tool`` (:class:`control.tool_spec.ToolSpec`, None: the
+        default shear) at home, the platform at the cordon's centre (as in a trial)."""
         from sim.robot import collision_checker
         from vinebench.sim_execution import build_sim_world, jaw_clear_check
 
         x = float(np.mean(vine.main_cordon.points[:, 0]))
-        world = build_sim_world(vine, robot, rng, x)
+        world = build_sim_world(vine, robot, rng, x, tool)
         m = world.model
         rest = (m.geom_contype.copy(), m.geom_conaffinity.copy(), m.geom_matid.copy(), m.geom_rgba.copy())
         # The trial's check (vinebench.trial, brushing off): no other organ between the blades at the cut.
@@ -86,13 +87,12 @@ class CutWorld:
         """Cut parts back, physics reset, the arm at home and the platform at :attr:`base_x`."""
         import mujoco
 
-        from control.description import SHEAR
         from sim.cutting import ShearCutter
 
         w = self.sim_world
         m = w.model
         m.geom_contype[:], m.geom_conaffinity[:], m.geom_matid[:], m.geom_rgba[:] = self.geom_rest
-        w.cutter = w.monitor.cutter = w.trigger.cutter = ShearCutter.from_scene(w.scene, jaw_radius_m=SHEAR.jaw_opening / 2, capacity_m=SHEAR.capacity)
+        w.cutter = w.monitor.cutter = w.trigger.cutter = ShearCutter.from_scene(w.scene, w.robot.tool)
         mujoco.mj_resetData(m, w.data)
         w.sim.reset(w.robot.q_home, self.base_x)
         w.monitor.take()

@@ -34,16 +34,18 @@ from vinebench.envs.replay import episode_state, restore_episode, start_episode
 
 class PruneVineEnv(gym.Env):
     """See the module docstring. ``vine``: spec or file (default: the small generated vine of ``vine_seed``);
-    ``scene_seed`` draws the arena's looks (fixed for the environment's life)."""
+    ``scene_seed`` draws the arena's looks (fixed for the environment's life); ``tool``: the tool's name or file
+    (as ``--tool`` takes it)."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 
     def __init__(self, vine: VineSpec | str | Path | None = None, vine_seed: int | None = None, robot: str = "panda",
-                 render_mode: str | None = None, render_size: tuple[int, int] = (320, 240), scene_seed: int = 0) -> None:
+                 render_mode: str | None = None, render_size: tuple[int, int] = (320, 240), scene_seed: int = 0,
+                 tool: str = "bypass25") -> None:
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode {render_mode!r}: choose None or one of {self.metadata['render_modes']}")
         self._kwargs = {"vine": vine, "vine_seed": vine_seed, "robot": robot, "render_mode": render_mode,
-                        "render_size": tuple(render_size), "scene_seed": scene_seed}
+                        "render_size": tuple(render_size), "scene_seed": scene_seed, "tool": str(tool)}
         self.vine = resolve_vine(vine, vine_seed)
         self.robot_name = robot
         self.render_mode = render_mode
@@ -62,7 +64,9 @@ class PruneVineEnv(gym.Env):
             "cuts_left": spaces.Box(0.0, float(n), (1,), np.float64),
             "base_offset_m": spaces.Box(-10.0, 10.0, (1,), np.float64),
         })
-        self.world = CutWorld.build(self.vine, robot, np.random.default_rng(scene_seed))
+        from control.tool_spec import load_tool
+
+        self.world = CutWorld.build(self.vine, robot, np.random.default_rng(scene_seed), load_tool(tool))
         self._live = False
         self._k = 0
         self._renderer = None
@@ -129,7 +133,7 @@ class PruneVineEnv(gym.Env):
         """The trial's score of ground-truth cut ``k`` given its attempt."""
         from vinebench.scoring import score_trial
 
-        return score_trial(self.vine, [self.gt[k]], [attempt]).to_json()
+        return score_trial(self.vine, [self.gt[k]], [attempt], tool=self.world.sim_world.robot.tool).to_json()
 
     def _obs(self) -> dict[str, np.ndarray]:
         k = min(self._k, len(self.targets) - 1)
