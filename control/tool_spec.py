@@ -34,6 +34,11 @@ BLADE_FORCE_FACTOR = {"flat": 1.0, "serrated": 440.0 / 263.0, "bit": 0.1}
 #: generator draws each vine's k from it; the planner refuses a cut only when even the low end is
 #: beyond the tool.
 CULTIVAR_STRENGTH_N_PER_MM2 = (10.0, 18.0)
+#: Share of the cutting force that pushes the wood (and, opposite, the tool) while the blade goes
+#: through it, by tool kind: a bypass shear squeezes the wood between its blades, so their forces
+#: nearly cancel and a hundredth is left to push the wood the way the moving blade goes (a model
+#: choice); a rotary cutter has nothing behind the wood, so its whole feed force is reacted through the arm.
+REACTION_SHARE = {"bypass": 0.01, "rotary": 1.0}
 JOINT_TYPES = ("revolute", "prismatic")
 SHAPE_TYPES = ("box", "cylinder", "capsule")
 TOOLS_DIR = Path(__file__).with_name("tools")
@@ -125,6 +130,14 @@ class ToolSpec:
         """[m] the thickest wood of that strength the tool cuts: its force and its opening both cover it."""
         d_mm = math.sqrt(4.0 * self.max_force_n / (math.pi * self.force_factor * strength_n_per_mm2))
         return min(d_mm / 1000.0, self.jaw_opening_m)
+
+    def reaction_n(self, diameter_m: float, strength_n_per_mm2: float) -> float:
+        """[N] the force on the wood (and, opposite, on the tool) while the blade cuts it (:data:`REACTION_SHARE`)."""
+        return REACTION_SHARE[self.kind] * self.force_needed_n(diameter_m, strength_n_per_mm2)
+
+    def traverse_time_s(self, diameter_m: float) -> float:
+        """[s] how long the closing blade takes through wood of ``diameter_m``: its share of the opening."""
+        return self.closing_time_s * min(1.0, diameter_m / self.jaw_opening_m)
 
     def can_cut(self, diameter_m: float, strength_n_per_mm2: float) -> bool:
         """Whether wood of ``diameter_m`` fits the opening and the tool's force covers what it needs."""
@@ -263,5 +276,5 @@ def load_tool(name_or_file: str | Path) -> ToolSpec:
     return tool
 
 
-__all__ = ["BLADE_FORCE_FACTOR", "CULTIVAR_STRENGTH_N_PER_MM2", "DEFAULT_TOOL", "FORMAT", "KINDS", "MovingPart", "Part", "Shape", "ToolError",
+__all__ = ["BLADE_FORCE_FACTOR", "CULTIVAR_STRENGTH_N_PER_MM2", "REACTION_SHARE", "DEFAULT_TOOL", "FORMAT", "KINDS", "MovingPart", "Part", "Shape", "ToolError",
            "ToolSpec", "beyond_tool_note", "load_tool", "shipped_tools"]

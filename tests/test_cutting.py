@@ -142,3 +142,32 @@ def test_crossings_keep_a_long_capsule_whose_centre_lies_beyond_the_jaw(scene):
     found = [(g.organ_id, s) for g, s, _ in cutter.crossings(scene.model, data, tool, normal)]
     assert any(o == seg.organ_id and s == pytest.approx(seg.s0 + 0.975 * (seg.s1 - seg.s0), abs=1e-6)
                for o, s in found), found
+
+
+@pytest.mark.parametrize("tool_name, share", [("bypass25", 0.01), ("rotary", 1.0)])
+def test_the_blades_reaction_pushes_the_cut_cane_and_the_tool_equally_and_oppositely_while_it_cuts(tool_name, share):
+    """From a cut on, for the blade's time through the wood, the stub is pushed at the cut along the closing
+    direction (tool -y) by the tool kind's share of the cutting force (a bypass shear's blades squeeze
+    most of it inside the tool, a rotary cutter's feed is all reacted by the arm), the tool the other
+    way; then both forces end."""
+    from control.tool_spec import load_tool
+    from sim.cutting import CutEvent
+    from vinebench.sim_execution import build_sim_world
+
+    tool = load_tool(tool_name)
+    vine = load_spec(VINE)
+    world = build_sim_world(vine, "panda", np.random.default_rng(0), 0.0, tool)
+    data, trigger = world.data, world.trigger
+    cane, s = vine.organ(3), 0.1
+    trigger.events = [CutEvent(3, s, [float(v) for v in cane.point_at(s)], 0.0, cane.radius_at(s), float(data.time))]
+    trigger.start_reaction(data)
+    trigger.apply_reaction(data)
+    need = tool.force_needed_n(2 * cane.radius_at(s), vine.cutting_strength_n_per_mm2)
+    closing = -data.xmat[world.sim.tool_body].reshape(3, 3)[:, 1]
+    stub = next(g.body_id for g in world.cutter.segments if g.organ_id == 3 and g.s0 <= s <= g.s1)
+    np.testing.assert_allclose(data.xfrc_applied[stub, :3], share * need * closing, rtol=1e-9)
+    np.testing.assert_allclose(data.xfrc_applied[world.sim.tool_body, :3], -share * need * closing, rtol=1e-9)
+    assert trigger.push_until_s == pytest.approx(data.time + tool.traverse_time_s(2 * cane.radius_at(s)))
+    data.time = trigger.push_until_s + 1e-3
+    trigger.apply_reaction(data)
+    assert not data.xfrc_applied.any()

@@ -142,7 +142,13 @@ def _arc_length_at(model: mujoco.MjModel, data: mujoco.MjData, seg, point: np.nd
 @dataclass
 class CutTrigger:
     """Cuts once per closing: at the first step the moving blade touches a vine part whose centreline
-    crosses the blade plane within the jaw, or when the shear is closed (whatever lies in the jaw then)."""
+    crosses the blade plane within the jaw, or when the shear is closed (whatever lies in the jaw then).
+
+    The blade's reaction: from the cut on, for as long as the blade takes through the wood
+    (``ToolSpec.traverse_time_s``), each cut organ's stub is pushed at the cut point along the closing
+    direction (tool -y) by ``ToolSpec.reaction_n`` (a share of the cutting force, by tool kind), and
+    the tool body by the opposite force (MuJoCo ``xfrc_applied``), so the compliant cane and the arm
+    feel it."""
 
     cutter: ShearCutter
     monitor: ContactMonitor
@@ -150,11 +156,49 @@ class CutTrigger:
     tool_body: int
     events: list[CutEvent] = field(default_factory=list)
     fired: bool = False
+    #: the reaction being applied: (body, point [m, world], force [N, world]) per push, and until when [s]
+    pushes: list[tuple[int, np.ndarray, np.ndarray]] = field(default_factory=list)
+    push_until_s: float = -1.0
 
     def arm(self, model: mujoco.MjModel) -> None:
         self.cutter.release_kerf(model)  # the last cut's blades have left its kerf
         self.events, self.fired = [], False
         self.cutter.stalled = []
+
+    def release(self, data: mujoco.MjData) -> None:
+        """Stop the blade's reaction forces."""
+        for body, _, _ in self.pushes:
+            data.xfrc_applied[body] = 0.0
+        self.pushes, self.push_until_s = [], -1.0
+
+    def apply_reaction(self, data: mujoco.MjData) -> None:
+        """Apply (or, their time over, end) the reaction forces of the last cut."""
+        if not self.pushes:
+            return
+        if data.time > self.push_until_s:
+            self.release(data)
+            return
+        for body, _, _ in self.pushes:
+            data.xfrc_applied[body] = 0.0
+        for body, point, force in self.pushes:
+            data.xfrc_applied[body, :3] += force
+            data.xfrc_applied[body, 3:] += np.cross(point - data.xipos[body], force)
+
+    def start_reaction(self, data: mujoco.MjData) -> None:
+        """Start the reaction forces of the cuts just made (:attr:`events`)."""
+        tool = self.cutter.tool
+        k = self.cutter.vine.cutting_strength_n_per_mm2
+        closing = -data.xmat[self.tool_body].reshape(3, 3)[:, 1]  # the moving part closes towards tool -y
+        longest = 0.0
+        for e in self.events:
+            seg = next((g for g in self.cutter.segments if g.organ_id == e.organ and g.s0 <= e.s <= g.s1), None)
+            if seg is None:
+                continue
+            f = tool.reaction_n(2 * e.radius, k) * closing
+            point = np.asarray(e.point, float)
+            self.pushes += [(seg.body_id, point, f), (self.tool_body, point, -f)]
+            longest = max(longest, tool.traverse_time_s(2 * e.radius))
+        self.push_until_s = float(data.time) + longest
 
     def stall_note(self) -> str | None:
         """Why the last closing cut nothing, when it stalled on wood the tool cannot cut."""
@@ -168,6 +212,7 @@ class CutTrigger:
 
     def step(self, model: mujoco.MjModel, data: mujoco.MjData, closed: bool) -> None:
         if self.fired:
+            self.apply_reaction(data)
             return
         touching = self.monitor.robot_vine_geoms(data, self.blade_body)
         if not (closed or touching):
@@ -177,6 +222,8 @@ class CutTrigger:
         if closed or self.cutter.crossings(model, data, p, n):
             self.events = self.cutter.close(model, data, p, n)
             self.fired = True
+            self.start_reaction(data)
+            self.apply_reaction(data)
 
 
 # -- the world the trial runs in ---------------------------------------------------
@@ -446,6 +493,7 @@ class _AttemptLog:
                 w.trigger.arm(w.model)
             w.trigger.step(w.model, w.data, w.sim.shear_closed())
         elif self.phase == "close" and self.attempts:
+            w.trigger.release(w.data)
             self.attempts[-1]["cuts"] = [e.to_dict() for e in w.trigger.events]
             if note := w.trigger.stall_note():
                 self.attempts[-1]["stalled"] = note

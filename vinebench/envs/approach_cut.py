@@ -366,6 +366,7 @@ class ApproachCutEnv(gym.Env):
             self._physics_step(zero, zero, "close")
             if w.trigger.fired:
                 break
+        w.trigger.release(w.data)  # the blade's reaction acted for the step of the cut
         self._protected_force(w.monitor.take())
         t = self.cut.target
         note = w.trigger.stall_note()
