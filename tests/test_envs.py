@@ -207,3 +207,17 @@ def test_tilt_turns_the_approach_about_the_organ_axis_only():
     np.testing.assert_allclose(T1[:3, 3], T0[:3, 3])
     np.testing.assert_allclose(T1[:3, 0], T0[:3, 0], atol=1e-9)
     assert np.degrees(np.arccos(T0[:3, 2] @ T1[:3, 2])) == pytest.approx(20.0, abs=1e-6)
+
+
+def test_an_environment_carries_the_tool_it_is_given_and_refuses_a_bad_one(tmp_path):
+    from control.tool_spec import ToolError
+
+    env = gym.make("vinebench/ApproachCut-v0", tool="narrow_nose", time_limit_s=0.2)
+    robot = env.unwrapped.robot
+    assert robot.tool.name == "narrow_nose" and env.unwrapped.world.sim_world.cutter.tool == robot.tool
+    env.reset(seed=0)
+    assert pickle.loads(pickle.dumps(env.unwrapped))._kwargs["tool"] == "narrow_nose"
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"format": "vinebench.tool/1"}')
+    with pytest.raises(ToolError, match="bad.json"):
+        gym.make("vinebench/PruneVine-v0", tool=str(bad))
