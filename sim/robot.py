@@ -209,7 +209,7 @@ class MujocoRobot:
 
 
 def _place(robot_sim: MujocoRobot, scratch: mujoco.MjData, q: np.ndarray, base_x: float, blade: float = 0.0) -> None:
-    """Put the arm at ``q`` [rad], the moving blade at ``blade`` [rad] and the platform at ``base_x`` [m] in
+    """Put the arm at ``q`` [rad], the moving part at ``blade`` [rad or m: the tool's joint] and the platform at ``base_x`` [m] in
     ``scratch`` (the rest of the scene as it is now) and run the kinematics."""
     scratch.qpos[:] = robot_sim.data.qpos
     scratch.qpos[robot_sim.qadr] = q
@@ -261,8 +261,8 @@ def collision_checker(robot_sim: MujocoRobot, scene=None) -> Callable[[np.ndarra
 
     Also ignored: organs in ``target.touch_ok``, and with ``scene`` (the :class:`sim.scene.VineScene`,
     for the arc lengths of the geoms) the capsules and buds beyond ``s`` of each ``(organ, s)`` in
-    ``target.touch_beyond``: wood the plan removes anyway. ``blade`` [rad]: the moving blade's angle
-    (0 = open, the default; the closing sweep is checked at the cut pose)."""
+    ``target.touch_beyond``: wood the plan removes anyway. ``blade`` [rad or m]: the moving part's
+    position, a blade's angle or a bit's travel (0 = open, the default; the closing sweep is checked at the cut pose)."""
     from sim.scene import geom_maps
 
     model = robot_sim.model
@@ -291,7 +291,7 @@ def collision_checker(robot_sim: MujocoRobot, scene=None) -> Callable[[np.ndarra
 def tool_checker(robot_sim: MujocoRobot, scene=None) -> Callable[..., str | None]:
     """``check(T, target, blade=0.0)``: what :func:`collision_checker` would report for the parts rigid
     with the tool (the shear's housing, its fixed and moving blades) with the tool frame at world pose
-    ``T`` (4x4) and the moving blade at ``blade`` [rad], whatever the arm's joints and the platform's
+    ``T`` (4x4) and the moving part at ``blade`` [rad or m], whatever the arm's joints and the platform's
     position: a cut pose it refuses is refused from every configuration, so a planner may drop it
     before solving the arm's IK (``control.planner.Planner(tool_check=...)``). The same contact bits,
     excuses (``target.organ_id``, ``touch_ok``, ``touch_beyond`` with ``scene``) and report text
@@ -376,7 +376,7 @@ def clearance_meter(robot_sim: MujocoRobot, scene=None, reach_m: float = 0.02, s
     they overlap. Canes sway and tracking errs by a few mm, so of two clear poses the planner
     prefers the roomier one.
 
-    ``sweep`` [rad]: moving-blade angles at which the gap is measured too when the tool point lies within
+    ``sweep`` [rad or m]: moving-part positions at which the gap is measured too when the tool point lies within
     ``at_target_m`` [m] of ``target.position`` (a cut pose, IK's error and a shallower pose's 3 mm,
     ``control.planner.Planner(shallow_m=...)``, included): the closing blade passes nearer the wood
     beside the jaw than the open one, and the organ it cuts drags it there."""

@@ -309,7 +309,7 @@ def jaw_clear_check(world: SimWorld, base_check, soft_depth_m: float = 0.0, tol_
     * A configuration that puts the cutting point on the target (within ``tol_m`` [m]) is refused
       when another organ lies between the blades (:func:`jaw_others`): closing would cut it too.
       The target's own organ and its ``touch_ok`` organs do not count there.
-    * With ``close_sweep`` (``base_check`` then takes ``blade=`` [rad], as :func:`sim.robot.collision_checker`
+    * With ``close_sweep`` (``base_check`` then takes ``blade=`` [rad or m], as :func:`sim.robot.collision_checker`
       does) the moving blade is also checked at each of :data:`CLOSE_SWEEP` at the cut pose: its sweep must not
       strike a structure or kept wood beside the jaw.
     """
@@ -361,7 +361,7 @@ def jaw_clear_check(world: SimWorld, base_check, soft_depth_m: float = 0.0, tol_
 
 def _jaw_verdict(world: SimWorld, T: np.ndarray, own: set, closing=None) -> str | None:
     """At a cut pose ``T`` (world), why closing there is refused: another organ than ``own`` between the
-    blades, else the first report of ``closing(blade)`` (the check with the moving blade at ``blade`` [rad],
+    blades, else the first report of ``closing(blade)`` (the check with the moving blade at ``blade`` [rad or m],
     None when clear) at each of :data:`CLOSE_SWEEP` (no sweep without ``closing``); None when neither."""
     others = jaw_others(world, T[:3, 3], T[:3, 0], own)
     if others:
