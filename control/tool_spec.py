@@ -248,6 +248,14 @@ class _Reader:
         return Part(self.positive(d["mass_kg"], f"{field}.mass_kg"), tuple(out))
 
 
+def as_tool(tool: "ToolSpec | str | Path | None") -> ToolSpec:
+    """``tool`` itself, a shipped tool by name or a ``vinebench.tool/1`` file by path (:func:`load_tool`),
+    or the default tool for None."""
+    if isinstance(tool, ToolSpec):
+        return tool
+    return load_tool(DEFAULT_TOOL if tool is None else tool)
+
+
 def beyond_tool_note(tool: ToolSpec, diameter_m: float, strength_n_per_mm2: float) -> str:
     """Why ``tool`` cannot cut wood of ``diameter_m`` and strength ``strength_n_per_mm2`` (one phrase)."""
     if diameter_m > tool.jaw_opening_m:
@@ -277,4 +285,4 @@ def load_tool(name_or_file: str | Path) -> ToolSpec:
 
 
 __all__ = ["BLADE_FORCE_FACTOR", "CULTIVAR_STRENGTH_N_PER_MM2", "REACTION_SHARE", "DEFAULT_TOOL", "FORMAT", "KINDS", "MovingPart", "Part", "Shape", "ToolError",
-           "ToolSpec", "beyond_tool_note", "load_tool", "shipped_tools"]
+           "ToolSpec", "as_tool", "beyond_tool_note", "load_tool", "shipped_tools"]

@@ -79,3 +79,14 @@ def test_vinebench_tools_lists_each_shipped_tool_with_its_opening_force_and_kind
     assert [line.split()[0] for line in lines] == shipped_tools()
     assert lines[0].split() == ["bypass25", "25", "mm", "4500", "N", "bypass"]
     assert lines[2].split()[-1] == "rotary"
+
+
+def test_a_tool_is_given_as_itself_by_name_by_file_or_as_the_default(tmp_path):
+    from control.description import SHEAR
+    from control.tool_spec import as_tool
+
+    rotary = load_tool("rotary")
+    mine = tmp_path / "mine.json"
+    mine.write_text(json.dumps({**rotary.to_json(), "name": "mine"}))
+    assert as_tool(None) == SHEAR and as_tool("rotary") == rotary and as_tool(rotary) is rotary
+    assert as_tool(mine).name == "mine" and as_tool(str(mine)).moving == rotary.moving

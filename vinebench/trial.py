@@ -225,17 +225,21 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     (:func:`sim.camera.row_views`); the arm still works from the y < 0 side. ``model``: ``"2d"`` the
     per-view plant models fused by region, ``"3d"`` the views fused into one 3D plant model
     (:mod:`pruning.prune3d`), ``"auto"`` (default) 3d with learned masks of several views, 2d with exact
-    masks or one view (:func:`vinebench.api.resolve_model`). ``tool``: the :class:`control.tool_spec.ToolSpec`
-    the arm carries (None: the default shear, :data:`control.description.SHEAR`).
+    masks or one view (:func:`vinebench.api.resolve_model`). ``tool``: what the arm carries, a
+    :class:`control.tool_spec.ToolSpec`, a shipped tool's name or a ``vinebench.tool/1`` file (None: the
+    default shear, :data:`control.description.SHEAR`).
     """
-    from control.description import SHEAR
+    from control.tool_spec import ToolError, as_tool
     from vinebench.api import resolve_model
     from vinebench.scoring import score_trial
 
     model = resolve_model(model, perception, multi=views != 1)
     _check_trial_args(perception, robot, views, targets_from, sides, model)
     out, wall0, clock = Path(out), time.perf_counter(), StageClock()
-    tool = tool or SHEAR
+    try:
+        tool = as_tool(tool)
+    except ToolError as exc:
+        raise UsageError(str(exc)) from None
     ts = trial_scene(vine, seed, robot, views, clock, sides, tool)
     with clock("render"):
         write_before(ts, out)
