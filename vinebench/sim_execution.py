@@ -148,7 +148,13 @@ def _arc_length_at(model: mujoco.MjModel, data: mujoco.MjData, seg, point: np.nd
 @dataclass
 class CutTrigger:
     """Cuts once per closing: at the first step the moving blade touches a vine part whose centreline
-    crosses the blade plane within the jaw, or when the shear is closed (whatever lies in the jaw then)."""
+    crosses the blade plane within the jaw, or when the shear is closed (whatever lies in the jaw then).
+
+    The blade's reaction: from the cut on, for as long as the blade takes through the wood
+    (``ToolSpec.traverse_time_s``), each cut organ's stub is pushed at the cut point along the closing
+    direction (tool -y) by ``ToolSpec.reaction_n`` (a share of the cutting force, by tool kind), and
+    the tool body by the opposite force (MuJoCo ``xfrc_applied``), so the compliant cane and the arm
+    feel it."""
 
     cutter: ShearCutter
     monitor: ContactMonitor
@@ -156,21 +162,63 @@ class CutTrigger:
     tool_body: int
     events: list[CutEvent] = field(default_factory=list)
     fired: bool = False
+    #: the reaction being applied: (body, point [m, world], force [N, world]) per push, and until when [s]
+    pushes: list[tuple[int, np.ndarray, np.ndarray]] = field(default_factory=list)
+    push_until_s: float = -1.0
 
     def arm(self, model: mujoco.MjModel) -> None:
         self.cutter.release_kerf(model)  # the last cut's blades have left its kerf
         self.events, self.fired = [], False
         self.cutter.stalled = []
 
+    def release(self, data: mujoco.MjData) -> None:
+        """Stop the blade's reaction forces."""
+        for body, _, _ in self.pushes:
+            data.xfrc_applied[body] = 0.0
+        self.pushes, self.push_until_s = [], -1.0
+
+    def apply_reaction(self, data: mujoco.MjData) -> None:
+        """Apply (or, their time over, end) the reaction forces of the last cut."""
+        if not self.pushes:
+            return
+        if data.time > self.push_until_s:
+            self.release(data)
+            return
+        for body, _, _ in self.pushes:
+            data.xfrc_applied[body] = 0.0
+        for body, point, force in self.pushes:
+            data.xfrc_applied[body, :3] += force
+            data.xfrc_applied[body, 3:] += np.cross(point - data.xipos[body], force)
+
+    def start_reaction(self, data: mujoco.MjData) -> None:
+        """Start the reaction forces of the cuts just made (:attr:`events`)."""
+        tool = self.cutter.tool
+        k = self.cutter.vine.cutting_strength_n_per_mm2
+        closing = -data.xmat[self.tool_body].reshape(3, 3)[:, 1]  # the moving part closes towards tool -y
+        longest = 0.0
+        for e in self.events:
+            seg = next((g for g in self.cutter.segments if g.organ_id == e.organ and g.s0 <= e.s <= g.s1), None)
+            if seg is None:
+                continue
+            f = tool.reaction_n(2 * e.radius, k) * closing
+            point = np.asarray(e.point, float)
+            self.pushes += [(seg.body_id, point, f), (self.tool_body, point, -f)]
+            longest = max(longest, tool.traverse_time_s(2 * e.radius))
+        self.push_until_s = float(data.time) + longest
+
     def stall_note(self) -> str | None:
-        """Why the last closing cut nothing, when it stalled on wood over the shear's capacity."""
+        """Why the last closing cut nothing, when it stalled on wood the tool cannot cut."""
+        from control.tool_spec import beyond_tool_note
+
         if not self.cutter.stalled:
             return None
-        what = ", ".join(f"organ {o} ({d * 1000:.1f} mm)" for o, _, d in self.cutter.stalled)
-        return f"stalled on {what}: over the shear's {self.cutter.capacity_m * 1000:.0f} mm capacity"
+        k = self.cutter.vine.cutting_strength_n_per_mm2
+        what = "; ".join(f"organ {o} ({beyond_tool_note(self.cutter.tool, d, k)})" for o, _, d, _ in self.cutter.stalled)
+        return f"stalled on {what}"
 
     def step(self, model: mujoco.MjModel, data: mujoco.MjData, closed: bool) -> None:
         if self.fired:
+            self.apply_reaction(data)
             return
         touching = self.monitor.robot_vine_geoms(data, self.blade_body)
         if not (closed or touching):
@@ -180,6 +228,8 @@ class CutTrigger:
         if closed or self.cutter.crossings(model, data, p, n):
             self.events = self.cutter.close(model, data, p, n)
             self.fired = True
+            self.start_reaction(data)
+            self.apply_reaction(data)
 
 
 # -- the world the trial runs in ---------------------------------------------------
@@ -214,8 +264,10 @@ class SimWorld:
         return SelfCollision(self.robot)
 
 
-def build_sim_world(vine, robot_name: str, rng: np.random.Generator, base_x: float, mount=None) -> SimWorld:
-    """Vine world (arena + compliant vine + camera) with ``robot_name`` attached on its platform at ``base_x`` [m],
+def build_sim_world(vine, robot_name: str, rng: np.random.Generator, base_x: float, tool=None,
+                    mount=None) -> SimWorld:
+    """Vine world (arena + compliant vine + camera) with ``robot_name`` carrying ``tool`` (a
+    :class:`control.tool_spec.ToolSpec`; None: the default shear) attached on its platform at ``base_x`` [m],
     the arm at rest in its home pose. The arena's random looks are drawn from ``rng``. ``mount``
     (:class:`control.robots.BaseMount`; default the robot's registry entry, on the y < 0 side) places the platform.
     """
@@ -225,14 +277,15 @@ def build_sim_world(vine, robot_name: str, rng: np.random.Generator, base_x: flo
     from sim.scene import build_world_spec, geom_maps, scene_from_model
 
     world = build_world_spec(vine, rng)
-    attach_robot(world, robot_name, base_x=base_x, mount=mount)
+    tool = tool or SHEAR
+    attach_robot(world, robot_name, base_x=base_x, tool=tool, mount=mount)
     model = world.compile()
     scene = scene_from_model(model, vine, world)
     data = mujoco.MjData(model)
-    robot = load_robot_model(robot_name)
+    robot = load_robot_model(robot_name, tool)
     sim = MujocoRobot(model, data, robot)
     sim.reset(robot.q_home, base_x)
-    cutter = ShearCutter.from_scene(scene, jaw_radius_m=SHEAR.jaw_opening / 2, capacity_m=SHEAR.capacity)
+    cutter = ShearCutter.from_scene(scene, tool)
     geom_organ, _ = geom_maps(model)
     robot_geoms = sim.robot_geoms()
     monitor = ContactMonitor(model, robot_geoms, geom_organ, cutter)
@@ -277,7 +330,7 @@ def jaw_clear_check(world: SimWorld, base_check, soft_depth_m: float = 0.0, tol_
     * A configuration that puts the cutting point on the target (within ``tol_m`` [m]) is refused
       when another organ lies between the blades (:func:`jaw_others`): closing would cut it too.
       The target's own organ and its ``touch_ok`` organs do not count there.
-    * With ``close_sweep`` (``base_check`` then takes ``blade=`` [rad], as :func:`sim.robot.collision_checker`
+    * With ``close_sweep`` (``base_check`` then takes ``blade=`` [rad or m], as :func:`sim.robot.collision_checker`
       does) the moving blade is also checked at each of :data:`CLOSE_SWEEP` at the cut pose: its sweep must not
       strike a structure or kept wood beside the jaw.
     """
@@ -329,13 +382,13 @@ def jaw_clear_check(world: SimWorld, base_check, soft_depth_m: float = 0.0, tol_
 
 def _jaw_verdict(world: SimWorld, T: np.ndarray, own: set, closing=None) -> str | None:
     """At a cut pose ``T`` (world), why closing there is refused: another organ than ``own`` between the
-    blades, else the first report of ``closing(blade)`` (the check with the moving blade at ``blade`` [rad],
+    blades, else the first report of ``closing(blade)`` (the check with the moving blade at ``blade`` [rad or m],
     None when clear) at each of :data:`CLOSE_SWEEP` (no sweep without ``closing``); None when neither."""
     others = jaw_others(world, T[:3, 3], T[:3, 0], own)
     if others:
         return f"{JAW_OTHERS} organ(s) {others} (inside the jaw)"
     for frac in CLOSE_SWEEP if closing is not None else ():
-        msg = closing(frac * world.robot.shear.close_angle)
+        msg = closing(frac * world.robot.tool.moving.closed)
         if msg is not None:
             return f"{CLOSING}{msg}"
     return None
@@ -476,6 +529,7 @@ class _AttemptLog:
                 w.trigger.arm(w.model)
             w.trigger.step(w.model, w.data, w.sim.shear_closed())
         elif self.phase == "close" and self.attempts:
+            w.trigger.release(w.data)
             self.attempts[-1]["cuts"] = [e.to_dict() for e in w.trigger.events]
             if note := w.trigger.stall_note():
                 self.attempts[-1]["stalled"] = note
