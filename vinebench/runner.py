@@ -43,8 +43,13 @@ TrialFn = Callable[[int, Path, dict], dict]
 
 #: Metrics summarised across vines, in the order the terminal table shows them.
 SUMMARY_METRICS: tuple[str, ...] = (
-    "cut_success_rate", "cuts_attempted", "cuts_succeeded", "damaging_cuts", "collisions",
-    "unreachable", "sim_time_s", "time_per_cut_s", "wall_time_s",
+    "cut_success_rate", "cut_success_rate_within_tool", "cuts_attempted", "cuts_succeeded", "damaging_cuts",
+    "collisions", "unreachable", "left_for_hand", "limit_violations", "sim_time_s", "time_per_cut_s", "wall_time_s",
+)
+#: Counts summed over the vines (summary.json's ``totals``).
+SUMMARY_TOTALS: tuple[str, ...] = (
+    "cuts_attempted", "cuts_succeeded", "damaging_cuts", "collisions", "unreachable", "left_for_hand",
+    "limit_violations",
 )
 
 
@@ -144,10 +149,7 @@ def summarize(out: Path, seeds: Iterable[int]) -> dict[str, Any]:
             continue
         metrics = json.loads(path.read_text()).get("metrics", {})
         rows.append({"seed": seed, **{k: metrics.get(k) for k in SUMMARY_METRICS}})
-    totals = {
-        k: sum(int(r[k] or 0) for r in rows)
-        for k in ("cuts_attempted", "cuts_succeeded", "damaging_cuts", "collisions", "unreachable")
-    }
+    totals = {k: sum(int(r[k] or 0) for r in rows) for k in SUMMARY_TOTALS}
     return {
         "format": SUMMARY_FORMAT,
         "seeds": sorted(set(seeds)),
@@ -161,8 +163,9 @@ def summarize(out: Path, seeds: Iterable[int]) -> dict[str, Any]:
 def format_table(summary: dict[str, Any]) -> str:
     """A plain-text table: one row per vine, then mean / std / min / max."""
     cols = ("seed",) + SUMMARY_METRICS
-    short = {"cut_success_rate": "success", "cuts_attempted": "tried", "cuts_succeeded": "cut_ok",
-             "damaging_cuts": "damaging", "collisions": "collide", "unreachable": "unreach",
+    short = {"cut_success_rate": "success", "cut_success_rate_within_tool": "in_tool", "cuts_attempted": "tried",
+             "cuts_succeeded": "cut_ok", "damaging_cuts": "damaging", "collisions": "collide", "unreachable": "unreach",
+             "left_for_hand": "for_hand", "limit_violations": "limits",
              "sim_time_s": "sim_s", "time_per_cut_s": "s/cut", "wall_time_s": "wall_s"}
     head = [short.get(c, c) for c in cols]
 
