@@ -47,6 +47,7 @@ class TrackingLog:
     q_ref: list[np.ndarray] = field(default_factory=list)
     tau: list[np.ndarray] = field(default_factory=list)
     aborted: bool = False
+    stopped_at: int | None = None  # the sample at which ``stop`` ended the motion (Executor.follow)
 
 
 class Executor:
@@ -57,7 +58,8 @@ class Executor:
         self.io = interface
         self.law = ComputedTorque(robot, gains)
 
-    def _track(self, q_ref, dq_ref, ddq_ref, phase: str, log: TrackingLog, on_step: OnStep | None) -> bool:
+    def _track(self, q_ref, dq_ref, ddq_ref, phase: str, log: TrackingLog,
+               on_step: OnStep | None) -> tuple[bool, StepInfo]:
         q, dq = self.io.read()
         demand = self.law.demand(q, dq, q_ref, dq_ref, ddq_ref)
         tau = self.law.saturate(demand)
@@ -66,16 +68,23 @@ class Executor:
         log.q.append(q)
         log.q_ref.append(np.asarray(q_ref, float).copy())
         log.tau.append(tau)
-        abort = bool(on_step(StepInfo(self.io.time(), q, dq, q_ref, tau, phase, demand))) if on_step else False
+        info = StepInfo(self.io.time(), q, dq, q_ref, tau, phase, demand)
+        abort = bool(on_step(info)) if on_step else False
         self.io.step()
-        return abort
+        return abort, info
 
-    def follow(self, traj: JointTrajectory, on_step: OnStep | None = None, phase: str = "move") -> TrackingLog:
-        """Track every sample of ``traj`` (sampled at the interface's control period)."""
+    def follow(self, traj: JointTrajectory, on_step: OnStep | None = None, phase: str = "move",
+               stop: Callable[[StepInfo], bool] | None = None) -> TrackingLog:
+        """Track every sample of ``traj`` (sampled at the interface's control period); ``stop(info)`` true ends
+        the motion after that step (``log.stopped_at``), as ``on_step``'s abort ends the whole plan."""
         log = TrackingLog()
         for i in range(len(traj.t)):
-            if self._track(traj.q[i], traj.dq[i], traj.ddq[i], phase, log, on_step):
+            abort, info = self._track(traj.q[i], traj.dq[i], traj.ddq[i], phase, log, on_step)
+            if abort:
                 log.aborted = True
+                break
+            if stop is not None and stop(info):
+                log.stopped_at = i
                 break
         return log
 
@@ -87,7 +96,7 @@ class Executor:
         for _ in range(max(1, int(round(duration / self.io.control_dt)))):
             if until is not None and until():
                 break
-            if self._track(q, zero, zero, phase, log, on_step):
+            if self._track(q, zero, zero, phase, log, on_step)[0]:
                 log.aborted = True
                 break
         return log
@@ -111,7 +120,7 @@ class Executor:
             sign = np.sign(x - x0)
             for s in prof.q[:, 0]:
                 self.io.command_base(x0 + sign * s)
-                if self._track(q, zero, zero, "base", log, on_step):
+                if self._track(q, zero, zero, "base", log, on_step)[0]:
                     log.aborted = True
                     return log
         self.io.command_base(x)
@@ -137,6 +146,24 @@ class CutRecord:
     position_error: float
     closed: bool
     aborted: bool
+    #: the approach was stopped by the guard (:class:`ApproachGuard`): the shear stayed open
+    stopped: bool = False
+
+
+@dataclass(frozen=True)
+class ApproachGuard:
+    """A collision reflex on the straight approach: it stops where any arm joint's torque demand reaches
+    ``torque_ratio`` of its URDF effort limit [-]. On the slow straight line the arm's own dynamics need
+    little torque, so such a demand is the tool pressing on something it does not push through; going on
+    would ask a joint for more than it has. The arm then holds ``hold_s`` [s] and backs out along the
+    stretch of the approach it made. None of ``execute_plan``'s ``guard``: no reflex."""
+
+    torque_ratio: float = 0.9
+    hold_s: float = 0.05
+
+    def tripped(self, robot, info: StepInfo) -> bool:
+        tau = info.tau if info.tau_demand is None else info.tau_demand
+        return info.phase == "approach" and bool(np.max(np.abs(tau) / robot.tau_max) >= self.torque_ratio)
 
 
 @dataclass
@@ -156,12 +183,13 @@ class ExecutionReport:
 
 def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None,
                  approach_speed: float = 0.05, retreat_speed: float | None = None,
-                 before_close=None) -> ExecutionReport:
+                 before_close=None, guard: ApproachGuard | None = ApproachGuard()) -> ExecutionReport:
     """Run a :class:`control.planner.Plan`: per stop, move the platform (arm at home), then per cut
     ptp through the cut's via poses -> pre-cut, straight approach (``approach_speed`` [m/s]), close, open, retreat; home at the end.
 
     ``before_close(cut) -> bool``: asked at the end of each approach; False leaves the shear open (the
     cut is not made, the arm retreats), e.g. when a pushed neighbour now lies between the blades.
+    ``guard`` (:class:`ApproachGuard`) stops an approach that presses too hard: that cut is not made either.
     ``retreat_speed`` [m/s]: the retreat along the same line (None: the approach's speed; after the cut
     the stub is free and the removed wood gone, so it may be faster). ``limits`` is a :class:`control.trajectory.Limits`. The measured arm joints feed the kinematic
     model to give the tool position at the cut instant (the same computation a real arm allows).
@@ -175,11 +203,13 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
     home = robot.q_home
     q_now, _ = io.read()
 
-    def arm(traj, phase):
+    def arm(traj, phase, stop=None):
         t0 = io.time()
-        log = executor.follow(traj, on_step, phase)
+        log = executor.follow(traj, on_step, phase, stop)
         report.arm_time += io.time() - t0
         return log
+
+    tripped = (lambda info: guard.tripped(robot, info)) if guard is not None else None
 
     if np.max(np.abs(q_now - home)) > 1e-3:
         arm(point_to_point(q_now, home, limits, dt), "home")
@@ -198,13 +228,23 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
             for q_next in (*cut.via, cut.q_pre):
                 aborted = aborted or arm(point_to_point(q, q_next, limits, dt), "to_pre").aborted
                 q = q_next
-            aborted = aborted or arm(approach, "approach").aborted
+            way_in = arm(approach, "approach", tripped) if not aborted else None
+            aborted = aborted or way_in.aborted
+            stopped = way_in is not None and way_in.stopped_at is not None
             t_cut = io.time()
             q_meas, _ = io.read()
             T = mount.world_from_base(io.base_x()) @ robot.tool_pose(q_meas)
             err = float(np.linalg.norm(T[:3, 3] - cut.tool_pose[:3, 3]))
             closed = False
-            if not aborted:
+            if not aborted and stopped:  # the guard: hold, then back out along the stretch made
+                t1 = io.time()
+                q_hold, _ = io.read()
+                aborted = executor.hold(q_hold, guard.hold_s, on_step, "retreat").aborted
+                report.arm_time += io.time() - t1
+                k = way_in.stopped_at + 1
+                made = JointTrajectory(approach.t[:k], approach.q[:k], approach.dq[:k], approach.ddq[:k])
+                aborted = aborted or arm(made.reversed(), "retreat").aborted
+            elif not aborted:
                 if before_close is None or before_close(cut):
                     t1 = io.time()
                     aborted = executor.shear(True, cut.q_cut, on_step=on_step).aborted
@@ -213,7 +253,8 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
                     report.arm_time += io.time() - t1
                 retreat = approach if retreat_speed is None else time_line(cut.approach, limits, dt, speed=retreat_speed)
                 aborted = aborted or arm(retreat.reversed(), "retreat").aborted
-            report.cuts.append(CutRecord(cut.target.id, stop.x, t_start, t_cut, io.time(), err, closed, aborted))
+            report.cuts.append(CutRecord(cut.target.id, stop.x, t_start, t_cut, io.time(), err, closed, aborted,
+                                         stopped))
             q = cut.q_pre
             if aborted:
                 report.aborted = True

@@ -423,3 +423,44 @@ def test_a_tool_check_before_ik_leaves_the_plan_as_it_was(monkeypatch):
     assert with_check == without
     assert any(reason == COLLISION for _, reason in with_check[1]), "the sample should hold a refused cut"
     assert n_with < n_without
+
+
+def _blocked_approach(guard):
+    """A cut whose straight approach runs into a fixed block 3 cm before the cutting point; returns the cut's
+    record and the largest torque demand over the URDF limit [-] during the approach."""
+    from control.description import SHEAR
+    from sim.scene import TIMESTEP_S
+
+    world = mujoco.MjSpec()
+    world.option.timestep = TIMESTEP_S
+    world.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    world.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[5.0, 5.0, 0.1])
+    world.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.1, 0.01, 0.1], pos=[0.0, -0.04, 1.1])
+    attach_robot(world, "panda", 0.0, tool=SHEAR)
+    model = world.compile()
+    data = mujoco.MjData(model)
+    robot = load_robot_model("panda", SHEAR)
+    sim = MujocoRobot(model, data, robot)
+    sim.reset(robot.q_home, 0.0)
+    target = target_from_axes("c0", [0.0, 0.0, 1.1], [1, 0, 0], [0, 1, 0], 0.01)
+    plan = Planner(robot).plan([target], base_x0=0.0)
+    peak = [0.0]
+
+    def on_step(info):
+        if info.phase == "approach":
+            peak[0] = max(peak[0], float(np.max(np.abs(info.tau_demand) / robot.tau_max)))
+
+    kw = {} if guard == "default" else {"guard": guard}
+    report = execute_plan(Executor(robot, sim), plan, Limits.of(robot), on_step, **kw)
+    return report.cuts[0], peak[0]
+
+
+def test_the_collision_reflex_stops_an_approach_that_presses_before_a_joint_is_over_its_limit():
+    """Without the reflex the arm drives the shear into the block and asks a joint for more than its
+    effort limit; with it (the default) the approach stops, the shear stays open, and the arm backs out
+    with every joint's demand under its limit."""
+    pressed, peak_without = _blocked_approach(None)
+    assert peak_without > 1.0 and not pressed.stopped
+    stopped, peak_with = _blocked_approach("default")
+    assert stopped.stopped and not stopped.closed and not stopped.aborted
+    assert peak_with < 1.0

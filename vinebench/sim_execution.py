@@ -315,6 +315,8 @@ CLOSE_SWEEP = (0.25, 0.5, 0.75, 1.0)
 #: jaw_clear_check's reports (read back by tool_pose_blocked): another organ between the blades, and a
 #: collision of the closing blade (the collision checker's report after this prefix).
 JAW_OTHERS = "closing would also cut"
+#: an attempt whose approach the collision reflex stopped (control.executor.ApproachGuard)
+STOPPED = "not closed: the approach stopped, a joint's torque demand near its limit (the tool pressed on something)"
 CLOSING = "closing: "
 
 
@@ -595,7 +597,8 @@ def execute_in_sim(world: SimWorld, plan, *, params: MotionParams = MotionParams
             tracking_error_m=round(float(rec.position_error), 6), cuts=part["cuts"], contacts=part["contacts"],
             phase_time_s={k: round(v, 3) for k, v in sorted(part["phase_time"].items())},
             sim_time_s=round(sum(part["phase_time"].values()), 4),
-            withheld=f"not closed: organ(s) {withheld[rec.id]} pushed into the jaw" if rec.id in withheld else None,
+            withheld=(f"not closed: organ(s) {withheld[rec.id]} pushed into the jaw" if rec.id in withheld
+                      else STOPPED if rec.stopped else None),
             stalled=part.get("stalled") or None, peak_torque_ratio=list(limits.peak_torque_ratio),
             min_joint_margin_rad=limits.min_joint_margin_rad, self_collisions=limits.self_collisions))
     for r in plan.refusals:
