@@ -35,10 +35,12 @@ BLADE_FORCE_FACTOR = {"flat": 1.0, "serrated": 440.0 / 263.0, "bit": 0.1}
 #: beyond the tool.
 CULTIVAR_STRENGTH_N_PER_MM2 = (10.0, 18.0)
 #: Share of the cutting force that pushes the wood (and, opposite, the tool) while the blade goes
-#: through it, by tool kind: a bypass shear squeezes the wood between its blades, so their forces
-#: nearly cancel and a hundredth is left to push the wood the way the moving blade goes (a model
-#: choice); a rotary cutter has nothing behind the wood, so its whole feed force is reacted through the arm.
-REACTION_SHARE = {"bypass": 0.01, "rotary": 1.0}
+#: through it, by tool kind. A bypass shear squeezes the wood between its blades: the fixed blade (the
+#: hook) holds the wood against the moving one, so their forces cancel inside the tool and none is left
+#: over for the arm or the cane (what the closing blade does to the cane before it cuts is the contact
+#: the simulation models anyway). A rotary cutter has nothing behind the wood, so its whole feed force is
+#: reacted through the arm and pushes the cane.
+REACTION_SHARE = {"bypass": 0.0, "rotary": 1.0}
 JOINT_TYPES = ("revolute", "prismatic")
 SHAPE_TYPES = ("box", "cylinder", "capsule")
 TOOLS_DIR = Path(__file__).with_name("tools")

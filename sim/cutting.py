@@ -255,6 +255,20 @@ class ShearCutter:
             self._detach(model, seg.organ_id, float(s))
         return events
 
+    def stub_segment(self, organ_id: int, s: float) -> Segment | None:
+        """The capsule that ends the stub a cut at arc length ``s`` [m] on ``organ_id`` leaves: the organ's last
+        one wholly below the cut (the crossed capsule goes with the part cut off), or, for a cut in the organ's
+        first capsule, the parent's capsule at the junction; None for the cordon's own first capsule."""
+        below = [g for g in self.segments if g.organ_id == organ_id and g.s1 <= s + 1e-9]
+        if below:
+            return max(below, key=lambda g: g.s1)
+        parent = self.vine.organ(organ_id).parent
+        if parent is None:
+            return None
+        at = attach_arc_length(self.vine, organ_id)
+        return min((g for g in self.segments if g.organ_id == parent),
+                   key=lambda g: 0.0 if g.s0 <= at <= g.s1 else min(abs(g.s0 - at), abs(g.s1 - at)), default=None)
+
     def replay(self, model, cuts: list[tuple[int, float]]) -> None:
         """Make the cuts (organ id, s [m]) that another model of the same vine saw made: what they detach is
         inert here too (a second world of the vine, e.g. the robot on the other side of the row)."""

@@ -144,12 +144,8 @@ def test_crossings_keep_a_long_capsule_whose_centre_lies_beyond_the_jaw(scene):
                for o, s in found), found
 
 
-@pytest.mark.parametrize("tool_name, share", [("bypass25", 0.01), ("rotary", 1.0)])
-def test_the_blades_reaction_pushes_the_cut_cane_and_the_tool_equally_and_oppositely_while_it_cuts(tool_name, share):
-    """From a cut on, for the blade's time through the wood, the stub is pushed at the cut along the closing
-    direction (tool -y) by the tool kind's share of the cutting force (a bypass shear's blades squeeze
-    most of it inside the tool, a rotary cutter's feed is all reacted by the arm), the tool the other
-    way; then both forces end."""
+def _reaction_world(tool_name: str, s: float):
+    """The small vine's world with ``tool_name`` and a cut just made on cane 3 at arc length ``s`` [m]."""
     from control.tool_spec import load_tool
     from sim.cutting import CutEvent
     from vinebench.sim_execution import build_sim_world
@@ -157,17 +153,32 @@ def test_the_blades_reaction_pushes_the_cut_cane_and_the_tool_equally_and_opposi
     tool = load_tool(tool_name)
     vine = load_spec(VINE)
     world = build_sim_world(vine, "panda", np.random.default_rng(0), 0.0, tool)
-    data, trigger = world.data, world.trigger
-    cane, s = vine.organ(3), 0.1
-    trigger.events = [CutEvent(3, s, [float(v) for v in cane.point_at(s)], 0.0, cane.radius_at(s), float(data.time))]
-    trigger.start_reaction(data)
-    trigger.apply_reaction(data)
+    cane = vine.organ(3)
+    world.trigger.events = [CutEvent(3, s, [float(v) for v in cane.point_at(s)], 0.0, cane.radius_at(s),
+                                     float(world.data.time))]
+    world.trigger.start_reaction(world.data)
+    world.trigger.apply_reaction(world.data)
+    return tool, vine, world
+
+
+def test_a_rotary_cutters_feed_pushes_the_stub_and_the_tool_equally_and_oppositely_while_it_cuts():
+    """From a cut on, for the bit's time through the wood, the stub (the cane's last capsule wholly below
+    the cut; the crossed one goes with the part cut off) is pushed at the cut along the sweep (tool -y)
+    by the whole feed force, the tool the other way; then both forces end."""
+    s = 0.1
+    tool, vine, world = _reaction_world("rotary", s)
+    data, trigger, cane = world.data, world.trigger, vine.organ(3)
     need = tool.force_needed_n(2 * cane.radius_at(s), vine.cutting_strength_n_per_mm2)
     closing = -data.xmat[world.sim.tool_body].reshape(3, 3)[:, 1]
-    stub = next(g.body_id for g in world.cutter.segments if g.organ_id == 3 and g.s0 <= s <= g.s1)
-    np.testing.assert_allclose(data.xfrc_applied[stub, :3], share * need * closing, rtol=1e-9)
-    np.testing.assert_allclose(data.xfrc_applied[world.sim.tool_body, :3], -share * need * closing, rtol=1e-9)
+    stub = max((g for g in world.cutter.segments if g.organ_id == 3 and g.s1 <= s), key=lambda g: g.s1).body_id
+    np.testing.assert_allclose(data.xfrc_applied[stub, :3], need * closing, rtol=1e-9)
+    np.testing.assert_allclose(data.xfrc_applied[world.sim.tool_body, :3], -need * closing, rtol=1e-9)
     assert trigger.push_until_s == pytest.approx(data.time + tool.traverse_time_s(2 * cane.radius_at(s)))
     data.time = trigger.push_until_s + 1e-3
     trigger.apply_reaction(data)
     assert not data.xfrc_applied.any()
+
+
+def test_a_bypass_shears_blades_hold_the_wood_between_them_and_push_nothing():
+    _, _, world = _reaction_world("bypass25", 0.1)
+    assert not world.data.xfrc_applied.any() and not world.trigger.pushes

@@ -197,12 +197,12 @@ class CutTrigger:
         closing = -data.xmat[self.tool_body].reshape(3, 3)[:, 1]  # the moving part closes towards tool -y
         longest = 0.0
         for e in self.events:
-            seg = next((g for g in self.cutter.segments if g.organ_id == e.organ and g.s0 <= e.s <= g.s1), None)
-            if seg is None:
-                continue
+            if tool.reaction_n(2 * e.radius, k) <= 0.0:
+                continue  # a bypass shear: the blades' forces cancel in the wood
             f = tool.reaction_n(2 * e.radius, k) * closing
             point = np.asarray(e.point, float)
-            self.pushes += [(seg.body_id, point, f), (self.tool_body, point, -f)]
+            stub = self.cutter.stub_segment(e.organ, e.s)
+            self.pushes += ([(stub.body_id, point, f)] if stub is not None else []) + [(self.tool_body, point, -f)]
             longest = max(longest, tool.traverse_time_s(2 * e.radius))
         self.push_until_s = float(data.time) + longest
 
