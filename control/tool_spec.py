@@ -25,9 +25,10 @@ DEFAULT_TOOL = "bypass25"
 KINDS = ("bypass", "rotary")
 #: Blade types and the factor on the wood's cutting strength each needs (docs/tools.md): a flat blade
 #: 1; a serrated one 440 / 263 (Sessiz et al.: 440 N serrated against 263 N flat on the same canes);
-#: a spinning bit mills the kerf, so its feed force is a tenth of a blade's shearing force (a model
-#: choice: the bit's torque does the work, the feed only presses it on).
-BLADE_FORCE_FACTOR = {"flat": 1.0, "serrated": 440.0 / 263.0, "bit": 0.1}
+#: a spinning bit mills the kerf, so its feed force is a fiftieth of a blade's shearing force (a model
+#: choice, a router's feed of some 20 N through a 10 mm cane: the spindle's torque does the work, the
+#: feed only presses the bit on, and the arm reacts all of it).
+BLADE_FORCE_FACTOR = {"flat": 1.0, "serrated": 440.0 / 263.0, "bit": 0.02}
 #: [N per mm^2 of cross-section, flat blade] the range of dormant canes' cutting strength k across
 #: cultivars: a 10 mm cane needs 785-1,414 N, the span of the peak forces Ozdemir et al. measured
 #: (982 N Tannat to 1,398 N Cabernet Franc; specific cutting energy 0.22-0.26 J/mm^2). The vine
