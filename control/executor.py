@@ -105,7 +105,7 @@ class Executor:
         """Command the shear and hold the arm at ``q`` until the blade is closed (or ``timeout`` [s])."""
         self.io.command_shear(closed)
         if closed:
-            return self.hold(q, timeout, on_step, "close", until=self.io.shear_closed)
+            return self.hold(q, timeout, on_step, "close", until=lambda: self.io.shear_closed() or self.io.shear_stalled())
         return self.hold(q, timeout, on_step, "open")
 
     def move_base(self, x: float, q: np.ndarray, speed: float, accel: float, jerk: float,

@@ -41,6 +41,11 @@ class RobotInterface(Protocol):
         """True once the moving blade has reached the closed position."""
         ...
 
+    def shear_stalled(self) -> bool:
+        """True when the closing blade has stopped on wood it cannot cut (a drive's stall detection); the
+        controller then opens the shear instead of pressing on until its timeout."""
+        ...
+
     def base_x(self) -> float:
         """[m] platform position along the row (world x)."""
         ...

@@ -147,6 +147,7 @@ class MujocoRobot:
         self.platform_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"{prefix}platform")
         self.base_x0 = float(model.body_pos[self.platform_body][0])
         self.tool_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, prefix + TOOL_LINK)
+        self.stalled = False  # the closing blade stopped on wood it cannot cut (shear_stalled)
 
     # --- RobotInterface -------------------------------------------------------------
     @property
@@ -164,6 +165,12 @@ class MujocoRobot:
 
     def command_shear(self, closed: bool) -> None:
         self.data.ctrl[self.shear_act] = self.robot.tool.moving.closed if closed else 0.0
+        self.stalled = False
+
+    def shear_stalled(self) -> bool:
+        """The simulation's stall detection: set by whoever judges the cut (``stalled``; the trial's
+        :class:`vinebench.sim_execution.CutTrigger`, when the wood between the blades is beyond the tool)."""
+        return self.stalled
 
     def shear_closed(self) -> bool:
         return bool(self.data.qpos[self.blade_qadr] >= self.robot.tool.moving.closed - CLOSED_TOLERANCE[self.robot.tool.moving.joint])

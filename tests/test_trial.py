@@ -172,6 +172,8 @@ def test_a_cane_needing_more_than_the_tools_force_fails_as_insufficient_force_an
     assert sorted(by_organ) == [3, 4, 6, 7]
     for o in (3, 6):
         assert not by_organ[o]["cuts"] and "over weak's 1400 N" in by_organ[o]["stalled"]
+        # the drive's stall detection opens the shear at once, instead of pressing on for its 0.5 s timeout
+        assert by_organ[o]["phase_time_s"]["close"] < 0.05
     assert all(by_organ[o]["cuts"] and not by_organ[o].get("stalled") for o in (4, 7))
     gt = {g["organ"]: g for g in results["scoring"]["gt"]}
     assert {o: (g["reason"], g.get("attempt_reason")) for o, g in gt.items() if not g["success"]} == \

@@ -530,6 +530,7 @@ class _AttemptLog:
             if self.phase != "close":
                 w.trigger.arm(w.model)
             w.trigger.step(w.model, w.data, w.sim.shear_closed())
+            w.sim.stalled = w.trigger.fired and bool(w.cutter.stalled)  # the drive stops and the shear opens
         elif self.phase == "close" and self.attempts:
             w.trigger.release(w.data)
             self.attempts[-1]["cuts"] = [e.to_dict() for e in w.trigger.events]
