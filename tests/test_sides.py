@@ -196,3 +196,13 @@ def test_what_one_side_leaves_is_tried_from_the_other_and_both_tries_make_one_re
     refused_twice = combine(dataclasses.replace(attempts[0], side="-y"),
                             CutAttempt(0, rec["cut0"], "refused", "unreachable", "far", side="+y"))
     assert not refused_twice.executed and refused_twice.reason == "collision" and "+y" in refused_twice.retry
+
+
+def test_wood_the_tool_stalled_on_is_not_tried_again_from_the_other_side():
+    from control.planner import CutTarget
+    from vinebench.attempts import CutAttempt, TargetRecord
+    from vinebench.two_sides import left_over
+
+    t = CutTarget("cut0", np.zeros(3), np.array([1.0, 0, 0, 0]), 0.03, organ_id=3)
+    stalled = CutAttempt(0, TargetRecord.of(t), "executed", stalled="stalled on organ 3 (over bypass25's 4500 N)")
+    assert left_over([stalled], {"cut0": t}, force_limit_n=5.0) == []

@@ -202,8 +202,9 @@ def withheld_targets(targets: list, plan, attempts: list[CutAttempt], force_limi
 
 def cut_nothing_harmlessly(attempt: CutAttempt, target, force_limit_n: float) -> bool:
     """Whether an executed ``attempt`` at ``target`` cut nothing (withheld, or closed on no wood) without
-    pressing kept wood or the trellis harder than ``force_limit_n`` [N]: another approach may still make it."""
-    if not attempt.executed or (attempt.withheld is None and attempt.cuts):
+    pressing kept wood or the trellis harder than ``force_limit_n`` [N]: another approach may still make it.
+    Not one that stalled: that wood is beyond the tool from any approach."""
+    if not attempt.executed or (attempt.withheld is None and attempt.cuts) or attempt.stalled:
         return False
     return not any(c["peak_force_n"] > force_limit_n and not _removed_wood(target, c) for c in attempt.contacts)
 
