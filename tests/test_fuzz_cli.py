@@ -88,6 +88,8 @@ def _option_tokens(parser: argparse.ArgumentParser) -> st.SearchStrategy[list[st
     """Usually every required option and one of each required group (so that most examples get past
     argparse to the command's own checks), then up to six random options."""
     actions = [a for a in parser._actions if a.option_strings and not isinstance(a, argparse._HelpAction)]
+    if not actions:  # a command without options (``vinebench tools``): its name alone
+        return st.just([])
     required = [a for a in actions if a.required]
     groups = [g._group_actions for g in parser._mutually_exclusive_groups if g.required]
 
