@@ -439,7 +439,7 @@ class VideoRecorder:
     def __init__(self, world, vine: VineSpec, out: Path) -> None:
         from vinebench.video import VideoWriter
 
-        self.vine, self.renderer = vine, None
+        self.vine, self.renderer, self.world = vine, None, None
         self.follow(world)
         self.writer = VideoWriter(out / "video.mp4", fps=1.0 / (VIDEO_EVERY * world.sim.control_dt))
         self.steps = 0
@@ -448,10 +448,12 @@ class VideoRecorder:
         """Film ``world`` from here on (the arm on the other side of the row: from that side)."""
         from sim.render import SceneRenderer
 
+        if world is self.world:
+            return
         self.camera = work_camera(self.vine, world.side)
         if self.renderer is not None:
             self.renderer.close()
-        self.renderer = SceneRenderer(world.model, *VIDEO_SIZE)
+        self.renderer, self.world = SceneRenderer(world.model, *VIDEO_SIZE), world
 
     def __call__(self, data) -> None:
         if self.steps % VIDEO_EVERY == 0:
@@ -568,7 +570,8 @@ def _both_sides(ts: TrialScene, planning: PlanningStage, params: PlannerParams, 
         world.cutter.replay(world.model, made)
         if on_frame is not None:
             on_frame.follow(world)  # the VideoRecorder
-        telemetry.offset_s = sim_time - world.sim.time()  # one time line over the passes
+        # one time line over the passes: each world's clock runs on its own
+        telemetry.offset_s = (telemetry.t_s[-1] if telemetry.t_s else 0.0) - world.sim.time()
         asked = [facing_side(targets[i], side) for i in ids]
         with clock("planning"):
             plan = (planning.plan if side == first and not passes and len(ids) == len(targets)
