@@ -540,8 +540,8 @@ def _side_pass(world, plan, targets: list, planner, params: PlannerParams, motio
 def _both_sides(ts: TrialScene, planning: PlanningStage, params: PlannerParams, approach, motion,
                 on_frame: VideoRecorder | None, clock: StageClock, cuts: list[CutRequest],
                 telemetry) -> tuple[list[CutAttempt], list[list], float]:
-    """The two passes of ``--sides both`` (:mod:`vinebench.two_sides`): each target planned from both sides on
-    the untouched vine and given to the side that reaches it with the least joint travel; the first side's
+    """The passes of ``--sides both`` (:mod:`vinebench.two_sides`): each target planned from both sides on
+    the untouched vine and given to a side (:func:`vinebench.two_sides.assign_sides`); the first side's
     pass, then the other side's with what the first left, then the first side again for what the other
     side was given and could not make. Every pass's platform moves and simulated time count."""
     from vinebench.scoring import ScoringParams
