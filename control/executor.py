@@ -34,6 +34,11 @@ class StepInfo:
     phase: str
     tau_demand: np.ndarray | None = None
 
+    @property
+    def demand(self) -> np.ndarray:
+        """[N m] what the torque law asked of each joint (``tau_demand``, else ``tau``)."""
+        return self.tau if self.tau_demand is None else self.tau_demand
+
 
 OnStep = Callable[[StepInfo], "bool | None"]
 
@@ -162,8 +167,9 @@ class ApproachGuard:
     hold_s: float = 0.05
 
     def tripped(self, robot, info: StepInfo) -> bool:
-        tau = info.tau if info.tau_demand is None else info.tau_demand
-        return info.phase == "approach" and bool(np.max(np.abs(tau) / robot.tau_max) >= self.torque_ratio)
+        """Whether the approach step ``info`` asks any joint for ``torque_ratio`` of the effort limit the
+        controller itself works to (``robot.tau_max``) or more."""
+        return info.phase == "approach" and bool(np.max(np.abs(info.demand) / robot.tau_max) >= self.torque_ratio)
 
 
 @dataclass

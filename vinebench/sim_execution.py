@@ -197,9 +197,10 @@ class CutTrigger:
         closing = -data.xmat[self.tool_body].reshape(3, 3)[:, 1]  # the moving part closes towards tool -y
         longest = 0.0
         for e in self.events:
-            if tool.reaction_n(2 * e.radius, k) <= 0.0:
+            push_n = tool.reaction_n(2 * e.radius, k)
+            if push_n <= 0.0:
                 continue  # a bypass shear: the blades' forces cancel in the wood
-            f = tool.reaction_n(2 * e.radius, k) * closing
+            f = push_n * closing
             point = np.asarray(e.point, float)
             stub = self.cutter.stub_segment(e.organ, e.s)
             self.pushes += ([(stub.body_id, point, f)] if stub is not None else []) + [(self.tool_body, point, -f)]
@@ -522,7 +523,7 @@ class _AttemptLog:
             self.attempts[-1]["contacts"] += w.monitor.take()  # the way home belongs to the last cut
         current = self.attempts[-1] if self.attempts and info.phase != "base" else self.pending
         current["phase_time"][info.phase] = current["phase_time"].get(info.phase, 0.0) + self.dt
-        ratio = current["limits"].step(info.q, info.tau if info.tau_demand is None else info.tau_demand)
+        ratio = current["limits"].step(info.q, info.demand)
         w.monitor.step(w.data, info.phase)
         if self.telemetry is not None:
             self.telemetry.step(info.t, info.phase, lambda: self._tool_error_m(info), w.monitor.vine_force_n, ratio)
