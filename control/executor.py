@@ -172,11 +172,50 @@ class ApproachGuard:
         return info.phase == "approach" and bool(np.max(np.abs(info.demand) / robot.tau_max) >= self.torque_ratio)
 
 
+@dataclass(frozen=True)
+class CutMotion:
+    """How the tool moves at a cut, between the pre-cut pose and the cut pose.
+
+    approach_speed [m/s] / approach_accel [m/s^2]: the straight approach's tool speed profile;
+    retreat_speed [m/s] (None: the approach's, on the reversed approach) / retreat_accel [m/s^2]: the
+    straight way back out; close_dwell_s [s]: hold at the cut pose before the shear closes (a pushed cane
+    settles); close_timeout_s [s]: longest the shear may take to close; open_time_s [s]: hold while it
+    opens (0: it opens on the way out)."""
+
+    approach_speed: float = 0.05
+    approach_accel: float = 0.5
+    retreat_speed: float | None = None
+    retreat_accel: float = 0.5
+    close_dwell_s: float = 0.0
+    close_timeout_s: float = 0.5
+    open_time_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class MotionRecord:
+    """One executed arm motion: ``phase`` (to_pre, approach, retreat, home), ``cut`` the id of the cut it
+    belongs to (the way home after a stop's last cut belongs to that cut; None before the first),
+    ``motion_time_s`` [s] the time it ran (its samples', to the last one followed) and ``time_optimal_s``
+    [s] ruckig's time-optimal rest-to-rest duration through the same waypoints at the robot's full
+    velocity, acceleration and jerk limits (:func:`control.trajectory.time_optimal_segment`,
+    :func:`control.trajectory.time_optimal_line`)."""
+
+    phase: str
+    cut: str | None
+    motion_time_s: float
+    time_optimal_s: float
+
+    def to_json(self) -> dict:
+        return {"phase": self.phase, "motion_time_s": round(self.motion_time_s, 4),
+                "time_optimal_s": round(self.time_optimal_s, 4)}
+
+
 @dataclass
 class ExecutionReport:
-    """Per-cut records and the time split [s] of a whole plan."""
+    """Per-cut records, every arm motion, and the time split [s] of a whole plan."""
 
     cuts: list[CutRecord] = field(default_factory=list)
+    motions: list[MotionRecord] = field(default_factory=list)
     arm_time: float = 0.0
     base_time: float = 0.0
     aborted: bool = False
@@ -188,37 +227,47 @@ class ExecutionReport:
 
 
 def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None,
-                 approach_speed: float = 0.05, retreat_speed: float | None = None,
-                 before_close=None, guard: ApproachGuard | None = ApproachGuard()) -> ExecutionReport:
+                 motion: CutMotion = CutMotion(), before_close=None,
+                 guard: ApproachGuard | None = ApproachGuard()) -> ExecutionReport:
     """Run a :class:`control.planner.Plan`: per stop, move the platform (arm at home), then per cut
-    ptp through the cut's via poses -> pre-cut, straight approach (``approach_speed`` [m/s]), close, open, retreat; home at the end.
+    ptp through the cut's via poses -> pre-cut, straight approach, [dwell], close, open, retreat (as
+    ``motion``, a :class:`CutMotion`, says); home at the end.
 
-    ``before_close(cut) -> bool``: asked at the end of each approach; False leaves the shear open (the
-    cut is not made, the arm retreats), e.g. when a pushed neighbour now lies between the blades.
-    ``guard`` (:class:`ApproachGuard`) stops an approach that presses too hard: that cut is not made either.
-    ``retreat_speed`` [m/s]: the retreat along the same line (None: the approach's speed; after the cut
-    the stub is free and the removed wood gone, so it may be faster). ``limits`` is a :class:`control.trajectory.Limits`. The measured arm joints feed the kinematic
-    model to give the tool position at the cut instant (the same computation a real arm allows).
+    ``before_close(cut) -> bool``: asked at the end of each approach (after the dwell); False leaves the
+    shear open (the cut is not made, the arm retreats), e.g. when a pushed neighbour now lies between the
+    blades. ``guard`` (:class:`ApproachGuard`) stops an approach that presses too hard: that cut is not
+    made either. ``limits`` is a :class:`control.trajectory.Limits` for the joint moves and the lines.
+    The measured arm joints feed the kinematic model to give the tool position at the cut instant (the
+    same computation a real arm allows). Every arm motion is kept in ``report.motions`` with its
+    time-optimal bound at the robot's full limits.
     """
-    from control.trajectory import point_to_point, time_line
+    from control.trajectory import Limits, point_to_point, time_line, time_optimal_line, time_optimal_segment
 
     robot, io = executor.robot, executor.io
     dt = io.control_dt
     mount = plan.mount or robot.info.mount
+    full = Limits.full(robot)
     report = ExecutionReport()
     home = robot.q_home
     q_now, _ = io.read()
+    owner: list[str | None] = [None]  # the cut the next motions belong to
 
-    def arm(traj, phase, stop=None):
+    def arm(traj, phase, bound_s, stop=None):
         t0 = io.time()
         log = executor.follow(traj, on_step, phase, stop)
         report.arm_time += io.time() - t0
+        k = log.stopped_at if log.stopped_at is not None else len(log.t) - 1
+        ran = float(traj.t[max(0, min(k, len(traj.t) - 1))])
+        report.motions.append(MotionRecord(phase, owner[0], ran, bound_s))
         return log
+
+    def move(q0, q1, phase):
+        return arm(point_to_point(q0, q1, limits, dt), phase, time_optimal_segment(q0, q1, full))
 
     tripped = (lambda info: guard.tripped(robot, info)) if guard is not None else None
 
     if np.max(np.abs(q_now - home)) > 1e-3:
-        arm(point_to_point(q_now, home, limits, dt), "home")
+        move(q_now, home, "home")
     for stop in plan.stops:
         t0 = io.time()
         log = executor.move_base(stop.x, home, mount.speed, mount.accel, mount.jerk, on_step)
@@ -228,15 +277,21 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
             return report
         q = home
         for cut in stop.cuts:
+            owner[0] = cut.target.id
             t_start = io.time()
-            approach = time_line(cut.approach, limits, dt, speed=approach_speed)
+            line_bound = time_optimal_line(cut.approach, full)
+            approach = time_line(cut.approach, limits, dt, speed=motion.approach_speed, accel=motion.approach_accel)
             aborted = False
             for q_next in (*cut.via, cut.q_pre):
-                aborted = aborted or arm(point_to_point(q, q_next, limits, dt), "to_pre").aborted
+                aborted = aborted or move(q, q_next, "to_pre").aborted
                 q = q_next
-            way_in = arm(approach, "approach", tripped) if not aborted else None
+            way_in = arm(approach, "approach", line_bound, tripped) if not aborted else None
             aborted = aborted or way_in.aborted
             stopped = way_in is not None and way_in.stopped_at is not None
+            if not aborted and not stopped and motion.close_dwell_s > 0:
+                t1 = io.time()
+                aborted = executor.hold(cut.q_cut, motion.close_dwell_s, on_step, "dwell").aborted
+                report.arm_time += io.time() - t1
             t_cut = io.time()
             q_meas, _ = io.read()
             T = mount.world_from_base(io.base_x()) @ robot.tool_pose(q_meas)
@@ -249,16 +304,21 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
                 report.arm_time += io.time() - t1
                 k = way_in.stopped_at + 1
                 made = JointTrajectory(approach.t[:k], approach.q[:k], approach.dq[:k], approach.ddq[:k])
-                aborted = aborted or arm(made.reversed(), "retreat").aborted
+                frac = float(made.t[-1] / approach.t[-1]) if approach.t[-1] > 0 else 1.0
+                aborted = aborted or arm(made.reversed(), "retreat", line_bound * frac).aborted
             elif not aborted:
                 if before_close is None or before_close(cut):
                     t1 = io.time()
-                    aborted = executor.shear(True, cut.q_cut, on_step=on_step).aborted
+                    aborted = executor.shear(True, cut.q_cut, timeout=motion.close_timeout_s, on_step=on_step).aborted
                     closed = io.shear_closed()
-                    executor.shear(False, cut.q_cut, timeout=0.0, on_step=on_step)  # opens on the way out; that step is watched too
+                    # opens on the way out (open_time_s 0); that step is watched too
+                    executor.shear(False, cut.q_cut, timeout=motion.open_time_s, on_step=on_step)
                     report.arm_time += io.time() - t1
-                retreat = approach if retreat_speed is None else time_line(cut.approach, limits, dt, speed=retreat_speed)
-                aborted = aborted or arm(retreat.reversed(), "retreat").aborted
+                retreat = approach
+                if motion.retreat_speed is not None or motion.retreat_accel != motion.approach_accel:
+                    retreat = time_line(cut.approach, limits, dt, speed=motion.retreat_speed or motion.approach_speed,
+                                        accel=motion.retreat_accel)
+                aborted = aborted or arm(retreat.reversed(), "retreat", line_bound).aborted
             report.cuts.append(CutRecord(cut.target.id, stop.x, t_start, t_cut, io.time(), err, closed, aborted,
                                          stopped))
             q = cut.q_pre
@@ -266,6 +326,6 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
                 report.aborted = True
                 return report
         for q_next in (*stop.exit_via, home):
-            arm(point_to_point(q, q_next, limits, dt), "home")
+            move(q, q_next, "home")
             q = q_next
     return report

@@ -49,11 +49,19 @@ class Limits:
     j: np.ndarray
 
     @classmethod
-    def of(cls, robot: RobotModel, velocity_scale: float = 0.5, acceleration_scale: float = 0.3) -> "Limits":
-        """The robot's limits scaled down (a safety margin for torque limits and tracking)."""
-        if not (0 < velocity_scale <= 1 and 0 < acceleration_scale <= 1):
-            raise ValueError("velocity_scale and acceleration_scale must be in (0, 1]")
-        return cls(robot.v_max * velocity_scale, robot.a_max * acceleration_scale, robot.j_max * acceleration_scale)
+    def of(cls, robot: RobotModel, velocity_scale: float = 0.5, acceleration_scale: float = 0.3,
+           jerk_scale: float | None = None) -> "Limits":
+        """The robot's limits scaled down (a safety margin for torque limits and tracking); ``jerk_scale``
+        None scales the jerk limits like the accelerations."""
+        jerk_scale = acceleration_scale if jerk_scale is None else jerk_scale
+        if not (0 < velocity_scale <= 1 and 0 < acceleration_scale <= 1 and 0 < jerk_scale <= 1):
+            raise ValueError("velocity_scale, acceleration_scale and jerk_scale must be in (0, 1]")
+        return cls(robot.v_max * velocity_scale, robot.a_max * acceleration_scale, robot.j_max * jerk_scale)
+
+    @classmethod
+    def full(cls, robot: RobotModel) -> "Limits":
+        """The robot's own velocity, acceleration and jerk limits, unscaled (the time-optimal bound's)."""
+        return cls.of(robot, 1.0, 1.0, 1.0)
 
     def respected_by(self, traj: JointTrajectory, tol: float = 1e-6) -> bool:
         """True when ``traj`` stays within these velocity and acceleration limits (relative ``tol``)."""
@@ -75,8 +83,8 @@ def _sample_ruckig(traj: ruckig.Trajectory, dt: float, n: int) -> JointTrajector
     return JointTrajectory(t, q, dq, ddq)
 
 
-def _ruckig(q0: np.ndarray, q1: np.ndarray, limits: Limits, dt: float) -> JointTrajectory:
-    """Time-optimal jerk-limited rest-to-rest motion from ``q0`` to ``q1``, sampled every ``dt``."""
+def _ruckig_plan(q0: np.ndarray, q1: np.ndarray, limits: Limits) -> ruckig.Trajectory:
+    """Time-optimal jerk-limited rest-to-rest motion from ``q0`` to ``q1`` (ruckig's, unsampled)."""
     n = len(q0)
     inp = ruckig.InputParameter(n)
     inp.current_position = list(map(float, q0))
@@ -92,7 +100,23 @@ def _ruckig(q0: np.ndarray, q1: np.ndarray, limits: Limits, dt: float) -> JointT
     result = ruckig.Ruckig(n).calculate(inp, traj)
     if result not in (ruckig.Result.Working, ruckig.Result.Finished):
         raise TrajectoryError(f"ruckig could not plan the motion: {result}")
-    return _sample_ruckig(traj, dt, n)
+    return traj
+
+
+def _ruckig(q0: np.ndarray, q1: np.ndarray, limits: Limits, dt: float) -> JointTrajectory:
+    """Time-optimal jerk-limited rest-to-rest motion from ``q0`` to ``q1``, sampled every ``dt``."""
+    return _sample_ruckig(_ruckig_plan(q0, q1, limits), dt, len(q0))
+
+
+def _segment_limits(d: np.ndarray, limits: Limits) -> Limits | None:
+    """Limits of the path parameter u in [0, 1] along the joint segment ``d`` [rad]: the tightest of the
+    moving joints' limits over their travel (None: no joint moves)."""
+    moving = np.abs(d) > 1e-12
+    if not np.any(moving):
+        return None
+    ad = np.abs(d[moving])
+    return Limits(np.array([np.min(limits.v[moving] / ad)]), np.array([np.min(limits.a[moving] / ad)]),
+                  np.array([np.min(limits.j[moving] / ad)]))
 
 
 def point_to_point(q0: np.ndarray, q1: np.ndarray, limits: Limits, dt: float) -> JointTrajectory:
@@ -104,20 +128,45 @@ def point_to_point(q0: np.ndarray, q1: np.ndarray, limits: Limits, dt: float) ->
     """
     q0, q1 = np.asarray(q0, float), np.asarray(q1, float)
     d = q1 - q0
-    moving = np.abs(d) > 1e-12
-    if not np.any(moving):
+    u_lim = _segment_limits(d, limits)
+    if u_lim is None:
         z = np.zeros((1, len(q0)))
         return JointTrajectory(np.zeros(1), q0[None].copy(), z, z.copy())
-    ad = np.abs(d[moving])
-    u_lim = Limits(np.array([np.min(limits.v[moving] / ad)]), np.array([np.min(limits.a[moving] / ad)]),
-                   np.array([np.min(limits.j[moving] / ad)]))
     u = _ruckig(np.zeros(1), np.ones(1), u_lim, dt)
     return JointTrajectory(u.t, q0 + u.q * d, u.dq * d, u.ddq * d)
+
+
+def time_optimal_segment(q0: np.ndarray, q1: np.ndarray, limits: Limits) -> float:
+    """[s] ruckig's time-optimal rest-to-rest duration along the joint segment ``q0`` -> ``q1`` within
+    ``limits``: what :func:`point_to_point` takes before its samples are rounded up to the control period."""
+    u_lim = _segment_limits(np.asarray(q1, float) - np.asarray(q0, float), limits)
+    return 0.0 if u_lim is None else float(_ruckig_plan(np.zeros(1), np.ones(1), u_lim).duration)
+
+
+def time_optimal_line(path: "LinePath", limits: Limits) -> float:
+    """[s] ruckig's time-optimal rest-to-rest duration through the waypoints of a straight tool path within
+    the joint ``limits`` alone (no tool speed limit): the path parameter s [m] profiled with each joint's
+    limits over the largest |dq/ds| [rad/m] met along the waypoints."""
+    L = float(path.s[-1])
+    if L <= 0.0:
+        return 0.0
+    slope = np.max(np.abs(np.diff(path.q, axis=0)) / np.diff(path.s)[:, None], axis=0)
+    moving = slope > 1e-12
+    if not np.any(moving):
+        return 0.0
+    s_lim = Limits(np.array([np.min(limits.v[moving] / slope[moving])]),
+                   np.array([np.min(limits.a[moving] / slope[moving])]),
+                   np.array([np.min(limits.j[moving] / slope[moving])]))
+    return float(_ruckig_plan(np.zeros(1), np.array([L]), s_lim).duration)
 
 
 def scalar_profile(length: float, v: float, a: float, j: float, dt: float) -> JointTrajectory:
     """Jerk-limited rest-to-rest profile of a path parameter s from 0 to ``length`` (1-DoF trajectory)."""
     return _ruckig(np.zeros(1), np.array([length]), Limits(np.array([v]), np.array([a]), np.array([j])), dt)
+
+
+#: [1/s] jerk over acceleration of a straight tool line's speed profile when no jerk is given.
+LINE_JERK_PER_ACCEL = 10.0
 
 
 @dataclass(frozen=True)
@@ -162,11 +211,13 @@ def time_line(
     dt: float,
     speed: float = 0.05,
     accel: float = 0.5,
-    jerk: float = 5.0,
+    jerk: float | None = None,
 ) -> JointTrajectory:
     """Time a :class:`LinePath` with a jerk-limited tool speed profile (``speed`` [m/s], ``accel`` [m/s^2],
-    ``jerk`` [m/s^3]); the joints follow q(s) by cubic spline. The speed is halved until the joint velocity
-    and acceleration limits hold."""
+    ``jerk`` [m/s^3]; None: :data:`LINE_JERK_PER_ACCEL` times ``accel``, a 0.1 s ramp to full acceleration);
+    the joints follow q(s) by cubic spline. The speed is halved until the joint velocity and acceleration
+    limits hold."""
+    jerk = LINE_JERK_PER_ACCEL * accel if jerk is None else jerk
     spline = CubicSpline(path.s, path.q, axis=0, bc_type="natural")
     d1, d2 = spline.derivative(1), spline.derivative(2)
     L = float(path.s[-1])

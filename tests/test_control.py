@@ -193,6 +193,33 @@ def test_straight_approach_keeps_the_tool_on_the_line_within_limits(robot):
         assert np.linalg.norm(off) < 1e-3
 
 
+def test_the_time_optimal_bound_is_never_above_a_motion_and_equals_one_planned_at_full_limits(robot):
+    """time_optimal_s (ruckig at the arm's full limits through the same waypoints) against the motion's
+    own duration: below it for every scaled move, equal (to the control period's rounding) at full limits."""
+    from control.trajectory import time_optimal_line, time_optimal_segment
+
+    rng = np.random.default_rng(5)
+    lo, hi = _box(robot)
+    full, dt = Limits.full(robot), 0.002
+    for scales in ((1.0, 1.0, 1.0), (0.8, 0.5, None), (0.3, 0.1, 0.05), (1.0, 0.2, 1.0)):
+        limits = Limits.of(robot, *scales)
+        for _ in range(4):
+            q0, q1 = rng.uniform(lo, hi), rng.uniform(lo, hi)
+            bound = time_optimal_segment(q0, q1, full)
+            took = point_to_point(q0, q1, limits, dt).duration
+            assert 0.0 < bound <= took + 1e-9
+            if scales == (1.0, 1.0, 1.0):
+                assert took - bound < dt
+    assert time_optimal_segment(robot.q_home, robot.q_home, full) == 0.0
+    T1 = robot.tool_pose(robot.q_home)
+    T0 = T1.copy()
+    T0[:3, 3] -= 0.08 * T1[:3, 2]
+    path = line_path(robot, robot.q_home, T0, T1)
+    bound = time_optimal_line(path, full)
+    for speed in (0.05, 0.25, 2.0):  # the tool speed limits the line long before the joints do
+        assert 0.0 < bound <= time_line(path, Limits.of(robot, 1.0, 1.0), dt, speed=speed, accel=5.0).duration
+
+
 def test_unreachable_target_is_reported_unreachable(robot):
     far = target_from_axes("far", [0.0, 1.2, 1.1], [1, 0, 0], [0, 1, 0], 0.01)
     plan = Planner(robot, rng=np.random.default_rng(0)).plan([far])

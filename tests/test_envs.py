@@ -171,11 +171,15 @@ def test_idle_policy_is_truncated_at_the_time_limit():
 
 
 def test_approach_params_json_round_trip(tmp_path):
-    p = ApproachParams(standoff_m=0.1, approach_speed_mps=0.04, approach_tilt_deg=-10.0)
+    p = ApproachParams(standoff_m=0.1, approach_speed_mps=0.04, approach_tilt_deg=-10.0, jerk_scale=0.3)
     p.to_json(tmp_path / "a.json")
     assert json.loads((tmp_path / "a.json").read_text())["format"] == "vinebench.approach/1"
     assert ApproachParams.from_json(tmp_path / "a.json") == p
     assert ApproachParams.from_vector(tunable(), p.vector(tunable())) == p
+    # A null reads as what it means: the same vector, the same joint limits.
+    unset = ApproachParams()
+    again = ApproachParams.from_vector(tunable(), unset.vector(tunable()))
+    assert np.array_equal(again.vector(tunable()), unset.vector(tunable()))
 
 
 @pytest.mark.parametrize("data,word", [({"standoff_m": 0.5}, "standoff_m = 0.5: out of range"),

@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from control.executor import Executor, execute_plan
+from control.executor import CutMotion, Executor, execute_plan
 from control.interface import RobotInterface
 from control.model import load_robot_model
 from control.planner import COLLISION, Planner, target_from_axes
@@ -170,26 +170,47 @@ def test_platform_moves_along_the_row_and_the_plan_counts_its_time():
     assert report.cycle_time == pytest.approx(sim.time(), abs=1e-6)
 
 
+def _one_cut(motion: CutMotion, limits=(0.5, 0.3)):
+    """One cut on a bare world with ``motion``: the execution report and the time [s] spent per phase."""
+    robot, sim = _bare_world("panda")
+    target = target_from_axes("c", [0.1, 0.0, 1.0], [1, 0, 0], [0, 1, 0], 0.01)
+    plan = Planner(robot, rng=np.random.default_rng(0)).plan([target], base_x0=0.0)
+    phases = {}
+
+    def on_step(info):
+        phases[info.phase] = phases.get(info.phase, 0) + 1
+
+    report = execute_plan(Executor(robot, sim), plan, Limits.of(robot, *limits), on_step, motion=motion)
+    return report, {k: v * sim.control_dt for k, v in phases.items()}
+
+
 def test_faster_retreat_takes_the_same_line_in_less_time():
     """retreat_speed 0.2 m/s against the approach's 0.05: the retreat phase is shorter and the arm ends
     at the pre-cut pose either way."""
-    target = target_from_axes("c", [0.1, 0.0, 1.0], [1, 0, 0], [0, 1, 0], 0.01)
+    _, slow = _one_cut(CutMotion(retreat_speed=None))
+    _, fast = _one_cut(CutMotion(retreat_speed=0.2))
+    assert slow["retreat"] == pytest.approx(slow["approach"], abs=0.01)
+    assert fast["retreat"] < 0.6 * slow["retreat"]
 
-    def retreat_time(speed):
-        robot, sim = _bare_world("panda")
-        plan = Planner(robot, rng=np.random.default_rng(0)).plan([target], base_x0=0.0)
-        phases = {}
 
-        def on_step(info):
-            phases[info.phase] = phases.get(info.phase, 0) + 1
+def test_every_arm_motion_is_recorded_with_its_time_optimal_bound_and_the_cut_motion_is_applied():
+    """report.motions: each phase of the cut with motion_time_s >= time_optimal_s (ruckig at full limits);
+    a dwell holds at the cut pose before closing, and a faster approach acceleration shortens the approach."""
 
-        execute_plan(Executor(robot, sim), plan, Limits.of(robot), on_step, retreat_speed=speed)
-        return phases["retreat"] * sim.control_dt, phases["approach"] * sim.control_dt
+    def run(motion):
+        return _one_cut(motion, (0.8, 0.5))
 
-    slow, approach = retreat_time(None)
-    fast, _ = retreat_time(0.2)
-    assert slow == pytest.approx(approach, abs=0.01)
-    assert fast < 0.6 * slow
+    report, took = run(CutMotion(approach_speed=0.2))
+    assert [m.phase for m in report.motions][-3:] == ["approach", "retreat", "home"]
+    assert {m.phase for m in report.motions} >= {"to_pre", "approach", "retreat", "home"}
+    assert all(m.cut == "c" for m in report.motions)
+    for m in report.motions:
+        assert 0.0 < m.time_optimal_s <= m.motion_time_s, m
+    assert "dwell" not in took
+    dwelt, took2 = run(CutMotion(approach_speed=0.2, close_dwell_s=0.2, approach_accel=2.0))
+    assert took2["dwell"] == pytest.approx(0.2, abs=0.005)
+    assert took2["approach"] < took["approach"] - 0.1
+    assert dwelt.cuts[0].closed
 
 
 def test_before_close_false_leaves_the_shear_open_and_retreats():

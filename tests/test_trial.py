@@ -60,6 +60,17 @@ def test_computed_torque_tracking_at_the_cut_within_2_mm(trial):
     assert executed and max(a["tracking_error_m"] for a in executed) <= 0.002
 
 
+def test_every_executed_motion_records_its_time_and_the_time_optimal_bound(trial):
+    results, _ = trial
+    executed = [a for a in results["execution"] if a["status"] == "executed"]
+    for a in executed:
+        phases = [m["phase"] for m in a["motions"]]
+        assert "to_pre" in phases and phases.count("approach") == 1 and "retreat" in phases
+        for m in a["motions"]:
+            assert 0.0 <= m["time_optimal_s"] <= m["motion_time_s"]
+    assert any(m["phase"] == "home" for a in executed for m in a["motions"])
+
+
 def test_the_arm_stays_inside_its_limits_on_every_executed_cut(trial):
     results, out = trial
     executed = [a for a in results["execution"] if a["status"] == "executed"]

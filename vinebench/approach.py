@@ -69,14 +69,6 @@ PLANNER_FIELDS = ("standoff_m", "approach_tilt_deg")
 #: Fields that may be null: the executor's own behaviour (jerk limits scaled like accelerations,
 #: the retreat at the approach's speed).
 NULLABLE = ("jerk_scale", "retreat_speed_mps")
-#: What the executor does where its MotionParams has no field for a parameter (values hard-coded in
-#: control.executor.execute_plan / Executor.shear and control.trajectory.time_line).
-EXECUTOR_FIXED: dict[str, float | None] = {
-    "approach_accel_mps2": 0.5, "jerk_scale": None, "close_dwell_s": 0.0, "close_timeout_s": 0.5,
-    "open_time_s": 0.0, "retreat_speed_mps": None, "retreat_accel_mps2": 0.5,
-}
-
-
 def _finite(v: int | float) -> bool:
     try:
         return math.isfinite(v)
@@ -94,14 +86,13 @@ def _default(name: str) -> float | None:
         return float(inspect.signature(Planner.__init__).parameters["standoff"].default)
     if name == "approach_tilt_deg":
         return 0.0
-    field = MOTION_FIELDS[name]
-    return getattr(MotionParams(), field) if field in MotionParams.__dataclass_fields__ else EXECUTOR_FIXED[name]
+    return getattr(MotionParams(), MOTION_FIELDS[name])
 
 
 @dataclass(frozen=True)
 class ApproachParams:
     """How the shear approaches, closes and retreats. Defaults are the planner's and executor's current
-    values (:data:`EXECUTOR_FIXED` where its MotionParams has no field), so ``ApproachParams()`` changes nothing.
+    values, so ``ApproachParams()`` changes nothing.
 
     standoff_m: pre-cut pose distance back from the cut pose along the approach axis [m];
     approach_speed_mps / approach_accel_mps2: tool speed [m/s] and acceleration [m/s^2] on the straight
@@ -180,16 +171,9 @@ class ApproachParams:
         write_json(path, self.to_dict())
 
     # -- where each parameter goes ------------------------------------------------------
-    def to_motion_params(self):
-        """The executor's :class:`vinebench.sim_execution.MotionParams` (fields it does not have yet are skipped:
-        see :func:`unrouted`)."""
-        have = {f.name for f in dataclasses.fields(MotionParams)}
-        kw = {}
-        for mine, theirs in MOTION_FIELDS.items():
-            value = getattr(self, mine)
-            if theirs in have and value is not None:
-                kw[theirs] = value
-        return MotionParams(**kw)
+    def to_motion_params(self) -> MotionParams:
+        """The executor's :class:`vinebench.sim_execution.MotionParams` (a null keeps its meaning there)."""
+        return MotionParams(**{theirs: getattr(self, mine) for mine, theirs in MOTION_FIELDS.items()})
 
     def planner_kwargs(self) -> dict[str, float]:
         """Keyword arguments for :class:`control.planner.Planner`."""
@@ -223,16 +207,10 @@ class ApproachParams:
         return cls(**kw)
 
 
-def unrouted() -> tuple[str, ...]:
-    """Approach parameters the executor in this tree cannot apply yet (its MotionParams lacks the field)."""
-    have = {f.name for f in dataclasses.fields(MotionParams)}
-    return tuple(mine for mine, theirs in MOTION_FIELDS.items() if theirs not in have)
-
-
 def tunable() -> tuple[str, ...]:
-    """Parameters that take effect here, in :data:`RANGES` order: the ones the tuner and PruneVine-v0 vary."""
-    skip = set(unrouted())
-    return tuple(n for n in RANGES if n not in skip)
+    """The parameters the tuner and PruneVine-v0 vary, in :data:`RANGES` order: every one, as each takes
+    effect (:data:`MOTION_FIELDS` on the executor's side, :data:`PLANNER_FIELDS` on the planner's)."""
+    return tuple(RANGES)
 
 
-__all__ = ["FORMAT", "MOTION_FIELDS", "PLANNER_FIELDS", "RANGES", "ApproachParams", "tunable", "unrouted"]
+__all__ = ["FORMAT", "MOTION_FIELDS", "PLANNER_FIELDS", "RANGES", "ApproachParams", "tunable"]

@@ -74,6 +74,9 @@ class CutAttempt:
     min_joint_margin_rad: float | None = None  # [rad] nearest any arm joint came to a URDF limit; < 0 outside
     self_collisions: int | None = None  # control steps in which the arm touched itself (the planner's check)
     side: str | None = None  # the side of the row the arm made it from ("-y", "+y": control.robots.ARM_SIDES)
+    #: the attempt's arm motions in order, each {"phase", "motion_time_s", "time_optimal_s"} [s]
+    #: (control.executor.MotionRecord: the time it ran and ruckig's bound at the arm's full limits)
+    motions: list[dict[str, Any]] | None = None
 
     @property
     def executed(self) -> bool:
@@ -102,7 +105,8 @@ class CutAttempt:
             d.update({"detail": self.detail, "cuts": self.cuts, "contacts": self.contacts, "sim_time_s": self.sim_time_s})
         for key, value in (("withheld", self.withheld), ("stalled", self.stalled), ("retry", self.retry),
                            ("side", self.side), ("peak_torque_ratio", self.peak_torque_ratio),
-                           ("min_joint_margin_rad", self.min_joint_margin_rad), ("self_collisions", self.self_collisions)):
+                           ("min_joint_margin_rad", self.min_joint_margin_rad), ("self_collisions", self.self_collisions),
+                           ("motions", self.motions)):
             if value is not None:
                 d[key] = value
         return d
@@ -119,7 +123,7 @@ class CutAttempt:
                    phase_time_s=d.get("phase_time_s"), sim_time_s=float(d.get("sim_time_s", 0.0)),
                    withheld=d.get("withheld"), stalled=d.get("stalled"), retry=d.get("retry"), side=d.get("side"),
                    peak_torque_ratio=d.get("peak_torque_ratio"), min_joint_margin_rad=d.get("min_joint_margin_rad"),
-                   self_collisions=d.get("self_collisions"))
+                   self_collisions=d.get("self_collisions"), motions=d.get("motions"))
 
     @classmethod
     def refused(cls, index: int, target: TargetRecord, reason: str, detail: str) -> "CutAttempt":

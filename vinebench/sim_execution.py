@@ -467,14 +467,39 @@ class hidden_robot:
 # -- executing the plan --------------------------------------------------------------
 @dataclass(frozen=True)
 class MotionParams:
-    """velocity_scale / acceleration_scale: fractions of the arm's limits for joint moves [-];
-    approach_speed: tool speed on the straight approach [m/s]; retreat_speed: on the retreat along the
-    same line [m/s] (None: approach_speed)."""
+    """How the arm moves in a trial.
+
+    velocity_scale / acceleration_scale / jerk_scale: fractions of the arm's limits for joint moves [-]
+    (jerk_scale None: jerk scaled like acceleration); approach_speed [m/s] / approach_accel [m/s^2]: the
+    straight approach's tool profile; retreat_speed [m/s] (None: approach_speed) / retreat_accel [m/s^2]:
+    the retreat along the same line; close_dwell_s [s]: hold at the cut pose before closing;
+    close_timeout [s]: longest the shear may take to close; open_time [s]: hold while it opens."""
 
     velocity_scale: float = 0.8
     acceleration_scale: float = 0.5
     approach_speed: float = 0.10
     retreat_speed: float | None = 0.20
+    approach_accel: float = 0.5
+    retreat_accel: float = 0.5
+    jerk_scale: float | None = None
+    close_dwell_s: float = 0.0
+    close_timeout: float = 0.5
+    open_time: float = 0.0
+
+    def limits(self, robot):
+        """The joint limits of the arm's moves (:class:`control.trajectory.Limits`)."""
+        from control.trajectory import Limits
+
+        return Limits.of(robot, self.velocity_scale, self.acceleration_scale, self.jerk_scale)
+
+    def cut_motion(self):
+        """The tool's motion at each cut (:class:`control.executor.CutMotion`)."""
+        from control.executor import CutMotion
+
+        return CutMotion(approach_speed=self.approach_speed, approach_accel=self.approach_accel,
+                         retreat_speed=self.retreat_speed, retreat_accel=self.retreat_accel,
+                         close_dwell_s=self.close_dwell_s, close_timeout_s=self.close_timeout,
+                         open_time_s=self.open_time)
 
 
 class _AttemptLog:
@@ -560,7 +585,6 @@ def execute_in_sim(world: SimWorld, plan, *, params: MotionParams = MotionParams
     :class:`vinebench.telemetry.Telemetry` that samples the steps (None: none kept).
     """
     from control.executor import Executor, execute_plan as run_plan
-    from control.trajectory import Limits
 
     sim, robot = world.sim, world.robot
     log = _AttemptLog(world, sim.control_dt, telemetry)
@@ -583,13 +607,16 @@ def execute_in_sim(world: SimWorld, plan, *, params: MotionParams = MotionParams
             withheld[cut.target.id] = others
         return not others
 
-    limits = Limits.of(robot, params.velocity_scale, params.acceleration_scale)
-    report = run_plan(Executor(robot, sim), plan, limits, on_step, approach_speed=params.approach_speed,
-                      retreat_speed=params.retreat_speed, before_close=before_close)
+    report = run_plan(Executor(robot, sim), plan, params.limits(robot), on_step, motion=params.cut_motion(),
+                      before_close=before_close)
     log.finish()
     index_of = index_of or {}
     planned = {c.target.id: c for c in plan.cuts}
     attempts: list[CutAttempt] = []
+    motions: dict[str | None, list[dict[str, Any]]] = {}
+    for m in report.motions:  # homing before the first cut counts to it, as its time does (_AttemptLog)
+        key = m.cut if m.cut is not None or not report.cuts else report.cuts[0].id
+        motions.setdefault(key, []).append(m.to_json())
     for rec, part in zip(report.cuts, log.attempts):
         cut = planned[rec.id]
         limits = part["limits"].take()
@@ -602,7 +629,8 @@ def execute_in_sim(world: SimWorld, plan, *, params: MotionParams = MotionParams
             withheld=(f"not closed: organ(s) {withheld[rec.id]} pushed into the jaw" if rec.id in withheld
                       else STOPPED if rec.stopped else None),
             stalled=part.get("stalled") or None, peak_torque_ratio=list(limits.peak_torque_ratio),
-            min_joint_margin_rad=limits.min_joint_margin_rad, self_collisions=limits.self_collisions))
+            min_joint_margin_rad=limits.min_joint_margin_rad, self_collisions=limits.self_collisions,
+            motions=motions.get(rec.id, [])))
     for r in plan.refusals:
         attempts.append(CutAttempt.refused(index_of.get(r.target.id, len(attempts)), TargetRecord.of(r.target),
                                            r.reason, r.detail))
