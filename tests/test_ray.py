@@ -76,3 +76,7 @@ def test_tune_backend_ray_fills_the_optuna_study(tmp_path, local_ray):
     study = optuna.load_study(study_name=tune.STUDY_NAME, storage=tune.storage_url(None, out))
     default = next(t for t in study.trials if t.number == 0)
     assert default.params == {n: ApproachParams().vector((n,))[0] for n in default.params}
+    ray_trials = [t for t in study.trials if t.number != 0]
+    # each Ray trial carries its per-vine metrics and constraint values: the pick rule and the sampler read them
+    assert ray_trials and all(len(t.user_attrs["metrics"]["per_vine"]) == 1 for t in ray_trials)
+    assert all(set(t.constraints) == set(tune.CONSTRAINTS) for t in ray_trials)

@@ -14,10 +14,14 @@ from vinebench.cli import main
 
 
 def _fake_evaluate(params: ApproachParams, seeds, robot="panda"):
-    """Stand-in for the simulation (the study machinery is under test): success rises with the stand-off,
-    time falls with the joint speed scale."""
-    return {"cut_success_rate": round(params.standoff_m / 0.2, 6), "time_per_cut_s": round(5.0 / params.velocity_scale, 6),
-            "gt_cuts": 3, "seeds": list(seeds)}
+    """Stand-in for the simulation (the study machinery is under test): 4 cuts a vine, of which more succeed with
+    a longer stand-off; time per cut falls with the joint speed scale."""
+    ok = int(round(4 * params.standoff_m / 0.2))
+    return tune.totals([tune.vine_record(int(s), 4, ok, 4, 0, 0, 4 * 5.0 / params.velocity_scale) for s in seeds])
+
+
+def _finished(study) -> list:
+    return tune.complete_trials(study) + tune.pruned_trials(study)
 
 
 def test_tune_end_to_end_writes_loadable_best_params_and_plot(tmp_path, capsys):
@@ -29,6 +33,7 @@ def test_tune_end_to_end_writes_loadable_best_params_and_plot(tmp_path, capsys):
     assert summary["default"]["trial"] == 0  # the defaults are the study's first trial
     assert summary["best"]["params"] == best.to_dict()
     assert (out / "study.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "study.png" in (out / "report.html").read_text() and not (out / "holdout.json").exists()
     # the default trial's stored metrics are what evaluating the defaults gives (deterministic evaluation)
     again = tune.evaluate(ApproachParams(), [1])
     assert {k: again[k] for k in tune.OBJECTIVES} == {k: summary["default"][k] for k in tune.OBJECTIVES}
@@ -43,7 +48,8 @@ def test_second_call_continues_the_study(tmp_path, monkeypatch):
     before = [(t.params, t.values) for t in optuna.load_study(study_name=tune.STUDY_NAME, storage=url).trials]
     second = tune.run_study(2, range(0, 2), out, progress=False)
     study = optuna.load_study(study_name=tune.STUDY_NAME, storage=url)
-    assert first["trials_complete"] == 3 and second["trials_complete"] == 5
+    assert first["trials_complete"] + first["trials_pruned"] == 3
+    assert second["trials_complete"] + second["trials_pruned"] == 5
     assert [(t.params, t.values) for t in study.trials[:3]] == before
     assert len({tuple(sorted(t.params.items())) for t in study.trials}) == 5  # no point drawn twice
 
@@ -62,17 +68,10 @@ def test_interrupted_study_keeps_every_finished_trial(tmp_path, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         tune.run_study(5, range(0, 1), out, progress=False)
     study = optuna.load_study(study_name=tune.STUDY_NAME, storage=tune.storage_url(None, out))
-    assert len(tune.complete_trials(study)) == 2
+    assert len(_finished(study)) == 2
     monkeypatch.setattr(tune, "evaluate", _fake_evaluate)
-    assert tune.run_study(1, range(0, 1), out, progress=False)["trials_complete"] == 3
-
-
-def test_pick_rule_highest_success_then_shortest_time():
-    study = optuna.create_study(directions=list(tune.DIRECTIONS))
-    dist = {"x": optuna.distributions.FloatDistribution(0.0, 1.0)}
-    for values in ([0.5, 3.0], [0.9, 8.0], [0.9, 6.0], [0.2, 1.0], [0.9, 7.0]):
-        study.add_trial(optuna.trial.create_trial(params={"x": 0.1}, distributions=dist, values=values))
-    assert tune.pick_best(study).values == [0.9, 6.0]
+    again = tune.run_study(1, range(0, 1), out, progress=False)
+    assert again["trials_complete"] + again["trials_pruned"] == 3
 
 
 @pytest.mark.parametrize("argv,words", [
@@ -130,7 +129,8 @@ def test_a_trial_left_running_by_kill_9_is_failed_on_resume_and_the_defaults_que
     assert "1 trial(s) left RUNNING" in capsys.readouterr().err
     study = optuna.load_study(study_name=tune.STUDY_NAME, storage=tune.storage_url(None, out))
     states = [t.state for t in study.trials]
-    assert states == [optuna.trial.TrialState.FAIL, optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.COMPLETE]
+    assert states[0] == optuna.trial.TrialState.FAIL and states[1] == optuna.trial.TrialState.COMPLETE
+    assert len(states) == 3 and states[2] != optuna.trial.TrialState.RUNNING
     assert study.trials[1].user_attrs.get("default")  # the defaults ran again
     assert json.loads((out / "study.json").read_text())["default"]["trial"] == 1
 

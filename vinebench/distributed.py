@@ -6,8 +6,9 @@
   embedded runner's (:mod:`vinebench.runner`). The output folder must be on storage every
   node sees (a shared file system), as with ``--workers``.
 * :func:`tune_on_ray`: ``vinebench tune --backend ray``: Ray Tune with Optuna's sampler
-  (``ray.tune.search.optuna.OptunaSearch``) writing into the same Optuna storage as the
-  embedded backend, so resume, ``best_params.json`` and ``study.png`` work the same.
+  (``ray.tune.search.optuna.OptunaSearch``, with the study's feasibility constraints) writing into the
+  same Optuna storage as the embedded backend, so resume, the pick, ``best_params.json``, ``study.png``
+  and ``--holdout`` work the same; Ray trials run on every vine (no successive halving).
 
 ``ADDRESS``: a running cluster (``ray://host:10001`` or ``host:6379``); ``None`` or ``"local"``
 starts Ray on this machine with ``workers`` CPUs.
@@ -17,8 +18,9 @@ from __future__ import annotations
 
 import os
 import sys
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 from vinebench.errors import UsageError
 
@@ -92,9 +94,11 @@ def _trainable(config: dict, seeds: list[int], robot: str) -> dict[str, Any]:
 
 
 def tune_on_ray(url: str, n_trials: int, seeds: Sequence[int], robot: str, out: Path, *, workers: int = 2,
-                address: str | None = None, sampler_seed: int = 0) -> None:
-    """Run ``n_trials`` more trials of the study at storage ``url`` (:func:`vinebench.tune.open_study` made it)
-    as Ray Tune trials, ``workers`` at a time; Optuna's TPE sampler proposes, the results land in that storage."""
+                address: str | None = None, sampler_seed: int = 0, tolerance: float | None = None) -> None:
+    """Run ``n_trials`` more trials of the study at storage ``url`` (:func:`vinebench.tune.open_study` made it, and
+    its defaults trial has finished) as Ray Tune trials, ``workers`` at a time; Optuna's TPE sampler proposes with
+    the study's feasibility constraints, the results land in that storage with each trial's per-vine metrics.
+    A Ray trial runs on every vine (no successive halving)."""
     init_ray(address, workers)
     import optuna
 
@@ -103,13 +107,41 @@ def tune_on_ray(url: str, n_trials: int, seeds: Sequence[int], robot: str, out: 
     from ray import tune
     from ray.tune.search.optuna import OptunaSearch
 
-    from vinebench.tune import OBJECTIVES, STUDY_NAME, search_space
+    from vinebench.tune import (
+        OBJECTIVES,
+        STUDY_NAME,
+        SUCCESS_TOLERANCE,
+        default_trial,
+        make_sampler,
+        paired_constraints,
+        record_constraints,
+        search_space,
+        totals,
+    )
 
     storage = optuna.storages.RDBStorage(url)
-    n_before = len(optuna.load_study(study_name=STUDY_NAME, storage=storage).trials)
-    searcher = OptunaSearch(space=search_space(), metric=list(OBJECTIVES), mode=["max", "min"],
-                            sampler=optuna.samplers.TPESampler(seed=sampler_seed + n_before, n_startup_trials=8),
-                            study_name=STUDY_NAME, storage=storage)
+    study = optuna.load_study(study_name=STUDY_NAME, storage=storage)
+    tolerance = study.user_attrs.get("success_tolerance", SUCCESS_TOLERANCE) if tolerance is None else tolerance
+    base = default_trial(study.get_trials(deepcopy=False))
+    if base is None:
+        raise RuntimeError("the defaults trial has not finished: run it before the Ray Tune trials")
+    base_metrics = base.user_attrs["metrics"]
+
+    class _Search(OptunaSearch):
+        """OptunaSearch that stores a finished trial's metrics and constraint values on its Optuna trial
+        (the sampler's ``constraints_func`` and the pick rule read them) before telling the result."""
+
+        def on_trial_complete(self, trial_id: str, result: dict | None = None, error: bool = False) -> None:
+            ot_trial = self._ot_trials.get(trial_id)
+            if result and ot_trial is not None and "per_vine" in result:
+                metrics = totals(result["per_vine"])
+                ot_trial.set_user_attr("metrics", metrics)
+                ot_trial.set_user_attr("vines", len(metrics["per_vine"]))
+                record_constraints(ot_trial, paired_constraints(metrics, base_metrics, tolerance))
+            super().on_trial_complete(trial_id, result, error)
+
+    searcher = _Search(space=search_space(), metric=list(OBJECTIVES), mode=["max", "min"],
+                       sampler=make_sampler(sampler_seed), study_name=STUDY_NAME, storage=storage)
     fn = tune.with_parameters(_trainable, seeds=[int(s) for s in seeds], robot=robot)
     tuner = tune.Tuner(
         tune.with_resources(fn, {"cpu": 1}),

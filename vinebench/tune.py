@@ -2,38 +2,42 @@
 
 Objectives (multi-objective study, directions ``maximize``, ``minimize``):
 
-1. ``cut_success_rate``: ground-truth cuts made successfully / ground-truth cuts, over the seeds;
-2. ``time_per_cut_s``: simulated seconds per executed cut (platform moves included);
+1. ``cut_success_rate``: the mean over the study's vines of each vine's succeeded / ground-truth cuts;
+2. ``time_per_cut_s``: simulated seconds per executed cut over all vines (platform moves included);
    :data:`NO_CUT_TIME_S` when nothing was executed.
 
 One evaluation (:func:`evaluate`) runs a ``vinebench/PruneVine-v0`` episode per vine seed with
-the parameters as a constant action: every ground-truth cut of the vine planned with the
-parameters' stand-off and tilt, executed in MuJoCo with their speeds, scored by the trial's
-rules. Vines are the generator's with one region per side (2-3 cuts each,
-:data:`vinebench.envs.cut_world.SMALL_VINE`), so one evaluation takes seconds.
+the parameters as a constant action (:func:`evaluate_vine`) and keeps each vine's record
+(ground-truth, succeeded, executed and damaging cuts, limit violations, simulated time). Vines are
+the generator's with one region per side (2-3 cuts each, :data:`vinebench.envs.cut_world.SMALL_VINE`).
+
+Signal: the defaults trial runs first, on every vine; every other trial is compared with it on the
+same vines. Feasibility (:func:`paired_constraints`, the TPE sampler's ``constraints_func``):
+:data:`FEASIBILITY_RULE`. Successive halving on vines: a trial runs on the first quarter, the first
+half, then all of the seeds (:func:`rungs`) and stops after a rung by :data:`PRUNE_RULE`
+(:func:`prune_reason`; Optuna's pruners do not take multi-objective studies). Pick rule
+(:func:`pick_best`): :data:`PICK_RULE`.
 
 Storage: Optuna's RDB storage (default ``sqlite:///OUT/study.db``) commits every finished
 trial, so an interrupted study loses none and a second call continues it. The study keeps
-its seeds and robot as user attributes; a call with other ones is refused. A call holds
-``OUT/.tune.lock`` (an OS file lock, released even by ``kill -9``): with the default
-storage no other process can then be running trials, so a trial still RUNNING when the
-study is opened was left by a killed call and is marked FAIL (a killed default trial is
-queued again). A shared ``--storage`` relies on Optuna's heartbeat instead: a RUNNING
-trial without a heartbeat for :data:`GRACE_PERIOD_S` is marked FAIL.
+its seeds, robot, parameter list and success tolerance as user attributes; a call with other ones
+is refused. A call holds ``OUT/.tune.lock`` (an OS file lock, released even by ``kill -9``): with the
+default storage no other process can then be running trials, so a trial still RUNNING when the study
+is opened was left by a killed call and is marked FAIL (a killed default trial is queued again). A
+shared ``--storage`` relies on Optuna's heartbeat instead: a RUNNING trial without a heartbeat for
+:data:`GRACE_PERIOD_S` is marked FAIL. ``workers`` > 1 runs that many spawned processes on the same
+storage, each with its own sampler seed (:func:`worker_seeds`).
 
 Outputs in ``OUT``: ``best_params.json`` (``vinebench.approach/1``, accepted by
-``vinebench trial --approach``), ``study.json`` (the Pareto front, the pick, the defaults'
-values), ``study.png`` (history and Pareto front).
-
-Pick rule (:func:`pick_best`): on the Pareto front, the highest cut success rate; among
-equal rates, the shortest time per cut.
+``vinebench trial --approach``), ``study.json`` (the rules, the pick, the defaults, the feasible and
+pruned trials, the Pareto front), ``study.png``; with held-out seeds :mod:`vinebench.holdout` adds
+``holdout.json``, ``holdout.png`` and ``report.html``.
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
-import os
 import shutil
 import sys
 import warnings
@@ -51,7 +55,32 @@ DIRECTIONS = ("maximize", "minimize")
 #: Time per cut [s] reported when no cut was executed (Optuna needs a finite value).
 NO_CUT_TIME_S = 1000.0
 STORAGE_SCHEMES = ("sqlite", "postgresql", "mysql")
-PICK_RULE = "Pareto front; highest cut_success_rate, then lowest time_per_cut_s"
+#: Largest cut_success_rate deficit against the defaults, paired on the same vines, that is still feasible.
+SUCCESS_TOLERANCE = 0.005
+#: Names of a trial's constraint values (``Trial.set_constraint``; feasible when each is <= 0).
+CONSTRAINTS = ("success_deficit_minus_tolerance", "extra_damaging_cuts", "extra_limit_violations")
+FEASIBILITY_RULE = ("paired with the defaults on the same vines: mean cut_success_rate at most success_tolerance "
+                    "below theirs, no more damaging cuts, no more limit violations (torque, joint range, self-contact)")
+PICK_RULE = ("feasible complete trials (the defaults always are): lowest time_per_cut_s, then highest "
+             "cut_success_rate, then lowest trial number")
+#: Successive halving on vines: a trial is evaluated on these fractions of the study's seeds in turn.
+RUNG_FRACTIONS = (0.25, 0.5, 1.0)
+#: A trial stops after a rung when it made more than PRUNE_SLACK_CUTS + PRUNE_CUTS_PER_VINE * n cuts fewer
+#: than the defaults on its n vines so far (net), or more damaging cuts than the defaults on one of them.
+#: Why this margin: a trial no better or worse than the defaults whose outcome differs on a fraction p of the
+#: vines by one cut either way drifts like a random walk of standard deviation sqrt(p n) cuts; for p <= 0.3
+#: the threshold is more than 2 of those at n = 10 and 20, so such a trial is rarely stopped, while one that
+#: loses a cut on every fifth vine or more is stopped early. The final feasibility rule stays the strict one.
+PRUNE_SLACK_CUTS = 1
+PRUNE_CUTS_PER_VINE = 0.2
+PRUNE_RULE = (f"after a rung short of all vines: net cuts lost against the defaults > {PRUNE_SLACK_CUTS} + "
+              f"{PRUNE_CUTS_PER_VINE} per vine so far, or more damaging cuts than the defaults on one of those vines")
+#: Random start-up trials of the TPE sampler.
+N_STARTUP_TRIALS = 8
+#: How long a worker waits for SQLite's write lock [s] (several worker processes share one file).
+SQLITE_TIMEOUT_S = 60.0
+#: Ground-truth, succeeded, executed, damaging and limit-violating counts of a vine record, summed by totals().
+COUNT_KEYS = ("gt_cuts", "cuts_succeeded", "cuts_executed", "damaging_cuts", "limit_violations")
 LOCK_FILE = ".tune.lock"
 #: Files that mark a folder as a study even without vinebench.io.MARKER (studies written before it).
 STUDY_FILES: tuple[str, ...] = ("study.db", "study.json")
@@ -60,34 +89,63 @@ HEARTBEAT_S = 30
 GRACE_PERIOD_S = 120
 
 
-def evaluate(params: ApproachParams, seeds: Sequence[int], robot: str = "panda") -> dict[str, Any]:
-    """Totals of PruneVine-v0 episodes (one per vine seed, reset with that seed) with constant ``params``."""
+def evaluate_vine(params: ApproachParams, seed: int, robot: str = "panda") -> dict[str, Any]:
+    """One PruneVine-v0 episode (the small vine of ``seed``, reset with ``seed``) with constant ``params``:
+    the vine's record (:data:`VINE_KEYS`)."""
     import numpy as np
 
+    from vinebench.attempts import CutAttempt
     from vinebench.envs.prune_vine import PruneVineEnv
 
-    gt = ok = executed = damaging = 0
+    env = PruneVineEnv(vine_seed=int(seed), robot=robot)
+    env.reset(seed=int(seed))
+    action = params.vector(env.param_names).astype(np.float32)
+    gt = ok = executed = damaging = violations = 0
     sim_time = 0.0
-    for seed in seeds:
-        env = PruneVineEnv(vine_seed=int(seed), robot=robot)
-        env.reset(seed=int(seed))
-        action = params.vector(env.param_names).astype(np.float32)
-        gt += len(env.targets)
-        done = False
-        while not done:
-            _, reward, done, _, info = env.step(action)
-            ok += int(reward > 0)
-            damaging += info["damaging"]
-            if info["executed"]:
-                executed += 1
-                sim_time += info["sim_time_s"]
-        env.close()
+    done = False
+    while not done:
+        _, reward, done, _, info = env.step(action)
+        gt += 1
+        ok += int(reward > 0)
+        damaging += info["damaging"]
+        violations += int(CutAttempt.from_json(info["attempt"]).limit_violation)
+        if info["executed"]:
+            executed += 1
+            sim_time += info["sim_time_s"]
+    env.close()
+    return vine_record(int(seed), gt, ok, executed, damaging, violations, sim_time)
+
+
+def vine_record(seed: int, gt: int, ok: int, executed: int, damaging: int, violations: int,
+                sim_time_s: float) -> dict[str, Any]:
+    """One vine's figures with its rates: ``cut_success_rate`` (succeeded / ground-truth cuts) and
+    ``time_per_cut_s`` (simulated seconds per executed cut; None when nothing was executed)."""
+    return {"seed": seed, "gt_cuts": gt, "cuts_succeeded": ok, "cuts_executed": executed, "damaging_cuts": damaging,
+            "limit_violations": violations, "sim_time_s": round(sim_time_s, 4),
+            "cut_success_rate": ok / gt if gt else 0.0,
+            "time_per_cut_s": round(sim_time_s / executed, 6) if executed else None}
+
+
+def totals(per_vine: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The study's metrics of some vine records: ``cut_success_rate`` the mean of the vines' rates (each vine
+    counts once, as a trial's metric does), ``time_per_cut_s`` pooled (simulated time over executed cuts, so
+    a vine weighs by its cuts; :data:`NO_CUT_TIME_S` when none), the pooled success rate, the sums and
+    ``per_vine``."""
+    n = len(per_vine)
+    s = {k: sum(int(v[k]) for v in per_vine) for k in COUNT_KEYS}
+    sim_time = sum(float(v["sim_time_s"]) for v in per_vine)
     return {
-        "cut_success_rate": ok / gt if gt else 0.0,
-        "time_per_cut_s": sim_time / executed if executed else NO_CUT_TIME_S,
-        "gt_cuts": gt, "cuts_succeeded": ok, "cuts_executed": executed, "damaging_cuts": damaging,
-        "sim_time_s": round(sim_time, 4), "seeds": [int(s) for s in seeds],
+        "cut_success_rate": sum(v["cut_success_rate"] for v in per_vine) / n if n else 0.0,
+        "time_per_cut_s": round(sim_time / s["cuts_executed"], 6) if s["cuts_executed"] else NO_CUT_TIME_S,
+        "cut_success_rate_pooled": s["cuts_succeeded"] / s["gt_cuts"] if s["gt_cuts"] else 0.0,
+        **s, "sim_time_s": round(sim_time, 4), "seeds": [int(v["seed"]) for v in per_vine],
+        "per_vine": list(per_vine),
     }
+
+
+def evaluate(params: ApproachParams, seeds: Sequence[int], robot: str = "panda") -> dict[str, Any]:
+    """:func:`totals` of :func:`evaluate_vine` over ``seeds``."""
+    return totals([evaluate_vine(params, s, robot) for s in seeds])
 
 
 def storage_url(storage: str | None, out: Path) -> str:
@@ -108,36 +166,122 @@ def search_space() -> dict[str, Any]:
     return {n: optuna.distributions.FloatDistribution(*RANGES[n]) for n in tunable()}
 
 
-def open_study(url: str, seeds: Sequence[int], robot: str, sampler_seed: int = 0):
-    """Create or load the study at ``url``; a new one gets the defaults enqueued as its first trial."""
+# -- the paired comparison with the defaults ---------------------------------------------------
+def rungs(n_vines: int) -> list[int]:
+    """How many of the study's vines a trial has been evaluated on after each rung (:data:`RUNG_FRACTIONS`)."""
+    return sorted({max(1, math.ceil(f * n_vines)) for f in RUNG_FRACTIONS})
+
+
+def _paired(metrics: dict[str, Any], default: dict[str, Any]) -> tuple[list[dict], list[dict]]:
+    """The trial's vine records and the defaults' records of the same seeds, in the trial's order."""
+    by_seed = {int(v["seed"]): v for v in default["per_vine"]}
+    mine = list(metrics["per_vine"])
+    missing = [v["seed"] for v in mine if int(v["seed"]) not in by_seed]
+    if missing:
+        raise ValueError(f"the defaults were not evaluated on seeds {missing}")
+    return mine, [by_seed[int(v["seed"])] for v in mine]
+
+
+def paired_constraints(metrics: dict[str, Any], default: dict[str, Any], tolerance: float) -> list[float]:
+    """Optuna constraint values of a trial (feasible when every one is <= 0), on the vines it was evaluated on,
+    against the defaults' figures on the same vines (:data:`CONSTRAINTS`):
+    success deficit minus ``tolerance``, extra damaging cuts, extra limit violations."""
+    mine, base = _paired(metrics, default)
+    n = len(mine)
+    deficit = sum(b["cut_success_rate"] - m["cut_success_rate"] for m, b in zip(mine, base)) / n if n else 0.0
+    return [deficit - tolerance,
+            float(sum(m["damaging_cuts"] - b["damaging_cuts"] for m, b in zip(mine, base))),
+            float(sum(m.get("limit_violations", 0) - b.get("limit_violations", 0) for m, b in zip(mine, base)))]
+
+
+def prune_reason(metrics: dict[str, Any], default: dict[str, Any]) -> str | None:
+    """Why a trial evaluated on some of the study's vines should stop (:data:`PRUNE_RULE`), or None."""
+    mine, base = _paired(metrics, default)
+    lost = sum(b["cuts_succeeded"] - m["cuts_succeeded"] for m, b in zip(mine, base))
+    allowed = PRUNE_SLACK_CUTS + PRUNE_CUTS_PER_VINE * len(mine)
+    if lost > allowed:
+        return f"{lost} cuts fewer than the defaults on {len(mine)} vines (allowed {allowed:g})"
+    extra = [m["seed"] for m, b in zip(mine, base) if m["damaging_cuts"] > b["damaging_cuts"]]
+    if extra:
+        return f"damaging cuts the defaults did not make on seeds {extra}"
+    return None
+
+
+def record_constraints(trial, values: Sequence[float]) -> None:
+    """Store a trial's constraint values (:data:`CONSTRAINTS`) where the TPE sampler reads them:
+    ``Trial.set_constraint`` (Optuna >= 5), and the ``constraints`` user attribute (older Optuna's
+    ``constraints_func``, :func:`make_sampler`)."""
+    trial.set_user_attr("constraints", [float(v) for v in values])
+    if hasattr(trial, "set_constraint"):
+        for name, v in zip(CONSTRAINTS, values):
+            trial.set_constraint(name, float(v))
+
+
+def make_sampler(seed: int):
+    """TPE; it treats the trials' recorded constraints (:func:`record_constraints`) as feasibility."""
+    import optuna
+
+    if hasattr(optuna.trial.Trial, "set_constraint"):
+        return optuna.samplers.TPESampler(seed=seed, n_startup_trials=N_STARTUP_TRIALS)
+    return optuna.samplers.TPESampler(seed=seed, n_startup_trials=N_STARTUP_TRIALS,
+                                      constraints_func=lambda t: t.user_attrs.get("constraints") or [1.0] * len(CONSTRAINTS))
+
+
+def worker_seeds(sampler_seed: int, n_before: int, workers: int) -> list[int]:
+    """Sampler seeds of the workers of one call: drawn from one generator seeded by ``--sampler-seed`` and the
+    trials already in the study (a resumed study does not redraw the first call's points)."""
+    import numpy as np
+
+    rng = np.random.default_rng([sampler_seed, n_before])
+    return [int(v) for v in rng.integers(0, 2**31 - 1, size=workers)]
+
+
+# -- storage ------------------------------------------------------------------------------------
+def _storage(url: str):
+    import optuna
+
+    kwargs = {"connect_args": {"timeout": SQLITE_TIMEOUT_S}} if url.startswith("sqlite") else {}
+    with warnings.catch_warnings():  # the heartbeat is marked experimental; it is what shared storage needs
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        return optuna.storages.RDBStorage(url, heartbeat_interval=HEARTBEAT_S, grace_period=GRACE_PERIOD_S,
+                                          engine_kwargs=kwargs)
+
+
+def open_study(url: str, seeds: Sequence[int], robot: str, sampler_seed: int = 0,
+               tolerance: float = SUCCESS_TOLERANCE, create: bool = True):
+    """Create (unless not ``create``) or load the study at ``url``; a new one gets the defaults enqueued as its
+    first trial."""
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     try:
-        with warnings.catch_warnings():  # the heartbeat is marked experimental; it is what shared storage needs
-            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-            storage = optuna.storages.RDBStorage(url, heartbeat_interval=HEARTBEAT_S, grace_period=GRACE_PERIOD_S)
+        storage = _storage(url)
     except Exception as exc:  # sqlalchemy's errors for a bad path or an unreachable server
         raise UsageError(f"--storage {url}: cannot open ({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
     existing = {s.study_name for s in optuna.get_all_study_summaries(storage)}
-    sampler = optuna.samplers.TPESampler(seed=sampler_seed, n_startup_trials=8)
+    if not create and STUDY_NAME not in existing:
+        raise UsageError(f"--trials 0: no study {STUDY_NAME!r} in {url} to take the pick from; run some --trials first")
     study = optuna.create_study(storage=storage, study_name=STUDY_NAME, directions=list(DIRECTIONS),
-                                sampler=sampler, load_if_exists=True)
-    want = {"seeds": [int(s) for s in seeds], "robot": robot, "params": list(tunable())}
+                                sampler=make_sampler(sampler_seed), load_if_exists=True)
+    want = {"seeds": [int(s) for s in seeds], "robot": robot, "params": list(tunable()),
+            "success_tolerance": float(tolerance)}
     if STUDY_NAME in existing:
         have = {k: study.user_attrs.get(k) for k in want}
         for k in want:
             if have[k] != want[k]:
                 raise UsageError(f"study {STUDY_NAME!r} in {url} was tuned with {k} = {have[k]}, not {want[k]}: "
                                  f"pass the same options to continue it, or choose another --out/--storage")
-        # Vary the sampler's stream per call so a resumed study does not redraw the first call's points.
-        study.sampler = optuna.samplers.TPESampler(seed=sampler_seed + len(study.trials), n_startup_trials=8)
+        study.sampler = make_sampler(worker_seeds(sampler_seed, len(study.trials), 1)[0])
     else:
         for k, v in want.items():
             study.set_user_attr(k, v)
-        default = ApproachParams()
-        study.enqueue_trial({n: default.vector((n,))[0] for n in tunable()}, user_attrs={"default": True})
+        enqueue_defaults(study)
     return study
+
+
+def enqueue_defaults(study) -> None:
+    default = ApproachParams()
+    study.enqueue_trial({n: default.vector((n,))[0] for n in tunable()}, user_attrs={"default": True})
 
 
 @contextlib.contextmanager
@@ -171,18 +315,50 @@ def fail_stale_trials(study) -> int:
     done_default = any(t.user_attrs.get("default") for t in study.get_trials(
         deepcopy=False, states=(optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.WAITING)))
     if not done_default and any(t.user_attrs.get("default") for t in running):
-        default = ApproachParams()
-        study.enqueue_trial({n: default.vector((n,))[0] for n in tunable()}, user_attrs={"default": True})
+        enqueue_defaults(study)
     return len(running)
 
 
-def objective(seeds: Sequence[int], robot: str):
-    """The Optuna objective: suggest parameters, :func:`evaluate`, return (success rate, time per cut)."""
+# -- trials ------------------------------------------------------------------------------------
+def default_trial(trials: Sequence):
+    """The finished defaults trial among ``trials`` (the first, if a killed one was queued again), or None."""
+    import optuna
+
+    return next((t for t in sorted(trials, key=lambda t: t.number)
+                 if t.user_attrs.get("default") and t.state == optuna.trial.TrialState.COMPLETE), None)
+
+
+def objective(seeds: Sequence[int], robot: str, tolerance: float = SUCCESS_TOLERANCE):
+    """The Optuna objective: suggest parameters, evaluate them rung by rung (:func:`rungs`) on ``seeds``,
+    stop (``TrialPruned``) a trial that :func:`prune_reason` rejects, return (success rate, time per cut).
+    The defaults trial runs on every vine at once; every other trial needs it finished."""
+    import optuna
+
+    seeds = [int(s) for s in seeds]
 
     def run(trial) -> tuple[float, float]:
         params = ApproachParams(**{n: trial.suggest_float(n, *RANGES[n]) for n in tunable()})
-        metrics = evaluate(params, seeds, robot)
-        trial.set_user_attr("metrics", metrics)
+        is_default = bool(trial.user_attrs.get("default"))
+        base = None
+        if not is_default:
+            d = default_trial(trial.study.get_trials(deepcopy=False))
+            if d is None:
+                raise RuntimeError("the defaults trial has not finished: it must run before the sampler's trials")
+            base = d.user_attrs["metrics"]
+        records: list[dict[str, Any]] = []
+        sizes = [len(seeds)] if is_default else rungs(len(seeds))
+        for r, size in enumerate(sizes):
+            records += evaluate(params, seeds[len(records):size], robot)["per_vine"]
+            metrics = totals(records)
+            trial.set_user_attr("metrics", metrics)
+            trial.set_user_attr("rung", r)
+            trial.set_user_attr("vines", size)
+            why = prune_reason(metrics, base) if base is not None and size < len(seeds) else None
+            if why:
+                record_constraints(trial, paired_constraints(metrics, base, tolerance))
+                trial.set_user_attr("pruned", why)
+                raise optuna.TrialPruned(why)
+        record_constraints(trial, [-tolerance, 0.0, 0.0] if base is None else paired_constraints(metrics, base, tolerance))
         return metrics["cut_success_rate"], metrics["time_per_cut_s"]
 
     return run
@@ -194,117 +370,173 @@ def complete_trials(study) -> list:
     return [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
 
 
-def pick_best(study):
-    """The Pareto-front trial chosen by :data:`PICK_RULE`."""
-    front = study.best_trials
-    if not front:
-        raise UsageError(f"study {STUDY_NAME!r} has no finished trial yet; run more --trials")
-    return min(front, key=lambda t: (-t.values[0], t.values[1], t.number))
+def pruned_trials(study) -> list:
+    import optuna
+
+    return [t for t in study.trials if t.state == optuna.trial.TrialState.PRUNED]
+
+
+def feasible(trial, default, tolerance: float) -> bool:
+    """The defaults, or a complete trial evaluated on every vine of the defaults whose
+    :func:`paired_constraints` are all <= 0."""
+    if trial.number == default.number:
+        return True
+    metrics = trial.user_attrs.get("metrics")
+    if not metrics or "per_vine" not in metrics or len(metrics["per_vine"]) != len(default.user_attrs["metrics"]["per_vine"]):
+        return False
+    return all(c <= 0.0 for c in paired_constraints(metrics, default.user_attrs["metrics"], tolerance))
+
+
+def pick_best(study, tolerance: float | None = None):
+    """The trial chosen by :data:`PICK_RULE` (the defaults when no other trial is feasible)."""
+    tolerance = study.user_attrs.get("success_tolerance", SUCCESS_TOLERANCE) if tolerance is None else tolerance
+    done = complete_trials(study)
+    default = default_trial(done)
+    if default is None:
+        raise UsageError(f"study {STUDY_NAME!r} has no finished defaults trial yet; run more --trials")
+    return min((t for t in done if feasible(t, default, tolerance)), key=lambda t: (t.values[1], -t.values[0], t.number))
 
 
 def params_of(trial) -> ApproachParams:
     return ApproachParams(**{n: trial.params[n] for n in tunable() if n in trial.params})
 
 
+def _row(t) -> dict[str, Any]:
+    m = t.user_attrs.get("metrics") or {}
+    return {"trial": t.number, **({k: v for k, v in zip(OBJECTIVES, t.values)} if t.values else
+                                  {k: m.get(k) for k in OBJECTIVES}),
+            "vines": t.user_attrs.get("vines"), "metrics": {k: v for k, v in m.items() if k != "per_vine"} or None}
+
+
 def write_outputs(study, out: Path, url: str) -> dict[str, Any]:
-    """best_params.json, study.json, study.png in ``out``; returns the study.json content."""
+    """best_params.json, study.json, study.png and report.html (with holdout.json when it is of this pick) in
+    ``out``; returns the study.json content."""
     from vinebench.io import write_json
 
-    best = pick_best(study)
+    tolerance = study.user_attrs.get("success_tolerance", SUCCESS_TOLERANCE)
+    best = pick_best(study, tolerance)
     params_of(best).to_json(out / "best_params.json")
     done = complete_trials(study)
-    default = next((t for t in done if t.user_attrs.get("default")), None)
-
-    def row(t) -> dict[str, Any]:
-        return {"trial": t.number, **dict(zip(OBJECTIVES, t.values)), "metrics": t.user_attrs.get("metrics")}
-
+    default = default_trial(done)
+    ok = [t for t in done if feasible(t, default, tolerance)]
+    pruned = pruned_trials(study)
     summary = {
         "format": FORMAT,
         "study_name": STUDY_NAME,
         "storage": url,
         "seeds": study.user_attrs.get("seeds"),
         "robot": study.user_attrs.get("robot"),
+        "params": study.user_attrs.get("params"),
         "objectives": dict(zip(OBJECTIVES, DIRECTIONS)),
         "trials_complete": len(done),
+        "trials_pruned": len(pruned),
+        "trials_feasible": len(ok),
         "trials_total": len(study.trials),
+        "success_tolerance": tolerance,
+        "constraints": list(CONSTRAINTS),
+        "feasibility_rule": FEASIBILITY_RULE,
+        "rungs": rungs(len(study.user_attrs.get("seeds") or [])),
+        "prune_rule": PRUNE_RULE,
         "rule": PICK_RULE,
-        "best": {**row(best), "params": params_of(best).to_dict()},
-        "default": row(default) if default is not None else None,
-        "pareto": [row(t) for t in sorted(study.best_trials, key=lambda t: t.number)],
+        "best": {**_row(best), "params": params_of(best).to_dict(), "is_default": best.number == default.number},
+        "default": _row(default),
+        "feasible": [_row(t) for t in sorted(ok, key=lambda t: t.number)],
+        "pruned": [{**_row(t), "reason": t.user_attrs.get("pruned")} for t in pruned],
+        "pareto": [_row(t) for t in sorted(study.best_trials, key=lambda t: t.number)],
     }
     write_json(out / "study.json", summary)
-    plot_study(done, best, default, out / "study.png")
+    plot_study(done, pruned, {t.number for t in ok}, best, default, out / "study.png")
+    from vinebench.holdout import current_holdout, write_report
+
+    write_report(out, summary, current_holdout(out, summary["best"]["params"]))
     return summary
 
 
-def plot_study(trials: list, best, default, path: Path) -> None:
-    """History (both objectives per trial, best-so-far success) and the Pareto front, as one PNG."""
+def save_figure(fig, path: Path) -> None:
+    """Write a matplotlib figure as PNG atomically and close it."""
+    import io
+
+    import matplotlib.pyplot as plt
+
+    from vbcommon.files import atomic_write_bytes
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def plot_study(trials: list, pruned: list, feasible_ids: set[int], best, default, path: Path) -> None:
+    """History (both objectives per trial) and every trial in (time per cut, success): feasible trials in
+    colour, infeasible ones grey, pruned ones as crosses at their last rung's values."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    def tpc(v: float | None) -> float:
+        return v if v is not None and v < NO_CUT_TIME_S else math.nan
+
     nums = [t.number for t in trials]
     succ = [t.values[0] for t in trials]
-    tpc = [t.values[1] if t.values[1] < NO_CUT_TIME_S else math.nan for t in trials]
+    time = [tpc(t.values[1]) for t in trials]
+    p_nums = [t.number for t in pruned]
+    p_succ = [(t.user_attrs.get("metrics") or {}).get("cut_success_rate", math.nan) for t in pruned]
+    p_time = [tpc((t.user_attrs.get("metrics") or {}).get("time_per_cut_s")) for t in pruned]
+    colour = ["tab:green" if n in feasible_ids else "0.6" for n in nums]
     fig, (ax1, ax3) = plt.subplots(1, 2, figsize=(11, 4.2))
-    ax1.plot(nums, succ, "o", color="tab:green", label="cut success rate")
-    run, best_so_far = [], -1.0
-    for s in succ:
-        best_so_far = max(best_so_far, s)
-        run.append(best_so_far)
-    ax1.step(nums, run, where="post", color="tab:green", alpha=0.6, label="best so far")
+    ax1.scatter(nums, succ, c=colour, s=20, label="cut success rate (grey: infeasible)")
+    ax1.scatter(p_nums, p_succ, marker="x", color="tab:orange", s=20, label="pruned (at its last rung)")
     ax1.set_xlabel("trial")
     ax1.set_ylabel("cut success rate")
     ax1.set_ylim(-0.05, 1.05)
     ax2 = ax1.twinx()
-    ax2.plot(nums, tpc, "s", color="tab:blue", ms=4, label="time per cut")
+    ax2.plot(nums, time, "s", color="tab:blue", ms=4, label="time per cut")
     ax2.set_ylabel("simulated time per cut [s]")
     ax1.set_title("history")
     h1, l1 = ax1.get_legend_handles_labels()
     h2, l2 = ax2.get_legend_handles_labels()
-    ax1.legend(h1 + h2, l1 + l2, loc="lower right", fontsize=8)
-    front_ids = {t.number for t in trials if _on_front(t, trials)}
-    ax3.scatter(tpc, succ, c=["tab:red" if n in front_ids else "0.6" for n in nums], s=18)
-    front = sorted((t for t in trials if t.number in front_ids), key=lambda t: t.values[1])
-    ax3.step([t.values[1] for t in front], [t.values[0] for t in front], where="post", color="tab:red", lw=1,
-             label="Pareto front")
-    if default is not None:
-        ax3.scatter([default.values[1]], [default.values[0]], marker="*", s=160, color="k", label="defaults")
-    ax3.scatter([best.values[1]], [best.values[0]], marker="D", s=60, facecolors="none", edgecolors="tab:red",
+    ax1.legend(h1 + h2, l1 + l2, loc="lower right", fontsize=7)
+    ax3.scatter(time, succ, c=colour, s=18, label="complete (grey: infeasible)")
+    ax3.scatter(p_time, p_succ, marker="x", color="tab:orange", s=18, label="pruned")
+    ax3.scatter([tpc(default.values[1])], [default.values[0]], marker="*", s=160, color="k", label="defaults")
+    ax3.scatter([tpc(best.values[1])], [best.values[0]], marker="D", s=60, facecolors="none", edgecolors="tab:red",
                 lw=2, label="picked (best_params.json)")
     ax3.set_xlabel("simulated time per cut [s]")
     ax3.set_ylabel("cut success rate")
-    ax3.set_title("Pareto front")
-    ax3.legend(fontsize=8, loc="lower right")
+    ax3.set_title("trials against the defaults")
+    ax3.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
+    save_figure(fig, path)
 
 
-def _on_front(t, trials: list) -> bool:
-    """No other trial is at least as good in both objectives and better in one."""
-    s, c = t.values
-    return not any((u.values[0] >= s and u.values[1] <= c) and (u.values[0] > s or u.values[1] < c) for u in trials)
-
-
+# -- a call --------------------------------------------------------------------------------------
 def run_study(n_trials: int, seeds: Sequence[int], out: Path, *, storage: str | None = None, robot: str = "panda",
               backend: str = "optuna", workers: int = 1, address: str | None = None, sampler_seed: int = 0,
+              tolerance: float = SUCCESS_TOLERANCE, holdout: Sequence[int] | None = None,
               force: bool = False, progress: bool = True) -> dict[str, Any]:
-    """Run ``n_trials`` more trials of the study in ``out`` (created or continued); write the outputs.
+    """Run ``n_trials`` more trials of the study in ``out`` (created or continued); write the outputs; with
+    ``holdout`` seeds, then evaluate the pick and the defaults on them (:func:`vinebench.holdout.run_holdout`:
+    ``holdout.json``, ``holdout.png``, ``report.html``; the summary gets a ``holdout`` key).
 
     ``out`` that is a non-empty folder holding neither a study nor vinebench's marker is refused, unless
     ``force`` (then its contents are deleted)."""
-    if n_trials < 1:
-        raise UsageError(f"--trials {n_trials}: need at least 1")
+    if n_trials < 0 or (n_trials == 0 and holdout is None):
+        raise UsageError(f"--trials {n_trials}: need at least 1 (0 only with --holdout, on an existing study)")
     if workers < 1:
         raise UsageError(f"--workers {workers}: need at least 1")
     if backend not in ("optuna", "ray"):
         raise UsageError(f"--backend {backend!r}: choose optuna or ray")
+    if not 0.0 <= tolerance < 1.0:
+        raise UsageError(f"--success-tolerance {tolerance:g}: choose a cut success rate in [0, 1)")
+    if holdout is not None:
+        from vinebench.holdout import check_holdout
+
+        check_holdout(holdout, seeds)
     out = check_output_dir(out, force=force, accept=STUDY_FILES)
     url = storage_url(storage, out)
+    if n_trials == 0 and storage is None and not (out / "study.db").is_file():
+        raise UsageError(f"--trials 0: {out} holds no study to take the pick from; run some --trials first")
     if force and out.is_dir() and not written_by_vinebench(out):
         shutil.rmtree(out)
     try:
@@ -313,28 +545,85 @@ def run_study(n_trials: int, seeds: Sequence[int], out: Path, *, storage: str | 
         raise UsageError(f"--out {out}: cannot create it: {(exc.strerror or str(exc)).lower()}") from None
     mark_dir(out, "tune")
     with study_lock(out):
-        study = open_study(url, seeds, robot, sampler_seed)
+        study = open_study(url, seeds, robot, sampler_seed, tolerance, create=n_trials > 0)
         if storage is None:
             stale = fail_stale_trials(study)
             if stale and progress:
                 print(f"vinebench tune: {stale} trial(s) left RUNNING by an interrupted call marked FAIL",
                       file=sys.stderr)
-        if backend == "optuna":
-            _optimize_embedded(study, n_trials, seeds, robot, progress)
-        else:
+        n_before = len(study.trials)
+        if n_trials and default_trial(study.get_trials(deepcopy=False)) is None:
+            _optimize_embedded(study, 1, seeds, robot, tolerance, progress, desc="tune (defaults)")
+            n_trials -= 1
+        if n_trials and backend == "optuna" and workers == 1:
+            _optimize_embedded(study, n_trials, seeds, robot, tolerance, progress)
+        elif n_trials and backend == "optuna":
+            _optimize_parallel(url, n_trials, seeds, robot, tolerance,
+                               worker_seeds(sampler_seed, n_before, workers), progress)
+        elif n_trials:
             from vinebench.distributed import tune_on_ray
 
-            tune_on_ray(url, n_trials, seeds, robot, out, workers=workers, address=address, sampler_seed=sampler_seed)
-            study = open_study(url, seeds, robot, sampler_seed)
-        return write_outputs(study, out, url)
+            tune_on_ray(url, n_trials, seeds, robot, out, workers=workers, address=address,
+                        sampler_seed=worker_seeds(sampler_seed, n_before, 1)[0], tolerance=tolerance)
+        study = open_study(url, seeds, robot, sampler_seed, tolerance)
+        summary = write_outputs(study, out, url)
+        if holdout is not None:
+            from vinebench.holdout import run_holdout
+
+            summary["holdout"] = run_holdout(study, out, holdout, robot, progress=progress)
+        return summary
 
 
-def _optimize_embedded(study, n_trials: int, seeds: Sequence[int], robot: str, progress: bool) -> None:
+def _optimize_embedded(study, n_trials: int, seeds: Sequence[int], robot: str, tolerance: float, progress: bool,
+                       desc: str = "tune") -> None:
     from tqdm import tqdm
 
-    bar = tqdm(total=n_trials, desc="tune", unit="trial", file=sys.stderr, disable=not progress)
+    bar = tqdm(total=n_trials, desc=desc, unit="trial", file=sys.stderr, disable=not progress)
     try:
-        study.optimize(objective(seeds, robot), n_trials=n_trials, callbacks=[lambda s, t: bar.update(1)],
+        study.optimize(objective(seeds, robot, tolerance), n_trials=n_trials, callbacks=[lambda s, t: bar.update(1)],
                        catch=())
     finally:
+        bar.close()
+
+
+def _worker(url: str, n_trials: int, seeds: list[int], robot: str, tolerance: float, sampler_seed: int) -> int:
+    """One worker process of :func:`_optimize_parallel`: ``n_trials`` trials of the study at ``url``."""
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.load_study(study_name=STUDY_NAME, storage=_storage(url), sampler=make_sampler(sampler_seed))
+    study.optimize(objective(seeds, robot, tolerance), n_trials=n_trials, catch=())
+    return n_trials
+
+
+def _optimize_parallel(url: str, n_trials: int, seeds: Sequence[int], robot: str, tolerance: float,
+                       sampler_seeds: list[int], progress: bool) -> None:
+    """``n_trials`` trials shared among ``len(sampler_seeds)`` spawned processes on the same storage, each with
+    its own sampler seed; the bar counts the trials the storage has finished."""
+    import multiprocessing
+    from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+
+    import optuna
+    from tqdm import tqdm
+
+    k = len(sampler_seeds)
+    shares = [n_trials // k + (i < n_trials % k) for i in range(k)]
+    storage = _storage(url)
+    study = optuna.load_study(study_name=STUDY_NAME, storage=storage)
+    finished = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED, optuna.trial.TrialState.FAIL)
+    start = len(study.get_trials(deepcopy=False, states=finished))
+    bar = tqdm(total=n_trials, desc=f"tune ({k} workers)", unit="trial", file=sys.stderr, disable=not progress)
+    pool = ProcessPoolExecutor(max_workers=k, mp_context=multiprocessing.get_context("spawn"))
+    try:
+        futures = [pool.submit(_worker, url, n, [int(s) for s in seeds], robot, tolerance, seed)
+                   for n, seed in zip(shares, sampler_seeds) if n]
+        pending = set(futures)
+        while pending:
+            done, pending = wait(pending, timeout=2.0, return_when=FIRST_EXCEPTION)
+            for f in done:
+                f.result()  # a worker's error stops the call; its finished trials stay in the storage
+            bar.n = min(n_trials, len(study.get_trials(deepcopy=False, states=finished)) - start)
+            bar.refresh()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
         bar.close()
