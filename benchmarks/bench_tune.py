@@ -2,13 +2,14 @@
 
 1. Trials per hour of ``vinebench trials`` (vinebench.runner, full generated vines) with 1 and 2
    worker processes on the same seeds, and the speed-up.
-2. A tuning run (``vinebench tune``, embedded Optuna) on training seeds, then the defaults and the
-   picked best_params.json evaluated on held-out seeds (vinebench.tune.evaluate: PruneVine-v0 episodes
-   on the small generated vines): cut success rate and simulated time per cut, before and after.
+2. A tuning run (``vinebench tune --holdout``, embedded Optuna) on training seeds, then the pick and the
+   defaults on held-out seeds (vinebench.holdout: PruneVine-v0 episodes on the small generated vines):
+   cut success rate, simulated time per cut and damaging cuts, with the paired differences and their
+   bootstrap 95 % intervals (holdout.json).
 3. Optionally (--ray) tuning trials per hour with Ray Tune at 1 and 2 concurrent trials.
 
 Usage: python benchmarks/bench_tune.py [--trial-seeds 0:4] [--tune-trials 24] [--tune-seeds 0:4]
-       [--holdout 100:110] [--out DIR] [--skip-trials] [--ray]
+       [--holdout 100:110] [--workers 1] [--out DIR] [--skip-trials] [--ray]
 """
 
 from __future__ import annotations
@@ -24,7 +25,6 @@ import sys
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, not an installed copy
 
-from vinebench.approach import ApproachParams
 from vinebench.io import parse_seed_range
 
 
@@ -47,6 +47,7 @@ def main() -> None:
     ap.add_argument("--tune-trials", type=int, default=24)
     ap.add_argument("--tune-seeds", default="0:4")
     ap.add_argument("--holdout", default="100:110")
+    ap.add_argument("--workers", type=int, default=1, help="tuning worker processes (default 1)")
     ap.add_argument("--out", type=Path, default=None, help="keep the study here (default: a temporary folder)")
     ap.add_argument("--skip-trials", action="store_true", help="skip part 1")
     ap.add_argument("--ray", action="store_true", help="also part 3")
@@ -60,23 +61,21 @@ def main() -> None:
             print(f"vinebench trials, seeds {args.trial_seeds}: 1 worker {r1:.0f} trials/h ({t1:.1f} s), "
                   f"2 workers {r2:.0f} trials/h ({t2:.1f} s), speed-up {r2 / r1:.2f}x")
 
-        from vinebench.tune import evaluate, run_study
+        from vinebench.holdout import summary_line
+        from vinebench.tune import run_study
 
         out = args.out or root / "study"
         t0 = time.perf_counter()
-        summary = run_study(args.tune_trials, parse_seed_range(args.tune_seeds), out, progress=True)
+        summary = run_study(args.tune_trials, parse_seed_range(args.tune_seeds), out, workers=args.workers,
+                            holdout=parse_seed_range(args.holdout, "--holdout"), progress=True)
         dt = time.perf_counter() - t0
-        print(f"tune: {args.tune_trials} trials on seeds {args.tune_seeds} in {dt:.0f} s "
-              f"({3600 * args.tune_trials / dt:.0f} tuning trials/h embedded); picked trial {summary['best']['trial']}")
-        hold = list(parse_seed_range(args.holdout))
-        best = ApproachParams.from_json(out / "best_params.json")
-        d, b = evaluate(ApproachParams(), hold), evaluate(best, hold)
-        for name, r in (("defaults", d), ("tuned", b)):
-            print(f"held-out seeds {args.holdout} {name:8s}: cut success {r['cut_success_rate']:.3f} "
-                  f"({r['cuts_succeeded']}/{r['gt_cuts']}), {r['time_per_cut_s']:.2f} s/cut simulated "
-                  f"({r['cuts_executed']} executed, {r['damaging_cuts']} damaging)")
+        print(f"tune: {args.tune_trials} trials on seeds {args.tune_seeds} with {args.workers} worker(s) in {dt:.0f} s "
+              f"(holdout {args.holdout} included; {summary['trials_complete']} complete, {summary['trials_pruned']} "
+              f"pruned, {summary['trials_feasible']} feasible); picked trial {summary['best']['trial']}")
+        print(summary_line(summary["holdout"]))
+        best = summary["holdout"]["best"]["params"]
         print("tuned parameters:", json.dumps({k: (round(v, 4) if isinstance(v, float) else v)
-                                               for k, v in best.to_dict().items()}))
+                                               for k, v in best.items()}))
         if args.ray:
             from vinebench.distributed import init_ray
 
