@@ -140,3 +140,62 @@ def test_two_worker_processes_fill_one_study_after_the_defaults(tmp_path):
     assert default.number == 0
     assert min(t.datetime_start for t in study.trials if t.number != 0) >= default.datetime_complete
     assert json.loads((out / "study.json").read_text())["trials_total"] == summary["trials_total"] == 3
+
+
+_WORKERS_CALL = """
+import sys
+from pathlib import Path
+from vinebench import tune
+if __name__ == "__main__":
+    tune.run_study(6, range(0, 1), Path(sys.argv[1]), workers=2, progress=False)
+"""
+
+
+def _children(pid: int) -> list[int]:
+    from pathlib import Path
+
+    kids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            kids.append(int(stat.parent.name))
+    return kids
+
+
+@pytest.mark.slow
+def test_workers_exit_when_the_call_is_killed_and_their_trials_are_failed_on_resume(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "call.py"
+    script.write_text(_WORKERS_CALL)
+    out = tmp_path / "s"
+    proc = subprocess.Popen([sys.executable, str(script), str(out)], stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline:  # wait for a worker's trial to be RUNNING
+            time.sleep(0.5)
+            if (out / "study.db").exists():
+                study = optuna.load_study(study_name=tune.STUDY_NAME, storage=tune.storage_url(None, out))
+                if any(t.state == optuna.trial.TrialState.RUNNING and t.number > 0 for t in study.trials):
+                    break
+        workers = _children(proc.pid)
+        assert workers
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(30)
+        time.sleep(3 * tune.PARENT_POLL_S + 1)
+        alive = [p for p in workers if os.path.exists(f"/proc/{p}") and "Z" not in
+                 open(f"/proc/{p}/stat").read().rsplit(")", 1)[1].split()[0]]
+        assert alive == []
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    study = optuna.load_study(study_name=tune.STUDY_NAME, storage=tune.storage_url(None, out))
+    with tune.study_lock(out):  # the killed call's lock is free
+        assert tune.fail_stale_trials(study) >= 1

@@ -38,8 +38,10 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import shutil
 import sys
+import time
 import warnings
 from pathlib import Path
 from typing import Any, Sequence
@@ -77,6 +79,8 @@ PRUNE_RULE = (f"after a rung short of all vines: net cuts lost against the defau
               f"{PRUNE_CUTS_PER_VINE} per vine so far, or more damaging cuts than the defaults on one of those vines")
 #: Random start-up trials of the TPE sampler.
 N_STARTUP_TRIALS = 8
+#: How often a worker process checks that the call that started it is still alive [s].
+PARENT_POLL_S = 1.0
 #: How long a worker waits for SQLite's write lock [s] (several worker processes share one file).
 SQLITE_TIMEOUT_S = 60.0
 #: Ground-truth, succeeded, executed, damaging and limit-violating counts of a vine record, summed by totals().
@@ -479,7 +483,7 @@ def plot_study(trials: list, pruned: list, feasible_ids: set[int], best, default
 
     nums = [t.number for t in trials]
     succ = [t.values[0] for t in trials]
-    time = [tpc(t.values[1]) for t in trials]
+    times = [tpc(t.values[1]) for t in trials]
     p_nums = [t.number for t in pruned]
     p_succ = [(t.user_attrs.get("metrics") or {}).get("cut_success_rate", math.nan) for t in pruned]
     p_time = [tpc((t.user_attrs.get("metrics") or {}).get("time_per_cut_s")) for t in pruned]
@@ -491,13 +495,13 @@ def plot_study(trials: list, pruned: list, feasible_ids: set[int], best, default
     ax1.set_ylabel("cut success rate")
     ax1.set_ylim(-0.05, 1.05)
     ax2 = ax1.twinx()
-    ax2.plot(nums, time, "s", color="tab:blue", ms=4, label="time per cut")
+    ax2.plot(nums, times, "s", color="tab:blue", ms=4, label="time per cut")
     ax2.set_ylabel("simulated time per cut [s]")
     ax1.set_title("history")
     h1, l1 = ax1.get_legend_handles_labels()
     h2, l2 = ax2.get_legend_handles_labels()
     ax1.legend(h1 + h2, l1 + l2, loc="lower right", fontsize=7)
-    ax3.scatter(time, succ, c=colour, s=18, label="complete (grey: infeasible)")
+    ax3.scatter(times, succ, c=colour, s=18, label="complete (grey: infeasible)")
     ax3.scatter(p_time, p_succ, marker="x", color="tab:orange", s=18, label="pruned")
     ax3.scatter([tpc(default.values[1])], [default.values[0]], marker="*", s=160, color="k", label="defaults")
     ax3.scatter([tpc(best.values[1])], [best.values[0]], marker="D", s=60, facecolors="none", edgecolors="tab:red",
@@ -586,10 +590,21 @@ def _optimize_embedded(study, n_trials: int, seeds: Sequence[int], robot: str, t
         bar.close()
 
 
-def _worker(url: str, n_trials: int, seeds: list[int], robot: str, tolerance: float, sampler_seed: int) -> int:
-    """One worker process of :func:`_optimize_parallel`: ``n_trials`` trials of the study at ``url``."""
+def _worker(url: str, n_trials: int, seeds: list[int], robot: str, tolerance: float, sampler_seed: int,
+            parent: int) -> int:
+    """One worker process of :func:`_optimize_parallel`: ``n_trials`` trials of the study at ``url``. It exits
+    when the calling process ``parent`` is gone (killed: its lock is released, and the next call marks the
+    trial this worker was running FAIL)."""
+    import threading
+
     import optuna
 
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.load_study(study_name=STUDY_NAME, storage=_storage(url), sampler=make_sampler(sampler_seed))
     study.optimize(objective(seeds, robot, tolerance), n_trials=n_trials, catch=())
@@ -615,7 +630,7 @@ def _optimize_parallel(url: str, n_trials: int, seeds: Sequence[int], robot: str
     bar = tqdm(total=n_trials, desc=f"tune ({k} workers)", unit="trial", file=sys.stderr, disable=not progress)
     pool = ProcessPoolExecutor(max_workers=k, mp_context=multiprocessing.get_context("spawn"))
     try:
-        futures = [pool.submit(_worker, url, n, [int(s) for s in seeds], robot, tolerance, seed)
+        futures = [pool.submit(_worker, url, n, [int(s) for s in seeds], robot, tolerance, seed, os.getpid())
                    for n, seed in zip(shares, sampler_seeds) if n]
         pending = set(futures)
         while pending:
