@@ -32,6 +32,7 @@ def test_tune_end_to_end_writes_loadable_best_params_and_plot(tmp_path, capsys):
     assert summary["format"] == "vinebench.tune/1" and summary["trials_complete"] == 1
     assert summary["default"]["trial"] == 0  # the defaults are the study's first trial
     assert summary["best"]["params"] == best.to_dict()
+    assert best == ApproachParams()  # the only trial is the defaults: the pick is them, nulls included
     assert (out / "study.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "study.png" in (out / "report.html").read_text() and not (out / "holdout.json").exists()
     # the default trial's stored metrics are what evaluating the defaults gives (deterministic evaluation)

@@ -181,10 +181,14 @@ def test_workers_exit_when_the_call_is_killed_and_their_trials_are_failed_on_res
         deadline = time.monotonic() + 240
         while time.monotonic() < deadline:  # wait for a worker's trial to be RUNNING
             time.sleep(0.5)
-            if (out / "study.db").exists():
+            if not (out / "study.db").exists():
+                continue
+            try:
                 study = optuna.load_study(study_name=tune.STUDY_NAME, storage=tune.storage_url(None, out))
-                if any(t.state == optuna.trial.TrialState.RUNNING and t.number > 0 for t in study.trials):
-                    break
+            except KeyError:  # the call has not created the study yet
+                continue
+            if any(t.state == optuna.trial.TrialState.RUNNING and t.number > 0 for t in study.trials):
+                break
         workers = _children(proc.pid)
         assert workers
         proc.send_signal(signal.SIGKILL)

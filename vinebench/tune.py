@@ -402,6 +402,10 @@ def pick_best(study, tolerance: float | None = None):
 
 
 def params_of(trial) -> ApproachParams:
+    """A trial's parameters; the defaults trial's are ``ApproachParams()`` itself (its nulls included, which the
+    search space holds as the values they stand for)."""
+    if trial.user_attrs.get("default"):
+        return ApproachParams()
     return ApproachParams(**{n: trial.params[n] for n in tunable() if n in trial.params})
 
 
