@@ -145,3 +145,22 @@ def test_a_second_live_call_on_the_same_study_is_refused(tmp_path):
                 pass
     with tune.study_lock(tmp_path):  # released
         pass
+
+
+def test_a_new_study_minimizes_time_alone_and_pareto_is_a_choice_fixed_for_the_study(tmp_path, monkeypatch):
+    """--objective time (the default): one direction, the trial's value is its time per cut, both figures kept
+    in its metrics; --objective pareto: two directions; another objective on resume is refused in one line."""
+    monkeypatch.setattr(tune, "evaluate", _fake_evaluate)
+    url = tune.storage_url(None, tmp_path / "t")
+    summary = tune.run_study(2, range(0, 2), tmp_path / "t", progress=False)
+    study = optuna.load_study(study_name=tune.STUDY_NAME, storage=url)
+    assert summary["objective"] == "time" and summary["objectives"] == {"time_per_cut_s": "minimize"}
+    assert [len(t.values) for t in tune.complete_trials(study)] == [1] * len(tune.complete_trials(study))
+    t0 = tune.complete_trials(study)[0]
+    assert t0.values[0] == t0.user_attrs["metrics"]["time_per_cut_s"]
+    assert tune.run_study(1, range(0, 2), tmp_path / "t", progress=False)["objective"] == "time"  # kept on resume
+    pareto = tune.run_study(1, range(0, 2), tmp_path / "p", objective_mode="pareto", progress=False)
+    assert pareto["objectives"] == {"cut_success_rate": "maximize", "time_per_cut_s": "minimize"}
+    with pytest.raises(tune.UsageError, match="objective = time, not pareto") as exc:
+        tune.run_study(1, range(0, 2), tmp_path / "t", objective_mode="pareto", progress=False)
+    assert "\n" not in str(exc.value)

@@ -27,7 +27,7 @@ def _trial(number, per_vine, default=False):
 
 
 def _study(*trials):
-    study = optuna.create_study(directions=list(tune.DIRECTIONS))
+    study = optuna.create_study(directions=list(tune.OBJECTIVE_MODES["pareto"][1]))
     study.set_user_attr("success_tolerance", tune.SUCCESS_TOLERANCE)
     for t in trials:
         study.add_trial(t)
@@ -173,6 +173,8 @@ def test_workers_exit_when_the_call_is_killed_and_their_trials_are_failed_on_res
     import sys
     import time
 
+    import sqlalchemy
+
     script = tmp_path / "call.py"
     script.write_text(_WORKERS_CALL)
     out = tmp_path / "s"
@@ -183,9 +185,10 @@ def test_workers_exit_when_the_call_is_killed_and_their_trials_are_failed_on_res
             time.sleep(0.5)
             if not (out / "study.db").exists():
                 continue
-            try:
-                study = optuna.load_study(study_name=tune.STUDY_NAME, storage=tune.storage_url(None, out))
-            except KeyError:  # the call has not created the study yet
+            try:  # read only: creating the tables here would race the call's own creation of them
+                storage = optuna.storages.RDBStorage(tune.storage_url(None, out), skip_table_creation=True)
+                study = optuna.load_study(study_name=tune.STUDY_NAME, storage=storage)
+            except (KeyError, sqlalchemy.exc.OperationalError):  # the call has not created the study yet
                 continue
             if any(t.state == optuna.trial.TrialState.RUNNING and t.number > 0 for t in study.trials):
                 break

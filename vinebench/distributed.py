@@ -108,7 +108,8 @@ def tune_on_ray(url: str, n_trials: int, seeds: Sequence[int], robot: str, out: 
     from ray.tune.search.optuna import OptunaSearch
 
     from vinebench.tune import (
-        OBJECTIVES,
+        DEFAULT_OBJECTIVE,
+        OBJECTIVE_MODES,
         STUDY_NAME,
         SUCCESS_TOLERANCE,
         default_trial,
@@ -140,7 +141,8 @@ def tune_on_ray(url: str, n_trials: int, seeds: Sequence[int], robot: str, out: 
                 record_constraints(ot_trial, paired_constraints(metrics, base_metrics, tolerance))
             super().on_trial_complete(trial_id, result, error)
 
-    searcher = _Search(space=search_space(), metric=list(OBJECTIVES), mode=["max", "min"],
+    figures, directions = OBJECTIVE_MODES[study.user_attrs.get("objective", DEFAULT_OBJECTIVE)]
+    searcher = _Search(space=search_space(), metric=list(figures), mode=[d[:3] for d in directions],
                        sampler=make_sampler(sampler_seed), study_name=STUDY_NAME, storage=storage)
     fn = tune.with_parameters(_trainable, seeds=[int(s) for s in seeds], robot=robot)
     tuner = tune.Tuner(

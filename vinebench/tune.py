@@ -1,6 +1,9 @@
 """Approach-trajectory tuning: an Optuna study over :class:`vinebench.approach.ApproachParams`.
 
-Objectives (multi-objective study, directions ``maximize``, ``minimize``):
+Objective (:data:`OBJECTIVE_MODES`, chosen when the study is made): ``time`` (the default) minimizes
+``time_per_cut_s`` under the feasibility constraints below, which hold the success against the defaults;
+``pareto`` is a two-objective study, maximize ``cut_success_rate``, minimize ``time_per_cut_s``. Either
+way every trial keeps both figures:
 
 1. ``cut_success_rate``: the mean over the study's vines of each vine's succeeded / ground-truth cuts;
 2. ``time_per_cut_s``: simulated seconds per executed cut over all vines (platform moves included);
@@ -53,7 +56,13 @@ from vinebench.io import check_output_dir, mark_dir, written_by_vinebench
 STUDY_NAME = "vinebench-approach"
 FORMAT = "vinebench.tune/1"
 OBJECTIVES = ("cut_success_rate", "time_per_cut_s")
-DIRECTIONS = ("maximize", "minimize")
+#: Study objective -> (the figures Optuna optimizes, their directions). ``time`` searches the fastest
+#: parameters the constraints allow; ``pareto`` spreads the search along the success-time trade-off.
+OBJECTIVE_MODES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "time": (("time_per_cut_s",), ("minimize",)),
+    "pareto": (OBJECTIVES, ("maximize", "minimize")),
+}
+DEFAULT_OBJECTIVE = "time"
 #: Time per cut [s] reported when no cut was executed (Optuna needs a finite value).
 NO_CUT_TIME_S = 1000.0
 STORAGE_SCHEMES = ("sqlite", "postgresql", "mysql")
@@ -252,9 +261,10 @@ def _storage(url: str):
 
 
 def open_study(url: str, seeds: Sequence[int], robot: str, sampler_seed: int = 0,
-               tolerance: float = SUCCESS_TOLERANCE, create: bool = True):
+               tolerance: float = SUCCESS_TOLERANCE, create: bool = True, mode: str | None = None):
     """Create (unless not ``create``) or load the study at ``url``; a new one gets the defaults enqueued as its
-    first trial."""
+    first trial. ``mode`` (:data:`OBJECTIVE_MODES`; None: the study's own, :data:`DEFAULT_OBJECTIVE` for a
+    new one) is fixed when the study is made."""
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -265,10 +275,15 @@ def open_study(url: str, seeds: Sequence[int], robot: str, sampler_seed: int = 0
     existing = {s.study_name for s in optuna.get_all_study_summaries(storage)}
     if not create and STUDY_NAME not in existing:
         raise UsageError(f"--trials 0: no study {STUDY_NAME!r} in {url} to take the pick from; run some --trials first")
-    study = optuna.create_study(storage=storage, study_name=STUDY_NAME, directions=list(DIRECTIONS),
+    if mode is None and STUDY_NAME in existing:
+        mode = optuna.load_study(study_name=STUDY_NAME, storage=storage).user_attrs.get("objective")
+    mode = mode or DEFAULT_OBJECTIVE
+    if mode not in OBJECTIVE_MODES:
+        raise UsageError(f"--objective {mode!r}: choose one of {', '.join(OBJECTIVE_MODES)}")
+    study = optuna.create_study(storage=storage, study_name=STUDY_NAME, directions=list(OBJECTIVE_MODES[mode][1]),
                                 sampler=make_sampler(sampler_seed), load_if_exists=True)
     want = {"seeds": [int(s) for s in seeds], "robot": robot, "params": list(tunable()),
-            "success_tolerance": float(tolerance)}
+            "success_tolerance": float(tolerance), "objective": mode}
     if STUDY_NAME in existing:
         have = {k: study.user_attrs.get(k) for k in want}
         for k in want:
@@ -334,13 +349,15 @@ def default_trial(trials: Sequence):
 
 def objective(seeds: Sequence[int], robot: str, tolerance: float = SUCCESS_TOLERANCE):
     """The Optuna objective: suggest parameters, evaluate them rung by rung (:func:`rungs`) on ``seeds``,
-    stop (``TrialPruned``) a trial that :func:`prune_reason` rejects, return (success rate, time per cut).
-    The defaults trial runs on every vine at once; every other trial needs it finished."""
+    stop (``TrialPruned``) a trial that :func:`prune_reason` rejects, return the figures the study optimizes
+    (its ``objective``, :data:`OBJECTIVE_MODES`). The defaults trial runs on every vine at once; every other
+    trial needs it finished."""
     import optuna
 
     seeds = [int(s) for s in seeds]
 
-    def run(trial) -> tuple[float, float]:
+    def run(trial) -> tuple[float, ...]:
+        figures = OBJECTIVE_MODES[trial.study.user_attrs.get("objective", DEFAULT_OBJECTIVE)][0]
         params = ApproachParams(**{n: trial.suggest_float(n, *RANGES[n]) for n in tunable()})
         is_default = bool(trial.user_attrs.get("default"))
         base = None
@@ -363,7 +380,7 @@ def objective(seeds: Sequence[int], robot: str, tolerance: float = SUCCESS_TOLER
                 trial.set_user_attr("pruned", why)
                 raise optuna.TrialPruned(why)
         record_constraints(trial, [-tolerance, 0.0, 0.0] if base is None else paired_constraints(metrics, base, tolerance))
-        return metrics["cut_success_rate"], metrics["time_per_cut_s"]
+        return tuple(metrics[k] for k in figures)
 
     return run
 
@@ -398,7 +415,20 @@ def pick_best(study, tolerance: float | None = None):
     default = default_trial(done)
     if default is None:
         raise UsageError(f"study {STUDY_NAME!r} has no finished defaults trial yet; run more --trials")
-    return min((t for t in done if feasible(t, default, tolerance)), key=lambda t: (t.values[1], -t.values[0], t.number))
+    return min((t for t in done if feasible(t, default, tolerance)),
+               key=lambda t: (figure(t, "time_per_cut_s"), -figure(t, "cut_success_rate"), t.number))
+
+
+def figure(trial, key: str) -> float:
+    """A trial's ``cut_success_rate`` or ``time_per_cut_s`` (from its metrics, whatever the study optimizes)."""
+    return float(trial.user_attrs["metrics"][key])
+
+
+def pareto_front(trials: Sequence) -> list:
+    """The trials no other one beats in both success (higher) and time per cut (lower)."""
+    pts = [(figure(t, "cut_success_rate"), figure(t, "time_per_cut_s")) for t in trials]
+    return [t for t, (s, c) in zip(trials, pts)
+            if not any(u >= s and v <= c and (u > s or v < c) for u, v in pts)]
 
 
 def params_of(trial) -> ApproachParams:
@@ -411,8 +441,7 @@ def params_of(trial) -> ApproachParams:
 
 def _row(t) -> dict[str, Any]:
     m = t.user_attrs.get("metrics") or {}
-    return {"trial": t.number, **({k: v for k, v in zip(OBJECTIVES, t.values)} if t.values else
-                                  {k: m.get(k) for k in OBJECTIVES}),
+    return {"trial": t.number, **{k: m.get(k) for k in OBJECTIVES},
             "vines": t.user_attrs.get("vines"), "metrics": {k: v for k, v in m.items() if k != "per_vine"} or None}
 
 
@@ -435,7 +464,8 @@ def write_outputs(study, out: Path, url: str) -> dict[str, Any]:
         "seeds": study.user_attrs.get("seeds"),
         "robot": study.user_attrs.get("robot"),
         "params": study.user_attrs.get("params"),
-        "objectives": dict(zip(OBJECTIVES, DIRECTIONS)),
+        "objective": study.user_attrs.get("objective"),
+        "objectives": dict(zip(*OBJECTIVE_MODES[study.user_attrs.get("objective", DEFAULT_OBJECTIVE)])),
         "trials_complete": len(done),
         "trials_pruned": len(pruned),
         "trials_feasible": len(ok),
@@ -450,7 +480,7 @@ def write_outputs(study, out: Path, url: str) -> dict[str, Any]:
         "default": _row(default),
         "feasible": [_row(t) for t in sorted(ok, key=lambda t: t.number)],
         "pruned": [{**_row(t), "reason": t.user_attrs.get("pruned")} for t in pruned],
-        "pareto": [_row(t) for t in sorted(study.best_trials, key=lambda t: t.number)],
+        "pareto": [_row(t) for t in sorted(pareto_front(done), key=lambda t: t.number)],
     }
     write_json(out / "study.json", summary)
     plot_study(done, pruned, {t.number for t in ok}, best, default, out / "study.png")
@@ -486,8 +516,8 @@ def plot_study(trials: list, pruned: list, feasible_ids: set[int], best, default
         return v if v is not None and v < NO_CUT_TIME_S else math.nan
 
     nums = [t.number for t in trials]
-    succ = [t.values[0] for t in trials]
-    times = [tpc(t.values[1]) for t in trials]
+    succ = [figure(t, "cut_success_rate") for t in trials]
+    times = [tpc(figure(t, "time_per_cut_s")) for t in trials]
     p_nums = [t.number for t in pruned]
     p_succ = [(t.user_attrs.get("metrics") or {}).get("cut_success_rate", math.nan) for t in pruned]
     p_time = [tpc((t.user_attrs.get("metrics") or {}).get("time_per_cut_s")) for t in pruned]
@@ -507,8 +537,10 @@ def plot_study(trials: list, pruned: list, feasible_ids: set[int], best, default
     ax1.legend(h1 + h2, l1 + l2, loc="lower right", fontsize=7)
     ax3.scatter(times, succ, c=colour, s=18, label="complete (grey: infeasible)")
     ax3.scatter(p_time, p_succ, marker="x", color="tab:orange", s=18, label="pruned")
-    ax3.scatter([tpc(default.values[1])], [default.values[0]], marker="*", s=160, color="k", label="defaults")
-    ax3.scatter([tpc(best.values[1])], [best.values[0]], marker="D", s=60, facecolors="none", edgecolors="tab:red",
+    ax3.scatter([tpc(figure(default, "time_per_cut_s"))], [figure(default, "cut_success_rate")], marker="*", s=160,
+                color="k", label="defaults")
+    ax3.scatter([tpc(figure(best, "time_per_cut_s"))], [figure(best, "cut_success_rate")], marker="D", s=60,
+                facecolors="none", edgecolors="tab:red",
                 lw=2, label="picked (best_params.json)")
     ax3.set_xlabel("simulated time per cut [s]")
     ax3.set_ylabel("cut success rate")
@@ -522,7 +554,7 @@ def plot_study(trials: list, pruned: list, feasible_ids: set[int], best, default
 def run_study(n_trials: int, seeds: Sequence[int], out: Path, *, storage: str | None = None, robot: str = "panda",
               backend: str = "optuna", workers: int = 1, address: str | None = None, sampler_seed: int = 0,
               tolerance: float = SUCCESS_TOLERANCE, holdout: Sequence[int] | None = None,
-              force: bool = False, progress: bool = True) -> dict[str, Any]:
+              objective_mode: str | None = None, force: bool = False, progress: bool = True) -> dict[str, Any]:
     """Run ``n_trials`` more trials of the study in ``out`` (created or continued); write the outputs; with
     ``holdout`` seeds, then evaluate the pick and the defaults on them (:func:`vinebench.holdout.run_holdout`:
     ``holdout.json``, ``holdout.png``, ``report.html``; the summary gets a ``holdout`` key).
@@ -553,7 +585,7 @@ def run_study(n_trials: int, seeds: Sequence[int], out: Path, *, storage: str | 
         raise UsageError(f"--out {out}: cannot create it: {(exc.strerror or str(exc)).lower()}") from None
     mark_dir(out, "tune")
     with study_lock(out):
-        study = open_study(url, seeds, robot, sampler_seed, tolerance, create=n_trials > 0)
+        study = open_study(url, seeds, robot, sampler_seed, tolerance, create=n_trials > 0, mode=objective_mode)
         if storage is None:
             stale = fail_stale_trials(study)
             if stale and progress:

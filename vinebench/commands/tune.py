@@ -8,8 +8,8 @@ from vinebench.io import add_force
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("tune", help="tune approach trajectories: maximize cut success, minimize time per cut "
-                                    "(best_params.json for trial --approach, study.png)")
+    p = sub.add_parser("tune", help="tune approach trajectories: the fastest cuts that keep the defaults' success on the same vines "
+                                    "(best_params.json for trial --approach, study.png, report.html)")
     p.add_argument("--trials", type=int, required=True,
                    help="trials to add to the study (a second call continues it; 0 with --holdout: only the check)")
     p.add_argument("--seeds", required=True, help="A:B tunes on the small generated vines of seeds A to B-1")
@@ -23,6 +23,9 @@ def add_parser(sub) -> None:
                    help="largest mean cut_success_rate deficit against the defaults, paired on the same vines, "
                         "that a feasible trial may have (default: vinebench.tune.SUCCESS_TOLERANCE, see "
                         "docs/tuning.md); fixed for the study")
+    p.add_argument("--objective", choices=("time", "pareto"), default=None,
+                   help="time: minimize time per cut under the feasibility constraints (default for a new study); "
+                        "pareto: maximize cut success and minimize time per cut; fixed for the study")
     p.add_argument("--holdout", default=None,
                    help="A:B after the search, run the pick and the defaults on seeds A to B-1 (not the study's): "
                         "holdout.json, holdout.png, report.html")
@@ -56,7 +59,7 @@ def run(args) -> int:
     tolerance = SUCCESS_TOLERANCE if args.success_tolerance is None else args.success_tolerance
     summary = run_study(args.trials, seeds, args.out, storage=args.storage, robot=args.robot, backend=args.backend,
                         workers=workers, address=args.ray_address, sampler_seed=args.sampler_seed,
-                        tolerance=tolerance, holdout=holdout, force=args.force)
+                        tolerance=tolerance, holdout=holdout, objective_mode=args.objective, force=args.force)
     best, default = summary["best"], summary["default"]
     print(f"{summary['trials_complete']} trials complete ({summary['trials_feasible']} feasible), "
           f"{summary['trials_pruned']} pruned: pick (trial {best['trial']}"
