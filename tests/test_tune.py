@@ -164,3 +164,14 @@ def test_a_new_study_minimizes_time_alone_and_pareto_is_a_choice_fixed_for_the_s
     with pytest.raises(tune.UsageError, match="objective = time, not pareto") as exc:
         tune.run_study(1, range(0, 2), tmp_path / "t", objective_mode="pareto", progress=False)
     assert "\n" not in str(exc.value)
+
+
+def test_a_new_study_tries_the_fast_corner_right_after_the_defaults(tmp_path, monkeypatch):
+    monkeypatch.setattr(tune, "evaluate", _fake_evaluate)
+    tune.run_study(3, range(0, 2), tmp_path / "s", progress=False)
+    study = optuna.load_study(study_name=tune.STUDY_NAME, storage=tune.storage_url(None, tmp_path / "s"))
+    first, second = study.trials[:2]
+    assert first.user_attrs.get("default") and second.user_attrs.get("anchor") == "fast corner"
+    corner = tune.params_of(second)
+    assert corner == tune.fast_corner() and corner.velocity_scale == 1.0 and corner.close_dwell_s == 0.0
+    assert corner.standoff_m == ApproachParams().standoff_m  # the geometry stays the defaults'

@@ -86,6 +86,12 @@ PRUNE_SLACK_CUTS = 1
 PRUNE_CUTS_PER_VINE = 0.2
 PRUNE_RULE = (f"after a rung short of all vines: net cuts lost against the defaults > {PRUNE_SLACK_CUTS} + "
               f"{PRUNE_CUTS_PER_VINE} per vine so far, or more damaging cuts than the defaults on one of those vines")
+#: The parameters that only set a pace, and which end of their range is the fast one (:func:`fast_corner`).
+FAST_END: dict[str, str] = {
+    "approach_speed_mps": "high", "approach_accel_mps2": "high", "velocity_scale": "high",
+    "acceleration_scale": "high", "jerk_scale": "high", "close_dwell_s": "low", "open_time_s": "low",
+    "retreat_speed_mps": "high", "retreat_accel_mps2": "high",
+}
 #: Random start-up trials of the TPE sampler.
 N_STARTUP_TRIALS = 8
 #: How often a worker process checks that the call that started it is still alive [s].
@@ -301,6 +307,27 @@ def open_study(url: str, seeds: Sequence[int], robot: str, sampler_seed: int = 0
 def enqueue_defaults(study) -> None:
     default = ApproachParams()
     study.enqueue_trial({n: default.vector((n,))[0] for n in tunable()}, user_attrs={"default": True})
+
+
+def fast_corner() -> ApproachParams:
+    """The defaults with every parameter that only sets a pace at the fast end of its range (:data:`FAST_END`):
+    the arm's full joint limits, the fastest tool speeds and accelerations, no dwell, no wait for the shear to
+    open. The geometry (stand-off, tilt) and the close timeout stay the defaults'."""
+    return ApproachParams(**{n: RANGES[n][0 if end == "low" else 1] for n, end in FAST_END.items()})
+
+
+def enqueue_fast_corner(study) -> bool:
+    """Queue :func:`fast_corner` as the trial after the defaults, unless the study has it (a killed one is
+    queued again): the point a time objective is drawn to, so the sampler sees at once how fast a feasible
+    cut can be instead of finding that corner of a 12-dimensional box by chance. Returns whether it queued."""
+    import optuna
+
+    if any(t.user_attrs.get("anchor") == "fast corner" and t.state != optuna.trial.TrialState.FAIL
+           for t in study.get_trials(deepcopy=False)):
+        return False
+    corner = fast_corner()
+    study.enqueue_trial({n: float(corner.vector((n,))[0]) for n in tunable()}, user_attrs={"anchor": "fast corner"})
+    return True
 
 
 @contextlib.contextmanager
@@ -595,6 +622,8 @@ def run_study(n_trials: int, seeds: Sequence[int], out: Path, *, storage: str | 
         if n_trials and default_trial(study.get_trials(deepcopy=False)) is None:
             _optimize_embedded(study, 1, seeds, robot, tolerance, progress, desc="tune (defaults)")
             n_trials -= 1
+        if n_trials:
+            enqueue_fast_corner(study)
         if n_trials and backend == "optuna" and workers == 1:
             _optimize_embedded(study, n_trials, seeds, robot, tolerance, progress)
         elif n_trials and backend == "optuna":
