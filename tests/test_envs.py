@@ -1,6 +1,7 @@
 """Gymnasium contract of vinebench's environments (in the style of Gymnasium-Robotics' tests/test_envs.py):
 check_env, same seed -> same rollout, pickling mid-episode, render modes, 2-env vector envs (sync and async),
-registration; plus the approach parameters' file contract and a scripted approach that cuts."""
+registration; plus the approach parameters' file contract, a scripted approach that cuts and reads only the
+observation, a trial's observation from the kinematic model, and vines drawn per episode from one generator."""
 
 from __future__ import annotations
 
@@ -18,6 +19,9 @@ from gymnasium.utils.env_checker import check_env
 import vinebench.envs  # noqa: F401  (registers the ids)
 from vinebench.approach import RANGES, ApproachParams, tunable
 from vinebench.envs import ENV_IDS
+from vinebench.envs.approach_cut import ApproachCutEnv, state_observation
+from vinebench.envs.many_vines import ManyVines
+from vinebench.envs.scripted import scripted_twist
 from vinebench.errors import UsageError
 
 #: (id, kwargs) of every configuration checked; PruneVine steps take ~1 s each, so it gets fewer steps.
@@ -131,30 +135,16 @@ def test_entry_point_is_declared_for_gymnasium_plugin_loaders():
     assert all(i in gym.registry for i in ENV_IDS)
 
 
-def _scripted_twist(env) -> np.ndarray:
-    """Proportional tool twist toward the current goal (pre-cut, then cut pose), slow on the approach."""
-    from scipy.spatial.transform import Rotation
-
-    u = env.unwrapped
-    T = u.world.sim_world.sim.tool_pose()
-    G = u.T_pre if u.phase == 0 else u.T_cut
-    rv = Rotation.from_matrix(G[:3, :3] @ T[:3, :3].T).as_rotvec()
-    a = np.concatenate([np.clip((G[:3, 3] - T[:3, 3]) * 50, -1, 1), np.clip(rv * 12, -1, 1)])
-    if u.phase == 1:
-        a[:3] = np.clip(a[:3], -0.3, 0.3)
-    return a.astype(np.float32)
-
-
 def test_scripted_approach_cuts_in_the_window_and_earns_the_bonus():
     env = gym.make("vinebench/ApproachCut-v0")
     # Seeds 0 and 2 draw the cane cut (gt1) of the small vine. Its other target, the spur cut
     # between the basal cane and a sibling 2 cm up (seed 1), is brushed at ~19 N by this
     # proportional controller's open jaw: a policy has to learn to do better there.
     for seed in (0, 2):
-        env.reset(seed=seed)
+        obs, _ = env.reset(seed=seed)
         total, info = 0.0, {}
         for _ in range(150):
-            _, r, term, trunc, info = env.step(_scripted_twist(env))
+            obs, r, term, trunc, info = env.step(scripted_twist(obs))
             total += r
             if term or trunc:
                 break
@@ -221,3 +211,56 @@ def test_an_environment_carries_the_tool_it_is_given_and_refuses_a_bad_one(tmp_p
     bad.write_text('{"format": "vinebench.tool/1"}')
     with pytest.raises(ToolError, match="bad.json"):
         gym.make("vinebench/PruneVine-v0", tool=str(bad))
+
+
+def _pose_based_twist(env: ApproachCutEnv) -> np.ndarray:
+    """The scripted twist computed from the environment's own poses (the observation-free form)."""
+    from scipy.spatial.transform import Rotation
+
+    T = env.world.sim_world.sim.tool_pose()
+    G = env.T_pre if env.phase == 0 else env.T_cut
+    rv = Rotation.from_matrix(G[:3, :3] @ T[:3, :3].T).as_rotvec()
+    a = np.concatenate([np.clip((G[:3, 3] - T[:3, 3]) * 50, -1, 1), np.clip(rv * 12, -1, 1)])
+    if env.phase == 1:
+        a[:3] = np.clip(a[:3], -0.3, 0.3)
+    return a
+
+
+def test_the_scripted_twist_from_the_observation_is_the_one_from_the_poses():
+    env = ApproachCutEnv(time_limit_s=1.0)
+    obs, _ = env.reset(seed=0)
+    phases = set()
+    for _ in range(50):
+        np.testing.assert_allclose(scripted_twist(obs), _pose_based_twist(env), atol=1e-5)
+        phases.add(env.phase)
+        obs, _, term, trunc, _ = env.step(scripted_twist(obs))
+        if term or trunc:
+            break
+    assert phases == {0, 1}
+
+
+def test_a_trials_observation_from_the_kinematic_model_agrees_with_the_environments_within_1_mm():
+    # The environment reads the tool from MuJoCo, a trial from the measured joints through Pinocchio (as a
+    # real arm would): they differ by the platform's and the joints' small give (~0.2 mm), not in kind.
+    env = ApproachCutEnv(time_limit_s=1.0)
+    obs, _ = env.reset(seed=2)
+    for _ in range(5):
+        obs, *_ = env.step(scripted_twist(obs))
+    q, dq = env.world.sim_world.sim.read()
+    T = env.world_from_base @ env.robot.tool_pose(q)
+    mine = state_observation(q, dq, T, env.T_cut, env.T_pre, env.phase, 2.0 * env.robot.v_max)
+    for k, v in mine.items():
+        np.testing.assert_allclose(v, obs[k], atol=1e-3, err_msg=k)
+
+
+def test_many_vines_draws_vines_and_episodes_from_its_own_generator():
+    a, b = ManyVines(range(0, 2), {"time_limit_s": 0.2}), ManyVines(range(0, 2), {"time_limit_s": 0.2})
+    draws = []
+    for env in (a, b):
+        env.reset(seed=5)
+        draws.append([(env.reset()[1]["vine_seed"], env.current.cut.target.id) for _ in range(6)])
+    assert draws[0] == draws[1] and {v for v, _ in draws[0]} == {0, 1}
+    obs_a, _ = a.reset(seed=9)
+    obs_b, _ = b.reset(seed=9)
+    for k in obs_a:
+        np.testing.assert_array_equal(obs_a[k], obs_b[k])

@@ -27,6 +27,7 @@ Reward per step (weights in :class:`RewardWeights`):
 * contact: minus the peak force [N] on protected structures this step (posts, wires,
   trunk, main cordon, kept canes: :func:`vinebench.scoring.contact_label`);
 * pushing: minus the target point's displacement from rest beyond ``push_free_m`` [m];
+* time: minus ``time`` per simulated second (default 0, off);
 * cut: ``cut_bonus`` when the cut succeeds by the trial's rules
   (:func:`vinebench.scoring.score_trial`: in its window, square, no protected contact
   above the force limit), minus ``miss_penalty`` otherwise.
@@ -65,7 +66,8 @@ MAX_DEPTH_M = 20.0
 @dataclass(frozen=True)
 class RewardWeights:
     """progress [1/m]; angle_weight_m [m/rad] (orientation error's share of the goal distance);
-    contact [1/N]; push [1/m] beyond push_free_m [m]; cut_bonus, miss_penalty, damage_penalty [-]."""
+    contact [1/N]; push [1/m] beyond push_free_m [m]; cut_bonus, miss_penalty, damage_penalty [-];
+    time [1/s] per simulated second (0: none; a shaping term that favours quick approaches)."""
 
     progress: float = 10.0
     angle_weight_m: float = 0.05
@@ -75,6 +77,7 @@ class RewardWeights:
     cut_bonus: float = 10.0
     miss_penalty: float = 2.0
     damage_penalty: float = 10.0
+    time: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -86,10 +89,22 @@ class Tolerances:
     cut_position_m: float = 0.005
     cut_angle_rad: float = 0.15
 
+    def at_pre_cut(self, errors: tuple[float, float]) -> bool:
+        """Whether (position [m], angle [rad]) errors to the pre-cut pose count as reached."""
+        return errors[0] < self.pre_position_m and errors[1] < self.pre_angle_rad
+
+    def at_cut(self, errors: tuple[float, float]) -> bool:
+        """Whether (position [m], angle [rad]) errors to the cut pose close the shear."""
+        return errors[0] < self.cut_position_m and errors[1] < self.cut_angle_rad
+
 
 #: Planned cuts per (vine content, robot, scene seed): planning (IK + collision checks, ~0.5 s a cut)
 #: is deterministic, so environments on the same vine share it.
 _PLANS: dict[tuple[str, str, int], list] = {}
+
+
+class NoPlannableCut(ValueError):
+    """The vine has no ground-truth cut the planner can reach (another vine is needed)."""
 
 
 def _quat(R: np.ndarray) -> np.ndarray:
@@ -103,10 +118,35 @@ def _pose7(T: np.ndarray) -> np.ndarray:
     return np.concatenate([T[:3, 3], _quat(T[:3, :3])])
 
 
-def _angle(Ra: np.ndarray, Rb: np.ndarray) -> float:
-    """[rad] rotation angle between two orientations."""
-    c = (np.trace(Ra.T @ Rb) - 1.0) / 2.0
-    return float(math.acos(min(1.0, max(-1.0, c))))
+def pose_errors(T: np.ndarray, T_goal: np.ndarray) -> tuple[float, float]:
+    """(position error [m], rotation angle [rad]) of the 4x4 pose ``T`` from ``T_goal``."""
+    c = (np.trace(T[:3, :3].T @ T_goal[:3, :3]) - 1.0) / 2.0
+    return float(np.linalg.norm(T[:3, 3] - T_goal[:3, 3])), float(math.acos(min(1.0, max(-1.0, c))))
+
+
+def cut_poses(cut) -> tuple[np.ndarray, np.ndarray]:
+    """(cut pose, pre-cut pose) in the world (4x4) of a planned cut (:class:`control.planner.PlannedCut`): the
+    pre-cut pose lies the approach's length (the stand-off [m]) back along the tool's z axis."""
+    T_cut = np.array(cut.tool_pose, float)
+    T_pre = T_cut.copy()
+    T_pre[:3, 3] -= float(cut.approach.s[-1]) * T_cut[:3, 2]
+    return T_cut, T_pre
+
+
+def state_observation(q: np.ndarray, dq: np.ndarray, T_tool: np.ndarray, T_cut: np.ndarray, T_pre: np.ndarray,
+                      phase: int, v_bound: np.ndarray) -> dict[str, np.ndarray]:
+    """The state part of the observation (the table of docs/envs.md): joints [rad] and speeds [rad/s]
+    (clipped to ``v_bound``), the tool's world pose ``T_tool``, and the cut and pre-cut poses (world 4x4)
+    seen from the tool. A trial's learned approach builds its observation with this too."""
+    inv = np.linalg.inv(T_tool)
+    return {
+        "joint_pos": np.clip(q, -2 * np.pi, 2 * np.pi),
+        "joint_vel": np.clip(dq, -v_bound, v_bound),
+        "tool_pose": np.clip(_pose7(T_tool), -POSE_BOUND_M, POSE_BOUND_M),
+        "target_in_tool": np.clip(_pose7(inv @ T_cut), -POSE_BOUND_M, POSE_BOUND_M),
+        "pre_cut_in_tool": np.clip(_pose7(inv @ T_pre), -POSE_BOUND_M, POSE_BOUND_M),
+        "phase": np.array([float(phase)]),
+    }
 
 
 class ApproachCutEnv(gym.Env):
@@ -165,7 +205,7 @@ class ApproachCutEnv(gym.Env):
             _PLANS[key] = planner.plan(targets, self.world.base_x).cuts
         self.cuts = _PLANS[key]
         if not self.cuts:
-            raise ValueError(f"vine {self.vine.name!r}: no ground-truth cut can be planned; choose another vine")
+            raise NoPlannableCut(f"vine {self.vine.name!r}: no ground-truth cut can be planned; choose another vine")
         self.gt_of = {f"gt{k}": g for k, g in enumerate(self.gt)}
         self.scoring = ScoringParams()
         self._kept, _, self._kept_to = kept_parts(self.vine, self.gt)
@@ -210,10 +250,7 @@ class ApproachCutEnv(gym.Env):
         self.g = self.gt_of[self.cut.target.id]
         mount = self.robot.info.mount
         self.world_from_base = mount.world_from_base(self.cut.base_x)
-        standoff = float(self.cut.approach.s[-1])
-        self.T_cut = self.cut.tool_pose.copy()
-        self.T_pre = self.T_cut.copy()
-        self.T_pre[:3, 3] -= standoff * self.T_cut[:3, 2]
+        self.T_cut, self.T_pre = cut_poses(self.cut)
         T0 = self.T_pre.copy()
         back = rng.uniform(0.02, 0.06)
         side = rng.normal(0.0, 0.005, size=2)
@@ -247,13 +284,13 @@ class ApproachCutEnv(gym.Env):
             dq = np.where((q_next < lo) | (q_next > hi), 0.0, dq_ref)
             self.q_ref = np.clip(q_next, lo, hi)
             self._physics_step(dq, zero, "approach")
-        terms = {"progress": 0.0, "contact": 0.0, "push": 0.0, "cut": 0.0, "damage": 0.0}
         W = self.weights
+        terms = {"progress": 0.0, "contact": 0.0, "push": 0.0, "cut": 0.0, "damage": 0.0,
+                 "time": -W.time * self.n_sub * TIMESTEP_S}
         d_now = self._goal_distance()
         terms["progress"] = W.progress * (self.d_prev - d_now)
         self.d_prev = d_now
-        p_err, ang = self._errors(self.T_pre if self.phase == 0 else self.T_cut)
-        if self.phase == 0 and p_err < self.tol.pre_position_m and ang < self.tol.pre_angle_rad:
+        if self.phase == 0 and self.tol.at_pre_cut(self._errors(self.T_pre)):
             self.phase = 1
             self.d_prev = self._goal_distance()
         force = self._protected_force(w.monitor.take())
@@ -268,12 +305,12 @@ class ApproachCutEnv(gym.Env):
             terminated = True
             info["damage"] = True
         elif self.phase == 1:
-            p_err, ang = self._errors(self.T_cut)
-            if p_err < self.tol.cut_position_m and ang < self.tol.cut_angle_rad:
+            if self.tol.at_cut(self._errors(self.T_cut)):
                 result = self._close()
                 ok = bool(result["gt"][0]["success"])
                 terms["cut"] = W.cut_bonus if ok else -W.miss_penalty
-                info.update(cut=True, success=ok, reason=result["gt"][0]["reason"], cuts=result["cuts"])
+                info.update(cut=True, success=ok, reason=result["gt"][0]["reason"], cuts=result["cuts"],
+                            closing_force_n=result["closing_force_n"])
                 terminated = True
         truncated = not terminated and float(d.time) - self.t0 >= self.time_limit_s - 1e-9
         if terminated or truncated:
@@ -311,22 +348,17 @@ class ApproachCutEnv(gym.Env):
         v_lim = 0.5 * self.robot.v_max
         if self.action_type == "joint":
             return a * v_lim
+        from control.twist import joint_rates_for_twist
+
         twist_w = np.concatenate([a[:3] * self.max_tool_speed, a[3:] * self.max_tool_rate])
-        R = self.world_from_base[:3, :3]
-        twist_b = np.concatenate([R.T @ twist_w[:3], R.T @ twist_w[3:]])
         q, _ = self.world.sim_world.sim.read()
-        J = self.robot.jacobian(q)
-        lam2 = 1e-4  # damping [m^2]: bounded rates near singular poses
-        dq = J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(6), twist_b)
-        scale = float(np.max(np.abs(dq) / v_lim))
-        return dq / scale if scale > 1.0 else dq
+        return joint_rates_for_twist(self.robot, q, self.world_from_base, twist_w, v_lim)
 
     def _tool(self) -> np.ndarray:
         return self.world.sim_world.sim.tool_pose()
 
     def _errors(self, T_goal: np.ndarray) -> tuple[float, float]:
-        T = self._tool()
-        return float(np.linalg.norm(T[:3, 3] - T_goal[:3, 3])), _angle(T[:3, :3], T_goal[:3, :3])
+        return pose_errors(self._tool(), T_goal)
 
     def _goal_distance(self) -> float:
         p, a = self._errors(self.T_pre if self.phase == 0 else self.T_cut)
@@ -367,7 +399,7 @@ class ApproachCutEnv(gym.Env):
             if w.trigger.fired:
                 break
         w.trigger.release(w.data)  # the blade's reaction acted for the step of the cut
-        self._protected_force(w.monitor.take())
+        closing_force = self._protected_force(w.monitor.take())
         t = self.cut.target
         note = w.trigger.stall_note()
         attempt = {"index": 0, "target": {"id": t.id, "organ": t.organ_id, "point": [float(v) for v in t.position]},
@@ -376,21 +408,12 @@ class ApproachCutEnv(gym.Env):
                    **({"stalled": note} if note else {})}
         result = score_trial(self.vine, [self.g], [attempt], self.scoring, tool=self.robot.tool).to_json()
         result["cuts"] = attempt["cuts"]
+        result["closing_force_n"] = closing_force
         return result
 
     def _obs(self) -> dict[str, np.ndarray]:
-        w = self.world.sim_world
-        q, dq = w.sim.read()
-        T = self._tool()
-        inv = np.linalg.inv(T)
-        obs = {
-            "joint_pos": np.clip(q, -2 * np.pi, 2 * np.pi),
-            "joint_vel": np.clip(dq, -self._v_bound, self._v_bound),
-            "tool_pose": np.clip(_pose7(T), -POSE_BOUND_M, POSE_BOUND_M),
-            "target_in_tool": np.clip(_pose7(inv @ self.T_cut), -POSE_BOUND_M, POSE_BOUND_M),
-            "pre_cut_in_tool": np.clip(_pose7(inv @ self.T_pre), -POSE_BOUND_M, POSE_BOUND_M),
-            "phase": np.array([float(self.phase)]),
-        }
+        q, dq = self.world.sim_world.sim.read()
+        obs = state_observation(q, dq, self._tool(), self.T_cut, self.T_pre, self.phase, self._v_bound)
         if self.obs_mode == "rgbd":
             rgb, depth = self._rgbd()
             obs["rgb"], obs["depth"] = rgb, np.clip(depth, 0.0, MAX_DEPTH_M)
