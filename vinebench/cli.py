@@ -21,7 +21,7 @@ from vinebench.errors import BAD_INPUT_EXIT, UsageError
 # Module names under vinebench.commands, in the order `vinebench --help` lists them.
 COMMANDS = (
     "generate", "export_mjcf", "render", "dataset", "prune", "trial", "trials", "tools",
-    "train", "eval_seg", "tune",
+    "train", "eval_seg", "tune", "train_policy", "eval_policy",
 )
 
 #: Options whose value may look like a negative number range (``--seeds -1:2``): argparse would take
