@@ -9,7 +9,7 @@ reference joints so the tracking error can be read at any instant.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Protocol
 
 import numpy as np
 
@@ -172,6 +172,18 @@ class ApproachGuard:
         return info.phase == "approach" and bool(np.max(np.abs(info.demand) / robot.tau_max) >= self.torque_ratio)
 
 
+class ApproachDriver(Protocol):
+    """Drives a cut's approach in place of the straight line: from the pre-cut pose (the arm is there) to the
+    cut pose, closed loop, through ``executor`` (``world_from_base``: the platform's pose now, 4x4).
+
+    Returns the approach's log: its last ``q_ref`` is where the arm holds while the shear closes and from
+    where it goes back to the pre-cut pose; ``stopped_at`` set means the cut pose was not reached (``stop``,
+    the guard, or the driver's own limit), and the shear stays open."""
+
+    def __call__(self, executor: "Executor", cut, world_from_base: np.ndarray, on_step: OnStep | None,
+                 stop: Callable[[StepInfo], bool] | None) -> TrackingLog: ...
+
+
 @dataclass
 class ExecutionReport:
     """Per-cut records and the time split [s] of a whole plan."""
@@ -189,7 +201,8 @@ class ExecutionReport:
 
 def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None,
                  approach_speed: float = 0.05, retreat_speed: float | None = None,
-                 before_close=None, guard: ApproachGuard | None = ApproachGuard()) -> ExecutionReport:
+                 before_close=None, guard: ApproachGuard | None = ApproachGuard(),
+                 approach_driver: ApproachDriver | None = None) -> ExecutionReport:
     """Run a :class:`control.planner.Plan`: per stop, move the platform (arm at home), then per cut
     ptp through the cut's via poses -> pre-cut, straight approach (``approach_speed`` [m/s]), close, open, retreat; home at the end.
 
@@ -199,6 +212,8 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
     ``retreat_speed`` [m/s]: the retreat along the same line (None: the approach's speed; after the cut
     the stub is free and the removed wood gone, so it may be faster). ``limits`` is a :class:`control.trajectory.Limits`. The measured arm joints feed the kinematic
     model to give the tool position at the cut instant (the same computation a real arm allows).
+    ``approach_driver`` (:class:`ApproachDriver`, e.g. a learned policy) drives each approach instead of the
+    straight line; the arm then closes where the driver left it and goes back to the pre-cut pose point to point.
     """
     from control.trajectory import point_to_point, time_line
 
@@ -234,7 +249,14 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
             for q_next in (*cut.via, cut.q_pre):
                 aborted = aborted or arm(point_to_point(q, q_next, limits, dt), "to_pre").aborted
                 q = q_next
-            way_in = arm(approach, "approach", tripped) if not aborted else None
+            if aborted:
+                way_in = None
+            elif approach_driver is not None:
+                t1 = io.time()
+                way_in = approach_driver(executor, cut, mount.world_from_base(io.base_x()), on_step, tripped)
+                report.arm_time += io.time() - t1
+            else:
+                way_in = arm(approach, "approach", tripped)
             aborted = aborted or way_in.aborted
             stopped = way_in is not None and way_in.stopped_at is not None
             t_cut = io.time()
@@ -247,18 +269,26 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
                 q_hold, _ = io.read()
                 aborted = executor.hold(q_hold, guard.hold_s, on_step, "retreat").aborted
                 report.arm_time += io.time() - t1
-                k = way_in.stopped_at + 1
-                made = JointTrajectory(approach.t[:k], approach.q[:k], approach.dq[:k], approach.ddq[:k])
-                aborted = aborted or arm(made.reversed(), "retreat").aborted
+                if approach_driver is None:
+                    k = way_in.stopped_at + 1
+                    back = JointTrajectory(approach.t[:k], approach.q[:k], approach.dq[:k], approach.ddq[:k]).reversed()
+                else:
+                    back = point_to_point(q_hold, cut.q_pre, limits, dt)
+                aborted = aborted or arm(back, "retreat").aborted
             elif not aborted:
+                q_close = cut.q_cut if approach_driver is None or not way_in.q_ref else way_in.q_ref[-1]
                 if before_close is None or before_close(cut):
                     t1 = io.time()
-                    aborted = executor.shear(True, cut.q_cut, on_step=on_step).aborted
+                    aborted = executor.shear(True, q_close, on_step=on_step).aborted
                     closed = io.shear_closed()
-                    executor.shear(False, cut.q_cut, timeout=0.0, on_step=on_step)  # opens on the way out; that step is watched too
+                    executor.shear(False, q_close, timeout=0.0, on_step=on_step)  # opens on the way out; that step is watched too
                     report.arm_time += io.time() - t1
-                retreat = approach if retreat_speed is None else time_line(cut.approach, limits, dt, speed=retreat_speed)
-                aborted = aborted or arm(retreat.reversed(), "retreat").aborted
+                if approach_driver is not None:
+                    retreat = point_to_point(q_close, cut.q_pre, limits, dt)
+                else:
+                    retreat = (approach if retreat_speed is None
+                               else time_line(cut.approach, limits, dt, speed=retreat_speed)).reversed()
+                aborted = aborted or arm(retreat, "retreat").aborted
             report.cuts.append(CutRecord(cut.target.id, stop.x, t_start, t_cut, io.time(), err, closed, aborted,
                                          stopped))
             q = cut.q_pre

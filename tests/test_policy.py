@@ -1,5 +1,5 @@
 """The learned approach policy's contract (issue 41 part 5): ``train-policy`` for a few hundred steps writes a
-policy that ``eval-policy`` loads; checkpoints survive an interrupt and
+policy that ``eval-policy`` and ``trial --approach-policy`` load; checkpoints survive an interrupt and
 ``--resume`` continues them; a missing ``[rl]`` extra and bad input are one line and exit status 2."""
 
 from __future__ import annotations
@@ -63,6 +63,35 @@ def test_eval_policy_scores_both_controllers_on_the_same_episodes(policy, tmp_pa
 
 
 @pytest.mark.slow
+def test_trial_with_approach_policy_cuts_and_names_the_policy(policy, tmp_path):
+    from vinebench.policy import file_sha256
+
+    out = tmp_path / "t"
+    assert main(["trial", "--vine", str(VINE), "--targets", "ground_truth", "--approach-policy", str(policy),
+                 "--out", str(out)]) == 0
+    res = json.loads((out / "results.json").read_text())
+    assert res["approach_policy"]["sha256"] == file_sha256(policy) and res["approach_policy"]["steps"] == 200
+    executed = [a for a in res["execution"] if a["status"] == "executed"]
+    assert executed and all(a["phase_time_s"]["approach"] > 0 for a in executed)
+    assert res["metrics"]["cuts_attempted"] > 0
+
+
+@pytest.mark.slow
+def test_trials_name_the_policy_by_sha256_and_refuse_a_changed_file(policy, tmp_path, monkeypatch):
+    from vinebench.errors import UsageError
+    from vinebench.policy import file_sha256, policy_of_reference
+
+    seen = {}
+    monkeypatch.setattr("vinebench.runner.run_trials", lambda seeds, out, fn, options, **kw: seen.update(options) or {})
+    monkeypatch.setattr("vinebench.runner.format_table", lambda summary: "")
+    assert main(["trials", "--seeds", "0:1", "--approach-policy", str(policy), "--out", str(tmp_path / "many")]) == 0
+    assert seen["approach_policy"] == {"file": str(policy.resolve()), "sha256": file_sha256(policy)}
+    assert policy_of_reference(**seen["approach_policy"]).spec.steps == 200
+    with pytest.raises(UsageError, match="changed since the run started"):
+        policy_of_reference(str(policy.resolve()), "0" * 64)
+
+
+@pytest.mark.slow
 def test_an_interrupted_run_keeps_its_checkpoint_and_resume_finishes_it(tmp_path, monkeypatch, capsys):
     import vinebench.train_policy as tp
 
@@ -93,6 +122,7 @@ def test_an_interrupted_run_keeps_its_checkpoint_and_resume_finishes_it(tmp_path
 @pytest.mark.parametrize("argv", [
     ["train-policy", "--steps", "10", "--out", "OUT/p.zip"],
     ["eval-policy", "--policy", "OUT/p.zip"],
+    ["trial", "--vine", str(VINE), "--approach-policy", "OUT/p.zip", "--out", "OUT/t"],
 ])
 def test_a_missing_rl_extra_is_one_line_naming_the_install_command(argv, tmp_path, monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "stable_baselines3", None)  # import stable_baselines3 -> ImportError
@@ -133,6 +163,7 @@ def test_a_missing_or_bad_policy_file_is_one_line_and_exit_2(content, needle, tm
     elif content is not None:
         with zipfile.ZipFile(path, "w") as z:
             z.writestr("data", "{}")
-    for argv in (["eval-policy", "--policy", str(path)],):
+    for argv in (["eval-policy", "--policy", str(path)],
+                 ["trial", "--vine", str(VINE), "--approach-policy", str(path), "--out", str(tmp_path / "t")]):
         _one_line_exit_2(capsys, main(argv), needle)
     assert not (tmp_path / "t").exists()

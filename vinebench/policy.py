@@ -13,6 +13,7 @@ output is the twist itself.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import zipfile
@@ -193,8 +194,12 @@ class LoadedPolicy:
 
     def record(self) -> dict[str, Any]:
         """What a results file says about the policy (results.json's ``approach_policy``)."""
-        return {"file": str(self.path), "sha256": self.sha256, "algo": self.spec.algo, "steps": self.spec.steps,
-                "residual": self.spec.residual, "env_id": self.spec.env_id}
+        return {**self.reference(), "algo": self.spec.algo, "steps": self.spec.steps, "residual": self.spec.residual,
+                "env_id": self.spec.env_id}
+
+    def reference(self) -> dict[str, str]:
+        """The file (absolute) and its sha256: how a trials run's options.json names the policy."""
+        return {"file": str(self.path.resolve()), "sha256": self.sha256}
 
 
 def load_policy(path: Path, option: str = "--policy") -> LoadedPolicy:
@@ -208,3 +213,13 @@ def load_policy(path: Path, option: str = "--policy") -> LoadedPolicy:
     except (ValueError, KeyError, RuntimeError, zipfile.BadZipFile, OSError) as exc:
         raise UsageError(f"{option} {path}: cannot load the {spec.algo} model ({type(exc).__name__}: {exc})") from None
     return LoadedPolicy(Path(path), spec, model, file_sha256(Path(path)))
+
+
+@functools.lru_cache(maxsize=4)
+def policy_of_reference(file: str, sha256: str) -> LoadedPolicy:
+    """The policy an options.json names (loaded once per process); a file changed since is refused."""
+    policy = load_policy(Path(file), "approach_policy")
+    if policy.sha256 != sha256:
+        raise UsageError(f"approach_policy {file}: the file changed since the run started (sha256 {policy.sha256[:12]}, "
+                         f"expected {sha256[:12]}); restore it or start a new run")
+    return policy

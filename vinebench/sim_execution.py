@@ -469,12 +469,15 @@ class hidden_robot:
 class MotionParams:
     """velocity_scale / acceleration_scale: fractions of the arm's limits for joint moves [-];
     approach_speed: tool speed on the straight approach [m/s]; retreat_speed: on the retreat along the
-    same line [m/s] (None: approach_speed)."""
+    same line [m/s] (None: approach_speed); approach_driver: a :class:`control.executor.ApproachDriver` that
+    drives each approach instead of the straight line (None: the line; e.g.
+    :class:`vinebench.policy_driver.PolicyApproach`)."""
 
     velocity_scale: float = 0.8
     acceleration_scale: float = 0.5
     approach_speed: float = 0.10
     retreat_speed: float | None = 0.20
+    approach_driver: Any = None
 
 
 class _AttemptLog:
@@ -585,7 +588,9 @@ def execute_in_sim(world: SimWorld, plan, *, params: MotionParams = MotionParams
 
     limits = Limits.of(robot, params.velocity_scale, params.acceleration_scale)
     report = run_plan(Executor(robot, sim), plan, limits, on_step, approach_speed=params.approach_speed,
-                      retreat_speed=params.retreat_speed, before_close=before_close)
+                      retreat_speed=params.retreat_speed, before_close=before_close,
+                      approach_driver=params.approach_driver)
+    stop_notes = getattr(params.approach_driver, "notes", {})
     log.finish()
     index_of = index_of or {}
     planned = {c.target.id: c for c in plan.cuts}
@@ -600,7 +605,7 @@ def execute_in_sim(world: SimWorld, plan, *, params: MotionParams = MotionParams
             phase_time_s={k: round(v, 3) for k, v in sorted(part["phase_time"].items())},
             sim_time_s=round(sum(part["phase_time"].values()), 4),
             withheld=(f"not closed: organ(s) {withheld[rec.id]} pushed into the jaw" if rec.id in withheld
-                      else STOPPED if rec.stopped else None),
+                      else stop_notes.get(rec.id, STOPPED) if rec.stopped else None),
             stalled=part.get("stalled") or None, peak_torque_ratio=list(limits.peak_torque_ratio),
             min_joint_margin_rad=limits.min_joint_margin_rad, self_collisions=limits.self_collisions))
     for r in plan.refusals:

@@ -227,7 +227,7 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
               video: bool = False, extra_targets: list[dict] | None = None, motion=None,
               targets_from: str = "pipeline", planner: PlannerParams = PlannerParams(),
               approach=None, views: int | str = "auto", sides: str = "one", model: str = "auto",
-              tool=None) -> dict[str, Any]:
+              tool=None, approach_policy=None) -> dict[str, Any]:
     """Run one trial and write its files into ``out`` (an existing folder); returns the results dict.
 
     ``extra_targets`` (tests, experiments): cuts in ``pruning.json``'s format (at least ``position`` and
@@ -248,7 +248,10 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     (:mod:`pruning.prune3d`), ``"auto"`` (default) 3d with learned masks of several views, 2d with exact
     masks or one view (:func:`vinebench.api.resolve_model`). ``tool``: what the arm carries, a
     :class:`control.tool_spec.ToolSpec`, a shipped tool's name or a ``vinebench.tool/1`` file (None: the
-    default shear, :data:`control.description.SHEAR`).
+    default shear, :data:`control.description.SHEAR`). ``approach_policy``: a
+    :class:`vinebench.policy.LoadedPolicy` that drives each cut's approach from the pre-cut pose
+    (:class:`vinebench.policy_driver.PolicyApproach`; None: the straight line); results.json then names it
+    (``approach_policy``: file, sha256, algorithm, steps).
     """
     from control.tool_spec import ToolError, as_tool
     from vinebench.api import resolve_model
@@ -272,6 +275,10 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     with clock("planning"):
         planning = plan_stage(ts, pruning, seg, planner, approach)
     recorder = VideoRecorder(ts.world, vine, out) if video else None
+    if approach_policy is not None:
+        from vinebench.policy_driver import PolicyApproach
+
+        motion = dataclasses.replace(motion_params(approach, motion), approach_driver=PolicyApproach(approach_policy))
     execution = execute_stage(ts, planning, planner, approach, motion, recorder, clock, pruning.cuts)
     if recorder is not None:
         recorder.close()
@@ -282,6 +289,8 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     metrics = trial_metrics(scoring, planning, execution, pruning, wall0, clock)
     results = trial_results(pruning, ts, planning, execution, scoring, metrics, seed=seed, robot=robot,
                             targets_from=targets_from, approach=approach, planner=planner)
+    if approach_policy is not None:
+        results["approach_policy"] = approach_policy.record()
     from vinebench.report import render_report
 
     (out / "report.html").write_text(render_report(results, out))
@@ -465,6 +474,16 @@ class VideoRecorder:
         self.renderer.close()
 
 
+def motion_params(approach, motion):
+    """The executor's :class:`vinebench.sim_execution.MotionParams`: ``motion`` when given, else those of
+    ``approach`` (:class:`vinebench.approach.ApproachParams`), else the defaults."""
+    from vinebench.sim_execution import MotionParams
+
+    if motion is not None:
+        return motion
+    return approach.to_motion_params() if approach is not None else MotionParams()
+
+
 def execute_stage(ts: TrialScene, planning: PlanningStage, params: PlannerParams, approach, motion, on_frame,
                   clock: StageClock, cuts: list[CutRequest] = ()) -> Execution:
     """Every planned cut in MuJoCo; then, with ``params.replan``, a second pass on the vine as the first left
@@ -472,11 +491,9 @@ def execute_stage(ts: TrialScene, planning: PlanningStage, params: PlannerParams
     withheld cut comes in another way. With the other side's world (``ts.other``: ``--sides both``) the
     cuts are shared between the sides and what one side leaves is tried from the other
     (:mod:`vinebench.two_sides`). Attempt records in target order, with the moves each target made."""
-    from vinebench.sim_execution import MotionParams
     from vinebench.telemetry import Telemetry
 
-    if motion is None:
-        motion = approach.to_motion_params() if approach is not None else MotionParams()
+    motion = motion_params(approach, motion)
     telemetry = Telemetry(ts.world.robot.joint_names, ts.world.sim.control_dt)
     if ts.other is None:
         attempts, ran, sim_time = _side_pass(ts.world, planning.plan, planning.targets, planning.planner, params,
@@ -732,4 +749,15 @@ def trial_for_seed(seed: int, out: Path, options: dict) -> dict[str, Any]:
                      planner=PlannerParams.from_dict(options["planner"]) if options.get("planner") else PlannerParams(),
                      approach=ApproachParams.from_dict(options["approach"]) if options.get("approach") else None,
                      views=options.get("views", "auto"), sides=options.get("sides", "one"),
-                     model=options.get("model", "2d"), tool=options_tool(options))
+                     model=options.get("model", "2d"), tool=options_tool(options),
+                     approach_policy=_options_policy(options))
+
+
+def _options_policy(options: dict):
+    """The learned approach policy an options dict names (``approach_policy``: file and sha256), or None."""
+    ref = options.get("approach_policy")
+    if not ref:
+        return None
+    from vinebench.policy import policy_of_reference
+
+    return policy_of_reference(ref["file"], ref["sha256"])

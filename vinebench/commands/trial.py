@@ -52,6 +52,9 @@ def add_parser(sub) -> None:
     p.add_argument("--video", action="store_true", help="also write video.mp4 of the arm at work")
     p.add_argument("--approach", type=Path, default=None,
                    help="approach parameters JSON (vinebench.approach/1, e.g. vinebench tune's best_params.json)")
+    p.add_argument("--approach-policy", type=Path, default=None, metavar="POLICY.zip",
+                   help="drive each cut's approach with a learned policy of vinebench train-policy "
+                        "(pip install 'vinebench[rl]'; docs/howto/train-approach-policy.md)")
     p.add_argument("--planner", type=Path, default=None,
                    help="planner parameters, TOML or JSON (vinebench.planner/1; docs/control.md)")
     p.add_argument("--views", default="auto", metavar="N|auto",
@@ -82,13 +85,18 @@ def run(args) -> int:
     approach = ApproachParams.from_json(args.approach) if args.approach is not None else None
     planner = load_planner(args.planner)
     tool = load_tool_arg(args.tool)
+    policy = None
+    if args.approach_policy is not None:
+        from vinebench.policy import load_policy
+
+        policy = load_policy(args.approach_policy, "--approach-policy")
     n_views = parse_views(args.views)
     check_output_dir(args.out, force=args.force)
     vine, seed = load_vine_source(args)
     with output_dir(args.out, command="trial", force=args.force) as tmp:
         results = run_trial(vine, seed, tmp, perception=args.perception, robot=args.robot, video=args.video,
                             approach=approach, views="auto" if n_views is None else n_views, targets_from=args.targets,
-                            planner=planner, sides=args.sides, model=args.model, tool=tool)
+                            planner=planner, sides=args.sides, model=args.model, tool=tool, approach_policy=policy)
         write_json(tmp / "results.json", results)
     m = results["metrics"]
     print(f"{vine.name}: cut success {m['cut_success_rate']:.2f} ({m['cuts_succeeded']}/{m['gt_cuts']}), "

@@ -16,6 +16,9 @@ def add_parser(sub) -> None:
     p.add_argument("--perception", choices=("oracle", "learned"), default="oracle")
     p.add_argument("--robot", default="panda", help="example-robot-data arm (default panda)")
     p.add_argument("--approach", type=Path, default=None, help="approach parameters JSON (vinebench.approach/1)")
+    p.add_argument("--approach-policy", type=Path, default=None, metavar="POLICY.zip",
+                   help="drive each cut's approach with a learned policy of vinebench train-policy (its sha256 is "
+                        "kept in options.json: a resumed run uses the same policy)")
     p.add_argument("--planner", type=Path, default=None,
                    help="planner parameters, TOML or JSON (vinebench.planner/1; docs/control.md)")
     p.add_argument("--targets", choices=("pipeline", "ground_truth"), default="pipeline",
@@ -86,6 +89,10 @@ def run(args) -> int:
         from vinebench.approach import ApproachParams
 
         options["approach"] = ApproachParams.from_json(args.approach).to_dict()
+    if args.approach_policy is not None:
+        from vinebench.policy import load_policy
+
+        options["approach_policy"] = load_policy(args.approach_policy, "--approach-policy").reference()
     if args.ray is not None:
         from vinebench.distributed import run_trials_ray
 
