@@ -51,6 +51,8 @@ WORK = (
     ("vinebench.tune", "open_study"),
     ("perception.learned.train", "train"),
     ("perception.learned", "LearnedSegmenter"),
+    ("vinebench.train_policy", "train"),
+    ("vinebench.eval_policy", "evaluate"),
 )
 
 
@@ -188,6 +190,9 @@ def test_any_arguments_are_refused_in_one_line_or_reach_the_work(sentinels, argv
     ["prune", "--vine", "bad.json", "--out", "x"],
     ["eval-seg", "--data", "ds", "--out", "new", "--predictions", "bad.json"],  # once a UnicodeDecodeError
     ["eval-seg", "--data", "ds", "--out", "new", "--predictions", "view/annotations.json"],  # not a results list
+    ["train-policy", "--steps", "10", "--time-penalty", "nan", "--out", "new/p.zip"],
+    ["eval-policy", "--policy", "vine.json"],
+    ["trial", "--vine", "vine.json", "--approach-policy", "view", "--out", "new"],
 ])
 def test_known_bad_arguments_are_one_line(sentinels, argv):
     _check(argv)

@@ -139,6 +139,7 @@ def test_a_missing_rl_extra_is_one_line_naming_the_install_command(argv, tmp_pat
     (["--steps", "10", "--out", "x.pt"], ".zip"),
     (["--steps", "10", "--residual", "2"], "--residual"),
     (["--steps", "10", "--resume"], "no checkpoint"),
+    (["--steps", "10", "--vine-seeds", "19:20"], "no vine has a plannable cut"),  # vine 19's cuts are all refused
 ])
 def test_bad_train_policy_input_is_one_line_and_exit_2(extra, needle, tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)

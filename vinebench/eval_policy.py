@@ -109,10 +109,10 @@ def evaluate(policy, vine_seeds: range, episodes: int, seed: int = 0, progress: 
     document (module docstring)."""
     from tqdm import tqdm
 
-    from vinebench.envs.many_vines import ManyVines
     from vinebench.envs.scripted import scripted_twist
+    from vinebench.policy import make_env
 
-    env = ManyVines(vine_seeds, policy.spec.env_kwargs)
+    env = make_env(policy.spec, vine_seeds).unwrapped  # the Dict observation: both controllers read it
     rng = np.random.default_rng(seed)
     reset_seeds = [int(s) for s in rng.integers(_RESET_SEED_BOUND, size=episodes)]
     runs: dict[str, list[Episode]] = {c: [] for c in CONTROLLERS}

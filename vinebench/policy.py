@@ -143,9 +143,13 @@ class FlatApproach(gym.Wrapper):
 
 def make_env(spec: PolicySpec, vine_seeds: range) -> FlatApproach:
     """The training (or evaluation) environment: episodes on the vines of ``vine_seeds``."""
+    from vinebench.envs.approach_cut import NoPlannableCut
     from vinebench.envs.many_vines import ManyVines
 
-    return FlatApproach(ManyVines(vine_seeds, spec.env_kwargs), spec)
+    try:
+        return FlatApproach(ManyVines(vine_seeds, spec.env_kwargs), spec)
+    except NoPlannableCut as exc:
+        raise UsageError(f"--vine-seeds {vine_seeds.start}:{vine_seeds.stop}: {exc}") from None
 
 
 def file_sha256(path: Path) -> str:
@@ -169,6 +173,8 @@ def read_spec(path: Path, option: str = "--policy") -> PolicySpec:
             data = json.loads(z.read(SPEC_MEMBER))
     except (zipfile.BadZipFile, json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise UsageError(f"{where}: not a policy zip ({exc})") from None
+    if not isinstance(data, dict):
+        raise UsageError(f"{where}: {SPEC_MEMBER} is not a JSON object")
     return PolicySpec.from_json(data, where)
 
 

@@ -37,6 +37,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    import math
     import shutil
 
     from vinebench.errors import UsageError
@@ -53,8 +54,8 @@ def run(args) -> int:
         raise UsageError(f"--checkpoint-every {args.checkpoint_every}: at least 1 step between checkpoints")
     if not 0.0 <= args.residual <= 1.0:
         raise UsageError(f"--residual {args.residual}: a scale in [0, 1]")
-    if args.time_penalty < 0:
-        raise UsageError(f"--time-penalty {args.time_penalty}: a penalty is non-negative")
+    if not (math.isfinite(args.time_penalty) and args.time_penalty >= 0):
+        raise UsageError(f"--time-penalty {args.time_penalty}: a finite, non-negative penalty per second")
     seeds = parse_seed_range(args.vine_seeds, "--vine-seeds")
     check_seed(args.seed)
     out = check_output_file(args.out, suffix=".zip")

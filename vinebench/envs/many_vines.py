@@ -37,7 +37,8 @@ class ManyVines(gym.Env):
         self.unplannable: set[int] = set()
         first = next((e for e in map(self.env_of, self.vine_seeds) if e is not None), None)
         if first is None:
-            raise ValueError(f"vine_seeds {self.vine_seeds[0]}..{self.vine_seeds[-1]}: no vine has a plannable cut")
+            raise NoPlannableCut(f"vine seeds {self.vine_seeds[0]}..{self.vine_seeds[-1]}: no vine has a plannable "
+                                 "cut; choose other vines")
         self.observation_space, self.action_space = first.observation_space, first.action_space
         self.render_mode = first.render_mode
         self.current: ApproachCutEnv = first
