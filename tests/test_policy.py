@@ -119,6 +119,19 @@ def test_an_interrupted_run_keeps_its_checkpoint_and_resume_finishes_it(tmp_path
     _one_line_exit_2(capsys, code, "--resume", "other options")
 
 
+@pytest.mark.slow
+def test_model_selection_keeps_the_best_checkpoint_on_the_development_vines(tmp_path, capsys):
+    out = tmp_path / "p.zip"
+    assert main([*TRAIN, "--steps", "300", "--select-on", "60:61", "--select-episodes", "2", "--out", str(out)]) == 0
+    best = json.loads((tmp_path / "p.zip.ckpt" / "best.json").read_text())
+    assert best["steps"] in (100, 200, 300) and best["vine_seeds"] == [60, 61] and best["episodes"] == 2
+    with zipfile.ZipFile(out) as z:
+        spec = json.loads(z.read("vinebench_policy.json"))
+    assert spec["steps"] == best["steps"] and spec["extra"]["selection"] == best
+    assert spec["extra"]["steps_trained"] == 300
+    assert f"selected the model at {best['steps']} steps" in capsys.readouterr().out
+
+
 @pytest.mark.parametrize("argv", [
     ["train-policy", "--steps", "10", "--out", "OUT/p.zip"],
     ["eval-policy", "--policy", "OUT/p.zip"],
@@ -139,6 +152,7 @@ def test_a_missing_rl_extra_is_one_line_naming_the_install_command(argv, tmp_pat
     (["--steps", "10", "--out", "x.pt"], ".zip"),
     (["--steps", "10", "--residual", "2"], "--residual"),
     (["--steps", "10", "--resume"], "no checkpoint"),
+    (["--steps", "10", "--select-on", "3:3"], "--select-on"),
     (["--steps", "10", "--vine-seeds", "19:20"], "no vine has a plannable cut"),  # vine 19's cuts are all refused
 ])
 def test_bad_train_policy_input_is_one_line_and_exit_2(extra, needle, tmp_path, capsys, monkeypatch):

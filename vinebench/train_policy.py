@@ -2,7 +2,8 @@
 
 Checkpoints go to ``<out>.ckpt/`` beside the policy file (``policy.zip`` -> ``policy.zip.ckpt/``):
 ``model.zip`` (the algorithm, optimizer state included), ``replay_buffer.pkl`` (off-policy algorithms)
-and ``state.json`` (the steps done and the :class:`vinebench.policy.PolicySpec` of the run). Each file
+and ``state.json`` (the steps done and the :class:`vinebench.policy.PolicySpec` of the run); with
+model selection (:class:`Selection`) also ``best_model.zip`` and ``best.json``. Each file
 is written to a temporary name and renamed, so an interrupted run (Ctrl-C, SIGTERM) leaves the last
 complete checkpoint; ``resume=True`` continues from it to the total ``steps``. The policy file itself is
 written once, at the end, atomically.
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -124,12 +126,58 @@ def _callback(total: int, done: int, every: int, on_checkpoint: Callable[[Any, i
     return Progress()
 
 
+class Selection:
+    """Model selection on development vines: every checkpoint's policy (its mean action) runs the same
+    ``episodes`` episodes on ``vine_seeds`` (reset seeds from ``seed``); the best by success rate, then by
+    mean time to the cut, is kept as ``best_model.zip`` (``best.json``: its steps and scores) and becomes
+    the policy file. Choose vines apart from the training vines and from any held-out set."""
+
+    def __init__(self, spec: PolicySpec, vine_seeds: range, episodes: int, ckpt: Path, seed: int = 0) -> None:
+        import numpy as np
+
+        self.spec, self.ckpt = spec, ckpt
+        self.vine_seeds, self.episodes = vine_seeds, episodes
+        self.env = make_env(spec, vine_seeds).unwrapped
+        self.reset_seeds = [int(x) for x in np.random.default_rng(seed).integers(2**31, size=episodes)]
+        best = ckpt / "best.json"
+        self.best: dict[str, Any] | None = json.loads(best.read_text()) if best.is_file() else None
+
+    @staticmethod
+    def _key(score: dict[str, Any]) -> tuple[float, float]:
+        t = score["time_to_cut_s"]
+        return score["success_rate"], -(t if t is not None else float("inf"))
+
+    def score(self, model) -> dict[str, Any]:
+        """Success rate and mean time to the cut [s] (successful episodes) of ``model``'s mean action."""
+        from vinebench.eval_policy import run_episode
+        from vinebench.policy import LoadedPolicy
+
+        act = LoadedPolicy(Path(), self.spec, model, "").act
+        eps = [run_episode(self.env, s, act) for s in self.reset_seeds]
+        times = [e.time_to_cut_s for e in eps if e.success]
+        return {"success_rate": sum(e.success for e in eps) / len(eps),
+                "time_to_cut_s": round(sum(times) / len(times), 4) if times else None}
+
+    def consider(self, model, steps: int) -> None:
+        """Score the model at ``steps``; keep it when it beats the best so far."""
+        from vbcommon.files import atomic_write_text
+
+        score = {"steps": steps, **self.score(model), "episodes": self.episodes,
+                 "vine_seeds": [self.vine_seeds.start, self.vine_seeds.stop]}
+        if self.best is None or self._key(score) > self._key(self.best):
+            self.ckpt.mkdir(parents=True, exist_ok=True)
+            _save_atomic(model.save, self.ckpt / "best_model.zip", ".zip")
+            atomic_write_text(self.ckpt / "best.json", json.dumps(score, indent=1) + "\n")
+            self.best = score
+
+
 def train(spec: PolicySpec, out: Path, *, checkpoint_every: int, resume: bool = False,
-          progress: bool = True) -> dict[str, Any]:
+          progress: bool = True, select_on: range | None = None, select_episodes: int = 40) -> dict[str, Any]:
     """Train ``spec.steps`` environment steps in total (continuing a checkpoint with ``resume``) and write
-    the policy zip ``out`` atomically. Returns a summary (steps trained, wall time [s], checkpoint folder).
-    PPO trains whole rollouts (``n_steps``, at most 1024), so a resumed PPO run may end up to one rollout
-    beyond ``spec.steps``; the file records the steps trained."""
+    the policy zip ``out`` atomically. Returns a summary (steps trained, wall time [s], checkpoint folder,
+    the selected checkpoint). PPO trains whole rollouts (``n_steps``, at most 1024), so a run may end up to
+    one rollout beyond ``spec.steps``; the file records the steps trained. ``select_on``: the
+    :class:`Selection`'s vines (None: the last model is the policy)."""
     import torch
 
     from vinebench.io import output_file
@@ -164,21 +212,33 @@ def train(spec: PolicySpec, out: Path, *, checkpoint_every: int, resume: bool = 
             n = min(kw["n_steps"], spec.steps)
             kw.update(n_steps=n, batch_size=kw["batch_size"] if n % kw["batch_size"] == 0 else n)
         model = cls("MlpPolicy", env, seed=spec.seed, device="cpu", verbose=0, **kw)
+    selection = Selection(spec, select_on, select_episodes, ckpt) if select_on is not None else None
     t0 = time.perf_counter()
 
     def on_checkpoint(m, n: int) -> None:
         save_checkpoint(m, ckpt, spec.with_steps(n), n, wall0 + time.perf_counter() - t0)
+        if selection is not None:
+            selection.consider(m, n)
 
     model.learn(total_timesteps=spec.steps - done, reset_num_timesteps=state is None,
                 callback=_callback(spec.steps, done, checkpoint_every, on_checkpoint, progress))
     wall = wall0 + time.perf_counter() - t0
     steps = int(model.num_timesteps)  # PPO ends its last rollout: up to n_steps - 1 beyond the steps asked
     save_checkpoint(model, ckpt, spec.with_steps(steps), steps, wall)
-    final = PolicySpec(spec.env_id, spec.env_kwargs, spec.vine_seeds, spec.algo, steps, spec.seed, spec.residual,
-                       spec.obs_layout, {**spec.extra, "train_wall_s": round(wall, 1),
-                                         "hyperparameters": HYPERPARAMETERS[spec.algo],
-                                         "unplannable_vines": sorted(env.unwrapped.unplannable)})
+    extra = {**spec.extra, "train_wall_s": round(wall, 1), "steps_trained": steps,
+             "hyperparameters": HYPERPARAMETERS[spec.algo], "unplannable_vines": sorted(env.unwrapped.unplannable)}
+    chosen = steps
+    if selection is not None:
+        selection.consider(model, steps)
+        chosen = int(selection.best["steps"])
+        extra["selection"] = selection.best
+    final = PolicySpec(spec.env_id, spec.env_kwargs, spec.vine_seeds, spec.algo, chosen, spec.seed, spec.residual,
+                       spec.obs_layout, extra)
     with output_file(out) as tmp:
-        model.save(str(tmp))
+        if selection is not None:
+            shutil.copyfile(ckpt / "best_model.zip", tmp)
+        else:
+            model.save(str(tmp))
         add_spec(tmp, final)
-    return {"steps": steps, "resumed_from": done, "wall_s": wall, "checkpoints": str(ckpt)}
+    return {"steps": steps, "resumed_from": done, "wall_s": wall, "checkpoints": str(ckpt),
+            "selected": selection.best if selection is not None else None}

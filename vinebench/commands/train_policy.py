@@ -29,6 +29,11 @@ def add_parser(sub) -> None:
                         "environment's own reward)")
     p.add_argument("--checkpoint-every", type=int, default=10000, metavar="K",
                    help="write a checkpoint every K steps (default 10000)")
+    p.add_argument("--select-on", default=None, metavar="A:B",
+                   help="model selection: score every checkpoint on the development vines A to B-1 (apart from the "
+                        "training and held-out vines) and keep the best as the policy (default: the last model)")
+    p.add_argument("--select-episodes", type=int, default=40, metavar="K",
+                   help="episodes per checkpoint score with --select-on (default 40)")
     p.add_argument("--resume", action="store_true", help="continue from the last checkpoint in OUT.ckpt/ to --steps")
     p.add_argument("--force", action="store_true",
                    help="start afresh even if OUT or OUT.ckpt/ exists (replaces the policy file and checkpoints)")
@@ -57,6 +62,9 @@ def run(args) -> int:
     if not (math.isfinite(args.time_penalty) and args.time_penalty >= 0):
         raise UsageError(f"--time-penalty {args.time_penalty}: a finite, non-negative penalty per second")
     seeds = parse_seed_range(args.vine_seeds, "--vine-seeds")
+    select_on = parse_seed_range(args.select_on, "--select-on") if args.select_on is not None else None
+    if args.select_episodes < 1:
+        raise UsageError(f"--select-episodes {args.select_episodes}: at least 1 episode")
     check_seed(args.seed)
     out = check_output_file(args.out, suffix=".zip")
     ckpt = checkpoint_dir(out)
@@ -69,8 +77,14 @@ def run(args) -> int:
         shutil.rmtree(ckpt)
     env_kwargs = {"weights": {"time": args.time_penalty}} if args.time_penalty else {}
     spec = PolicySpec(args.env, env_kwargs, (seeds.start, seeds.stop), args.algo, args.steps, args.seed, args.residual)
-    summary = train(spec, out, checkpoint_every=args.checkpoint_every, resume=args.resume, progress=not args.quiet)
+    summary = train(spec, out, checkpoint_every=args.checkpoint_every, resume=args.resume, progress=not args.quiet,
+                    select_on=select_on, select_episodes=args.select_episodes)
+    best = summary["selected"]
     print(f"{summary['steps']} steps ({args.algo}, vines {seeds.start}:{seeds.stop}"
           + (f", resumed at {summary['resumed_from']}" if summary["resumed_from"] else "")
           + f") in {summary['wall_s'] / 60:.1f} min: {out}  checkpoints: {summary['checkpoints']}")
+    if best is not None:
+        t = "-" if best["time_to_cut_s"] is None else f"{best['time_to_cut_s']:.2f} s"
+        print(f"selected the model at {best['steps']} steps: success {best['success_rate']:.2f}, time to cut {t} "
+              f"on {best['episodes']} episodes of vines {best['vine_seeds'][0]}:{best['vine_seeds'][1]}")
     return 0
