@@ -9,7 +9,7 @@ reference joints so the tracking error can be read at any instant.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Protocol
 
 import numpy as np
 
@@ -210,6 +210,18 @@ class MotionRecord:
                 "time_optimal_s": round(self.time_optimal_s, 4)}
 
 
+class ApproachDriver(Protocol):
+    """Drives a cut's approach in place of the straight line: from the pre-cut pose (the arm is there) to the
+    cut pose, closed loop, through ``executor`` (``world_from_base``: the platform's pose now, 4x4).
+
+    Returns the approach's log: its last ``q_ref`` is where the arm holds while the shear closes and from
+    where it goes back to the pre-cut pose; ``stopped_at`` set means the cut pose was not reached (``stop``,
+    the guard, or the driver's own limit), and the shear stays open."""
+
+    def __call__(self, executor: "Executor", cut, world_from_base: np.ndarray, on_step: OnStep | None,
+                 stop: Callable[[StepInfo], bool] | None) -> TrackingLog: ...
+
+
 @dataclass
 class ExecutionReport:
     """Per-cut records, every arm motion, and the time split [s] of a whole plan."""
@@ -228,7 +240,8 @@ class ExecutionReport:
 
 def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None,
                  motion: CutMotion = CutMotion(), before_close=None,
-                 guard: ApproachGuard | None = ApproachGuard()) -> ExecutionReport:
+                 guard: ApproachGuard | None = ApproachGuard(),
+                 approach_driver: ApproachDriver | None = None) -> ExecutionReport:
     """Run a :class:`control.planner.Plan`: per stop, move the platform (arm at home), then per cut
     ptp through the cut's via poses -> pre-cut, straight approach, [dwell], close, open, retreat (as
     ``motion``, a :class:`CutMotion`, says); home at the end.
@@ -240,6 +253,8 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
     The measured arm joints feed the kinematic model to give the tool position at the cut instant (the
     same computation a real arm allows). Every arm motion is kept in ``report.motions`` with its
     time-optimal bound at the robot's full limits.
+    ``approach_driver`` (:class:`ApproachDriver`, e.g. a learned policy) drives each approach instead of the
+    straight line; the arm then closes where the driver left it and goes back to the pre-cut pose point to point.
     """
     from control.trajectory import Limits, point_to_point, time_line, time_optimal_line, time_optimal_segment
 
@@ -285,12 +300,21 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
             for q_next in (*cut.via, cut.q_pre):
                 aborted = aborted or move(q, q_next, "to_pre").aborted
                 q = q_next
-            way_in = arm(approach, "approach", line_bound, tripped) if not aborted else None
+            if aborted:
+                way_in = None
+            elif approach_driver is not None:
+                t1 = io.time()
+                way_in = approach_driver(executor, cut, mount.world_from_base(io.base_x()), on_step, tripped)
+                report.arm_time += io.time() - t1
+                report.motions.append(MotionRecord("approach", owner[0], io.time() - t1, line_bound))
+            else:
+                way_in = arm(approach, "approach", line_bound, tripped)
             aborted = aborted or way_in.aborted
             stopped = way_in is not None and way_in.stopped_at is not None
+            q_close = cut.q_cut if approach_driver is None or way_in is None or not way_in.q_ref else way_in.q_ref[-1]
             if not aborted and not stopped and motion.close_dwell_s > 0:
                 t1 = io.time()
-                aborted = executor.hold(cut.q_cut, motion.close_dwell_s, on_step, "dwell").aborted
+                aborted = executor.hold(q_close, motion.close_dwell_s, on_step, "dwell").aborted
                 report.arm_time += io.time() - t1
             t_cut = io.time()
             q_meas, _ = io.read()
@@ -302,23 +326,29 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
                 q_hold, _ = io.read()
                 aborted = executor.hold(q_hold, guard.hold_s, on_step, "retreat").aborted
                 report.arm_time += io.time() - t1
-                k = way_in.stopped_at + 1
-                made = JointTrajectory(approach.t[:k], approach.q[:k], approach.dq[:k], approach.ddq[:k])
-                frac = float(made.t[-1] / approach.t[-1]) if approach.t[-1] > 0 else 1.0
-                aborted = aborted or arm(made.reversed(), "retreat", line_bound * frac).aborted
+                if approach_driver is None:
+                    k = way_in.stopped_at + 1
+                    made = JointTrajectory(approach.t[:k], approach.q[:k], approach.dq[:k], approach.ddq[:k])
+                    frac = float(made.t[-1] / approach.t[-1]) if approach.t[-1] > 0 else 1.0
+                    aborted = aborted or arm(made.reversed(), "retreat", line_bound * frac).aborted
+                else:
+                    aborted = aborted or move(q_hold, cut.q_pre, "retreat").aborted
             elif not aborted:
                 if before_close is None or before_close(cut):
                     t1 = io.time()
-                    aborted = executor.shear(True, cut.q_cut, timeout=motion.close_timeout_s, on_step=on_step).aborted
+                    aborted = executor.shear(True, q_close, timeout=motion.close_timeout_s, on_step=on_step).aborted
                     closed = io.shear_closed()
                     # opens on the way out (open_time_s 0); that step is watched too
-                    executor.shear(False, cut.q_cut, timeout=motion.open_time_s, on_step=on_step)
+                    executor.shear(False, q_close, timeout=motion.open_time_s, on_step=on_step)
                     report.arm_time += io.time() - t1
-                retreat = approach
-                if motion.retreat_speed is not None or motion.retreat_accel != motion.approach_accel:
-                    retreat = time_line(cut.approach, limits, dt, speed=motion.retreat_speed or motion.approach_speed,
-                                        accel=motion.retreat_accel)
-                aborted = aborted or arm(retreat.reversed(), "retreat", line_bound).aborted
+                if approach_driver is not None:
+                    aborted = aborted or move(q_close, cut.q_pre, "retreat").aborted
+                else:
+                    retreat = approach
+                    if motion.retreat_speed is not None or motion.retreat_accel != motion.approach_accel:
+                        retreat = time_line(cut.approach, limits, dt, speed=motion.retreat_speed or motion.approach_speed,
+                                            accel=motion.retreat_accel)
+                    aborted = aborted or arm(retreat.reversed(), "retreat", line_bound).aborted
             report.cuts.append(CutRecord(cut.target.id, stop.x, t_start, t_cut, io.time(), err, closed, aborted,
                                          stopped))
             q = cut.q_pre

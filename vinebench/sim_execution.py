@@ -473,7 +473,9 @@ class MotionParams:
     (jerk_scale None: jerk scaled like acceleration); approach_speed [m/s] / approach_accel [m/s^2]: the
     straight approach's tool profile; retreat_speed [m/s] (None: approach_speed) / retreat_accel [m/s^2]:
     the retreat along the same line; close_dwell_s [s]: hold at the cut pose before closing;
-    close_timeout [s]: longest the shear may take to close; open_time [s]: hold while it opens."""
+    close_timeout [s]: longest the shear may take to close; open_time [s]: hold while it opens;
+    approach_driver: a :class:`control.executor.ApproachDriver` that drives each approach instead of the
+    straight line (None: the line; e.g. :class:`vinebench.policy_driver.PolicyApproach`)."""
 
     velocity_scale: float = 0.8
     acceleration_scale: float = 0.5
@@ -485,6 +487,7 @@ class MotionParams:
     close_dwell_s: float = 0.0
     close_timeout: float = 0.5
     open_time: float = 0.0
+    approach_driver: Any = None
 
     def limits(self, robot):
         """The joint limits of the arm's moves (:class:`control.trajectory.Limits`)."""
@@ -608,7 +611,8 @@ def execute_in_sim(world: SimWorld, plan, *, params: MotionParams = MotionParams
         return not others
 
     report = run_plan(Executor(robot, sim), plan, params.limits(robot), on_step, motion=params.cut_motion(),
-                      before_close=before_close)
+                      before_close=before_close, approach_driver=params.approach_driver)
+    stop_notes = getattr(params.approach_driver, "notes", {})
     log.finish()
     index_of = index_of or {}
     planned = {c.target.id: c for c in plan.cuts}
@@ -627,7 +631,7 @@ def execute_in_sim(world: SimWorld, plan, *, params: MotionParams = MotionParams
             phase_time_s={k: round(v, 3) for k, v in sorted(part["phase_time"].items())},
             sim_time_s=round(sum(part["phase_time"].values()), 4),
             withheld=(f"not closed: organ(s) {withheld[rec.id]} pushed into the jaw" if rec.id in withheld
-                      else STOPPED if rec.stopped else None),
+                      else stop_notes.get(rec.id, STOPPED) if rec.stopped else None),
             stalled=part.get("stalled") or None, peak_torque_ratio=list(limits.peak_torque_ratio),
             min_joint_margin_rad=limits.min_joint_margin_rad, self_collisions=limits.self_collisions,
             motions=motions.get(rec.id, [])))
