@@ -59,8 +59,8 @@ MOTION_FIELDS: dict[str, str] = {
     "acceleration_scale": "acceleration_scale",
     "jerk_scale": "jerk_scale",
     "close_dwell_s": "close_dwell_s",
-    "close_timeout_s": "close_timeout",
-    "open_time_s": "open_time",
+    "close_timeout_s": "close_timeout_s",
+    "open_time_s": "open_time_s",
     "retreat_speed_mps": "retreat_speed",
     "retreat_accel_mps2": "retreat_accel",
 }

@@ -18,6 +18,7 @@ The attempt records are the input of :mod:`vinebench.scoring`.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass, field
 from typing import Any
@@ -337,8 +338,6 @@ def jaw_clear_check(world: SimWorld, base_check, soft_depth_m: float = 0.0, tol_
       does) the moving blade is also checked at each of :data:`CLOSE_SWEEP` at the cut pose: its sweep must not
       strike a structure or kept wood beside the jaw.
     """
-    import dataclasses
-
     model, sim = world.model, world.sim
     scratch = mujoco.MjData(model)
     is_robot = np.zeros(model.ngeom, dtype=bool)
@@ -431,8 +430,6 @@ def jaw_clear_target(world: SimWorld, target, along: np.ndarray, shifts_m: tuple
 
     The blade plane's normal is the target's tool x axis (the organ's axis), so the move keeps the
     cut square to the organ."""
-    import dataclasses
-
     R = target.pose()[:3, :3]
     own = {target.organ_id, *target.touch_ok}
     for d in (0.0, *shifts_m):
@@ -473,7 +470,7 @@ class MotionParams:
     (jerk_scale None: jerk scaled like acceleration); approach_speed [m/s] / approach_accel [m/s^2]: the
     straight approach's tool profile; retreat_speed [m/s] (None: approach_speed) / retreat_accel [m/s^2]:
     the retreat along the same line; close_dwell_s [s]: hold at the cut pose before closing;
-    close_timeout [s]: longest the shear may take to close; open_time [s]: hold while it opens;
+    close_timeout_s [s]: longest the shear may take to close; open_time_s [s]: hold while it opens;
     approach_driver: a :class:`control.executor.ApproachDriver` that drives each approach instead of the
     straight line (None: the line; e.g. :class:`vinebench.policy_driver.PolicyApproach`)."""
 
@@ -485,8 +482,8 @@ class MotionParams:
     retreat_accel: float = 0.5
     jerk_scale: float | None = None
     close_dwell_s: float = 0.0
-    close_timeout: float = 0.5
-    open_time: float = 0.0
+    close_timeout_s: float = 0.5
+    open_time_s: float = 0.0
     approach_driver: Any = None
 
     def limits(self, robot):
@@ -496,13 +493,10 @@ class MotionParams:
         return Limits.of(robot, self.velocity_scale, self.acceleration_scale, self.jerk_scale)
 
     def cut_motion(self):
-        """The tool's motion at each cut (:class:`control.executor.CutMotion`)."""
+        """The tool's motion at each cut (:class:`control.executor.CutMotion`: the fields of the same names)."""
         from control.executor import CutMotion
 
-        return CutMotion(approach_speed=self.approach_speed, approach_accel=self.approach_accel,
-                         retreat_speed=self.retreat_speed, retreat_accel=self.retreat_accel,
-                         close_dwell_s=self.close_dwell_s, close_timeout_s=self.close_timeout,
-                         open_time_s=self.open_time)
+        return CutMotion(**{f.name: getattr(self, f.name) for f in dataclasses.fields(CutMotion)})
 
 
 class _AttemptLog:
