@@ -132,14 +132,15 @@ def test_worker_seeds_are_distinct_and_reproducible():
 @pytest.mark.slow
 def test_two_worker_processes_fill_one_study_after_the_defaults(tmp_path):
     out = tmp_path / "s"
-    summary = tune.run_study(3, range(1, 2), out, workers=2, progress=False)
+    summary = tune.run_study(4, range(1, 2), out, workers=2, progress=False)
     study = optuna.load_study(study_name=tune.STUDY_NAME, storage=tune.storage_url(None, out))
     finished = tune.complete_trials(study) + tune.pruned_trials(study)
-    assert len(finished) == len(study.trials) == 3
+    assert len(finished) == len(study.trials) == 4  # each queued trial ran once, then one per worker
     default = tune.default_trial(study.trials)
-    assert default.number == 0
+    assert default.number == 0 and study.trials[1].user_attrs.get("anchor") == "fast corner"
     assert min(t.datetime_start for t in study.trials if t.number != 0) >= default.datetime_complete
-    assert json.loads((out / "study.json").read_text())["trials_total"] == summary["trials_total"] == 3
+    assert min(t.datetime_start for t in study.trials if t.number > 1) >= study.trials[1].datetime_complete
+    assert json.loads((out / "study.json").read_text())["trials_total"] == summary["trials_total"] == 4
 
 
 _WORKERS_CALL = """
@@ -190,7 +191,8 @@ def test_workers_exit_when_the_call_is_killed_and_their_trials_are_failed_on_res
                 study = optuna.load_study(study_name=tune.STUDY_NAME, storage=storage)
             except (KeyError, sqlalchemy.exc.OperationalError):  # the call has not created the study yet
                 continue
-            if any(t.state == optuna.trial.TrialState.RUNNING and t.number > 0 for t in study.trials):
+            # trials 0 and 1 (the defaults, the fast corner) run in the call itself; 2 on is a worker's
+            if any(t.state == optuna.trial.TrialState.RUNNING and t.number > 1 for t in study.trials):
                 break
         workers = _children(proc.pid)
         assert workers

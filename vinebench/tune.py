@@ -611,6 +611,8 @@ def run_study(n_trials: int, seeds: Sequence[int], out: Path, *, storage: str | 
     except OSError as exc:
         raise UsageError(f"--out {out}: cannot create it: {(exc.strerror or str(exc)).lower()}") from None
     mark_dir(out, "tune")
+    import optuna
+
     with study_lock(out):
         study = open_study(url, seeds, robot, sampler_seed, tolerance, create=n_trials > 0, mode=objective_mode)
         if storage is None:
@@ -624,6 +626,12 @@ def run_study(n_trials: int, seeds: Sequence[int], out: Path, *, storage: str | 
             n_trials -= 1
         if n_trials:
             enqueue_fast_corner(study)
+            # Queued trials run here, before any worker starts: two processes may pop the same queued trial.
+            queued = len(study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.WAITING,)))
+            if queued and (workers > 1 or backend == "ray"):
+                k = min(n_trials, queued)
+                _optimize_embedded(study, k, seeds, robot, tolerance, progress, desc="tune (queued)")
+                n_trials -= k
         if n_trials and backend == "optuna" and workers == 1:
             _optimize_embedded(study, n_trials, seeds, robot, tolerance, progress)
         elif n_trials and backend == "optuna":
