@@ -143,12 +143,13 @@ def test_two_worker_processes_fill_one_study_after_the_defaults(tmp_path):
     assert json.loads((out / "study.json").read_text())["trials_total"] == summary["trials_total"] == 4
 
 
+# Three vines a trial keep a worker's trial RUNNING for seconds, long enough for the test's polling to see it.
 _WORKERS_CALL = """
 import sys
 from pathlib import Path
 from vinebench import tune
 if __name__ == "__main__":
-    tune.run_study(6, range(0, 1), Path(sys.argv[1]), workers=2, progress=False)
+    tune.run_study(6, range(0, 3), Path(sys.argv[1]), workers=2, progress=False)
 """
 
 
