@@ -265,7 +265,7 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
     report = ExecutionReport()
     home = robot.q_home
     q_now, _ = io.read()
-    owner: list[str | None] = [None]  # the cut the next motions belong to
+    owner: str | None = None  # the cut the next motions belong to (read by arm)
 
     def arm(traj, phase, bound_s, stop=None):
         t0 = io.time()
@@ -273,7 +273,7 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
         report.arm_time += io.time() - t0
         k = log.stopped_at if log.stopped_at is not None else len(log.t) - 1
         ran = float(traj.t[max(0, min(k, len(traj.t) - 1))])
-        report.motions.append(MotionRecord(phase, owner[0], ran, bound_s))
+        report.motions.append(MotionRecord(phase, owner, ran, bound_s))
         return log
 
     def move(q0, q1, phase):
@@ -292,10 +292,11 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
             return report
         q = home
         for cut in stop.cuts:
-            owner[0] = cut.target.id
+            owner = cut.target.id
             t_start = io.time()
             line_bound = time_optimal_line(cut.approach, full)
-            approach = time_line(cut.approach, limits, dt, speed=motion.approach_speed, accel=motion.approach_accel)
+            approach = (time_line(cut.approach, limits, dt, speed=motion.approach_speed, accel=motion.approach_accel)
+                        if approach_driver is None else None)  # a driver makes its own way in and out
             aborted = False
             for q_next in (*cut.via, cut.q_pre):
                 aborted = aborted or move(q, q_next, "to_pre").aborted
@@ -306,7 +307,7 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
                 t1 = io.time()
                 way_in = approach_driver(executor, cut, mount.world_from_base(io.base_x()), on_step, tripped)
                 report.arm_time += io.time() - t1
-                report.motions.append(MotionRecord("approach", owner[0], io.time() - t1, line_bound))
+                report.motions.append(MotionRecord("approach", owner, io.time() - t1, line_bound))
             else:
                 way_in = arm(approach, "approach", line_bound, tripped)
             aborted = aborted or way_in.aborted

@@ -109,8 +109,9 @@ def _ruckig(q0: np.ndarray, q1: np.ndarray, limits: Limits, dt: float) -> JointT
 
 
 def _segment_limits(d: np.ndarray, limits: Limits) -> Limits | None:
-    """Limits of the path parameter u in [0, 1] along the joint segment ``d`` [rad]: the tightest of the
-    moving joints' limits over their travel (None: no joint moves)."""
+    """Limits of the path parameter u in [0, 1] along the joint segment ``d`` [rad] (or of any path parameter
+    whose joints move ``d`` per unit of it): the tightest of the moving joints' limits over their travel
+    (None: no joint moves)."""
     moving = np.abs(d) > 1e-12
     if not np.any(moving):
         return None
@@ -151,13 +152,8 @@ def time_optimal_line(path: "LinePath", limits: Limits) -> float:
     if L <= 0.0:
         return 0.0
     slope = np.max(np.abs(np.diff(path.q, axis=0)) / np.diff(path.s)[:, None], axis=0)
-    moving = slope > 1e-12
-    if not np.any(moving):
-        return 0.0
-    s_lim = Limits(np.array([np.min(limits.v[moving] / slope[moving])]),
-                   np.array([np.min(limits.a[moving] / slope[moving])]),
-                   np.array([np.min(limits.j[moving] / slope[moving])]))
-    return float(_ruckig_plan(np.zeros(1), np.array([L]), s_lim).duration)
+    s_lim = _segment_limits(slope, limits)  # per metre of s, as the segment's are per unit of u
+    return 0.0 if s_lim is None else float(_ruckig_plan(np.zeros(1), np.array([L]), s_lim).duration)
 
 
 def scalar_profile(length: float, v: float, a: float, j: float, dt: float) -> JointTrajectory:
