@@ -72,25 +72,15 @@ def motions_of_runs(dirs: list[Path]) -> list[dict[str, Any]]:
 
 def motions_of_seeds(seeds: range, approach: Path | None) -> list[dict[str, Any]]:
     """The motions of one PruneVine-v0 episode per seed (every ground-truth cut of the small vine), with the
-    approach parameters as a constant action, as the tuner evaluates them."""
-    import numpy as np
+    approach parameters as a constant action, as the tuner evaluates them (:func:`vinebench.tune.episode_steps`)."""
     from tqdm import tqdm
 
     from vinebench.approach import ApproachParams
-    from vinebench.envs.prune_vine import PruneVineEnv
+    from vinebench.tune import episode_steps
 
     params = ApproachParams.from_json(approach) if approach else ApproachParams()
-    found = []
-    for seed in tqdm(seeds, desc="vines", unit="vine", file=sys.stderr):
-        env = PruneVineEnv(vine_seed=int(seed))
-        env.reset(seed=int(seed))
-        action = params.vector(env.param_names).astype(np.float32)
-        done = False
-        while not done:
-            _, _, done, _, info = env.step(action)
-            found += info["attempt"].get("motions") or []
-        env.close()
-    return found
+    return [m for seed in tqdm(seeds, desc="vines", unit="vine", file=sys.stderr)
+            for _, info in episode_steps(params, seed) for m in info["attempt"].get("motions") or []]
 
 
 def main() -> None:

@@ -47,7 +47,7 @@ import sys
 import time
 import warnings
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
 
 from vinebench.approach import RANGES, ApproachParams, tunable
 from vinebench.errors import UsageError
@@ -108,22 +108,32 @@ HEARTBEAT_S = 30
 GRACE_PERIOD_S = 120
 
 
-def evaluate_vine(params: ApproachParams, seed: int, robot: str = "panda") -> dict[str, Any]:
-    """One PruneVine-v0 episode (the small vine of ``seed``, reset with ``seed``) with constant ``params``:
-    the vine's record (:data:`VINE_KEYS`)."""
+def episode_steps(params: ApproachParams, seed: int, robot: str = "panda") -> Iterator[tuple[float, dict[str, Any]]]:
+    """The (reward, info) of each step of one PruneVine-v0 episode (the small vine of ``seed``, reset with
+    ``seed``) with constant ``params``: one ground-truth cut a step, its attempt in ``info["attempt"]``."""
     import numpy as np
 
-    from vinebench.attempts import CutAttempt
     from vinebench.envs.prune_vine import PruneVineEnv
 
     env = PruneVineEnv(vine_seed=int(seed), robot=robot)
-    env.reset(seed=int(seed))
-    action = params.vector(env.param_names).astype(np.float32)
+    try:
+        env.reset(seed=int(seed))
+        action = params.vector(env.param_names).astype(np.float32)
+        done = False
+        while not done:
+            _, reward, done, _, info = env.step(action)
+            yield reward, info
+    finally:
+        env.close()
+
+
+def evaluate_vine(params: ApproachParams, seed: int, robot: str = "panda") -> dict[str, Any]:
+    """One PruneVine-v0 episode (:func:`episode_steps`): the vine's record (:data:`VINE_KEYS`)."""
+    from vinebench.attempts import CutAttempt
+
     gt = ok = executed = damaging = violations = 0
     sim_time = 0.0
-    done = False
-    while not done:
-        _, reward, done, _, info = env.step(action)
+    for reward, info in episode_steps(params, seed, robot):
         gt += 1
         ok += int(reward > 0)
         damaging += info["damaging"]
@@ -131,7 +141,6 @@ def evaluate_vine(params: ApproachParams, seed: int, robot: str = "panda") -> di
         if info["executed"]:
             executed += 1
             sim_time += info["sim_time_s"]
-    env.close()
     return vine_record(int(seed), gt, ok, executed, damaging, violations, sim_time)
 
 
