@@ -180,7 +180,10 @@ class CutMotion:
     retreat_speed [m/s] (None: the approach's, on the reversed approach) / retreat_accel [m/s^2]: the
     straight way back out; close_dwell_s [s]: hold at the cut pose before the shear closes (a pushed cane
     settles); close_timeout_s [s]: longest the shear may take to close; open_time_s [s]: hold while it
-    opens (0: it opens on the way out)."""
+    opens (0: it opens on the way out); near_wood_m [m] / near_wood_speed [m/s]: the stretch of the line
+    next to the cut pose (the approach's last, the retreat's first near_wood_m), where the open jaw passes
+    the cut cane and its neighbours, runs at no more than near_wood_speed (a guarded move: fast in free
+    space, slow where a touch would press a kept cane; near_wood_m 0: no such stretch)."""
 
     approach_speed: float = 0.05
     approach_accel: float = 0.5
@@ -189,6 +192,19 @@ class CutMotion:
     close_dwell_s: float = 0.0
     close_timeout_s: float = 0.5
     open_time_s: float = 0.0
+    near_wood_m: float = 0.0
+    near_wood_speed: float = 0.1
+
+    def line(self, path, limits, dt: float, retreat: bool = False):
+        """The straight approach along ``path`` (a :class:`control.trajectory.LinePath` from the pre-cut
+        to the cut pose), or with ``retreat`` the way back out (run it reversed), timed as this motion says."""
+        from control.trajectory import time_line
+
+        speed, accel = self.approach_speed, self.approach_accel
+        if retreat:
+            speed, accel = self.retreat_speed or self.approach_speed, self.retreat_accel
+        return time_line(path, limits, dt, speed=speed, accel=accel, slow_length=self.near_wood_m,
+                         slow_speed=self.near_wood_speed)
 
 
 @dataclass(frozen=True)
@@ -256,7 +272,7 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
     ``approach_driver`` (:class:`ApproachDriver`, e.g. a learned policy) drives each approach instead of the
     straight line; the arm then closes where the driver left it and goes back to the pre-cut pose point to point.
     """
-    from control.trajectory import Limits, point_to_point, time_line, time_optimal_line, time_optimal_segment
+    from control.trajectory import Limits, point_to_point, time_optimal_line, time_optimal_segment
 
     robot, io = executor.robot, executor.io
     dt = io.control_dt
@@ -295,8 +311,7 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
             owner = cut.target.id
             t_start = io.time()
             line_bound = time_optimal_line(cut.approach, full)
-            approach = (time_line(cut.approach, limits, dt, speed=motion.approach_speed, accel=motion.approach_accel)
-                        if approach_driver is None else None)  # a driver makes its own way in and out
+            approach = motion.line(cut.approach, limits, dt) if approach_driver is None else None  # a driver makes its own way in and out
             aborted = False
             for q_next in (*cut.via, cut.q_pre):
                 aborted = aborted or move(q, q_next, "to_pre").aborted
@@ -347,8 +362,7 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
                 else:
                     retreat = approach
                     if motion.retreat_speed is not None or motion.retreat_accel != motion.approach_accel:
-                        retreat = time_line(cut.approach, limits, dt, speed=motion.retreat_speed or motion.approach_speed,
-                                            accel=motion.retreat_accel)
+                        retreat = motion.line(cut.approach, limits, dt, retreat=True)
                     aborted = aborted or arm(retreat.reversed(), "retreat", line_bound).aborted
             report.cuts.append(CutRecord(cut.target.id, stop.x, t_start, t_cut, io.time(), err, closed, aborted,
                                          stopped))

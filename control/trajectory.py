@@ -161,6 +161,50 @@ def scalar_profile(length: float, v: float, a: float, j: float, dt: float) -> Jo
     return _ruckig(np.zeros(1), np.array([length]), Limits(np.array([v]), np.array([a]), np.array([j])), dt)
 
 
+def _ruckig_to(s0: float, v0: float, s1: float, v1: float, v: float, a: float, j: float) -> ruckig.Trajectory:
+    """Time-optimal 1-DoF profile from position ``s0`` at speed ``v0`` to ``s1`` at speed ``v1`` (zero
+    acceleration at both ends) within speed ``v``, acceleration ``a`` and jerk ``j``."""
+    inp = ruckig.InputParameter(1)
+    inp.current_position, inp.current_velocity, inp.current_acceleration = [s0], [v0], [0.0]
+    inp.target_position, inp.target_velocity, inp.target_acceleration = [s1], [v1], [0.0]
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [v], [a], [j]
+    traj = ruckig.Trajectory(1)
+    result = ruckig.Ruckig(1).calculate(inp, traj)
+    if result not in (ruckig.Result.Working, ruckig.Result.Finished):
+        raise TrajectoryError(f"ruckig could not plan the motion: {result}")
+    return traj
+
+
+def slowed_end_profile(length: float, v: float, a: float, j: float, dt: float, slow_length: float,
+                       slow_speed: float) -> JointTrajectory:
+    """Jerk-limited rest-to-rest profile of s from 0 to ``length`` [m] whose last ``slow_length`` [m] run
+    at no more than ``slow_speed`` [m/s]: time-optimal at ``v``, ``a``, ``j`` to the start of that stretch,
+    arriving at ``slow_speed``, then time-optimal within ``slow_speed`` to rest at the end. With no such
+    stretch (``slow_length`` 0, or ``slow_speed`` not below ``v``) it is :func:`scalar_profile`; where the
+    fast stretch is too short to slow down in without backing up, the whole line runs at ``slow_speed``."""
+    slow_length = min(max(float(slow_length), 0.0), float(length))
+    if slow_length <= 0.0 or slow_speed >= v:
+        return scalar_profile(length, v, a, j, dt)
+    if slow_length >= length:
+        return scalar_profile(length, slow_speed, a, j, dt)
+    pieces = [_ruckig_to(0.0, 0.0, length - slow_length, slow_speed, v, a, j),
+              _ruckig_to(length - slow_length, slow_speed, length, 0.0, slow_speed, a, j)]
+    # a fast stretch shorter than the slow-down needs would make ruckig overshoot and come back
+    for piece in pieces:
+        ts = np.linspace(0.0, piece.duration, 64)
+        if min(piece.at_time(float(t))[1][0] for t in ts) < -1e-9:
+            return scalar_profile(length, slow_speed, a, j, dt)
+    T0 = pieces[0].duration
+    T = T0 + pieces[1].duration
+    t = np.arange(max(1, int(np.ceil(T / dt - 1e-9))) + 1) * dt
+    q, dq, ddq = (np.empty((len(t), 1)) for _ in range(3))
+    for i, ti in enumerate(t):
+        ti = min(ti, T)
+        p, vel, acc = pieces[0].at_time(ti) if ti <= T0 else pieces[1].at_time(ti - T0)
+        q[i], dq[i], ddq[i] = p, vel, acc
+    return JointTrajectory(t, q, dq, ddq)
+
+
 #: [1/s] jerk over acceleration of a straight tool line's speed profile when no jerk is given.
 LINE_JERK_PER_ACCEL = 10.0
 
@@ -208,21 +252,25 @@ def time_line(
     speed: float = 0.05,
     accel: float = 0.5,
     jerk: float | None = None,
+    slow_length: float = 0.0,
+    slow_speed: float | None = None,
 ) -> JointTrajectory:
     """Time a :class:`LinePath` with a jerk-limited tool speed profile (``speed`` [m/s], ``accel`` [m/s^2],
     ``jerk`` [m/s^3]; None: :data:`LINE_JERK_PER_ACCEL` times ``accel``, a 0.1 s ramp to full acceleration);
-    the joints follow q(s) by cubic spline. The speed is halved until the joint velocity and acceleration
-    limits hold."""
+    the joints follow q(s) by cubic spline. The last ``slow_length`` [m] of the line run at no more than
+    ``slow_speed`` [m/s] (:func:`slowed_end_profile`; run the result :meth:`JointTrajectory.reversed` for a
+    slow start). The speeds are halved until the joint velocity and acceleration limits hold."""
     jerk = LINE_JERK_PER_ACCEL * accel if jerk is None else jerk
     spline = CubicSpline(path.s, path.q, axis=0, bc_type="natural")
     d1, d2 = spline.derivative(1), spline.derivative(2)
     L = float(path.s[-1])
     for _ in range(8):
-        prof = scalar_profile(L, speed, accel, jerk, dt)
+        prof = slowed_end_profile(L, speed, accel, jerk, dt, slow_length, speed if slow_speed is None else slow_speed)
         s, sd, sdd = prof.q[:, 0], prof.dq[:, 0], prof.ddq[:, 0]
         qs, q1, q2 = spline(s), d1(s), d2(s)
         traj = JointTrajectory(prof.t, qs, q1 * sd[:, None], q2 * (sd**2)[:, None] + q1 * sdd[:, None])
         if limits.respected_by(traj):
             return traj
         speed, accel, jerk = speed / 2, accel / 2, jerk / 2
+        slow_speed = None if slow_speed is None else slow_speed / 2
     raise TrajectoryError("no approach speed keeps the joints within their limits")

@@ -193,6 +193,54 @@ def test_straight_approach_keeps_the_tool_on_the_line_within_limits(robot):
         assert np.linalg.norm(off) < 1e-3
 
 
+def test_a_slow_stretch_caps_the_speed_next_to_the_cut_and_nowhere_else():
+    """slowed_end_profile: rest to rest over the whole length, never backwards, within slow_speed over the
+    last slow_length, at the fast profile's speed before it; no stretch gives scalar_profile exactly."""
+    from control.trajectory import scalar_profile, slowed_end_profile
+
+    dt, L = 0.002, 0.08
+    fast = scalar_profile(L, 0.25, 2.0, 20.0, dt)
+    for slow_length, slow_speed in ((0.02, 0.1), (0.03, 0.05), (0.079, 0.1)):
+        prof = slowed_end_profile(L, 0.25, 2.0, 20.0, dt, slow_length, slow_speed)
+        s, v = prof.q[:, 0], prof.dq[:, 0]
+        assert s[0] == 0.0 and abs(s[-1] - L) < 1e-9 and v[0] == 0.0 and abs(v[-1]) < 1e-9
+        assert np.all(np.diff(s) >= -1e-12) and np.all(v >= -1e-9)
+        assert np.max(v[s >= L - slow_length + 1e-9]) <= slow_speed + 1e-9
+        assert np.max(v) <= 0.25 + 1e-9 and prof.duration >= fast.duration
+    longer = slowed_end_profile(L, 0.25, 2.0, 20.0, dt, 0.02, 0.1)
+    assert np.max(longer.dq[:, 0]) > 0.2  # the free stretch still runs fast
+    for none in ((0.0, 0.1), (0.02, 0.25), (0.02, 0.3)):
+        same = slowed_end_profile(L, 0.25, 2.0, 20.0, dt, *none)
+        assert np.array_equal(same.q, fast.q) and np.array_equal(same.t, fast.t)
+
+
+def test_a_cut_motions_near_wood_stretch_slows_the_end_of_the_approach_and_the_start_of_the_retreat(robot):
+    """CutMotion.line: the tool's speed along the line stays within near_wood_speed over the near_wood_m
+    next to the cut pose, on the way in and (run reversed) on the way out; the joints stay within limits."""
+    from control.executor import CutMotion
+
+    T1 = robot.tool_pose(robot.q_home)
+    T0 = T1.copy()
+    T0[:3, 3] -= 0.08 * T1[:3, 2]
+    path = line_path(robot, robot.q_home, T0, T1)
+    limits, dt = Limits.of(robot, 1.0, 1.0), 0.002
+    motion = CutMotion(approach_speed=0.25, approach_accel=2.0, retreat_speed=0.5, retreat_accel=3.0,
+                       near_wood_m=0.02, near_wood_speed=0.1)
+
+    def tool_speed_and_distance(traj):
+        p = np.array([robot.tool_pose(q)[:3, 3] for q in traj.q])
+        speed = np.linalg.norm(np.diff(p, axis=0), axis=1) / dt
+        return speed, np.linalg.norm(p[1:] - T1[:3, 3], axis=1)
+
+    for traj in (motion.line(path, limits, dt), motion.line(path, limits, dt, retreat=True).reversed()):
+        assert limits.respected_by(traj)
+        speed, to_cut = tool_speed_and_distance(traj)
+        assert np.max(speed[to_cut < 0.02 - 1e-3]) <= 0.1 * 1.03
+        assert np.max(speed[to_cut > 0.03]) > 0.15
+    plain = CutMotion(approach_speed=0.25, approach_accel=2.0).line(path, limits, dt)
+    assert motion.line(path, limits, dt).duration > plain.duration
+
+
 def test_the_time_optimal_bound_is_never_above_a_motion_and_equals_one_planned_at_full_limits(robot):
     """time_optimal_s (ruckig at the arm's full limits through the same waypoints) against the motion's
     own duration: below it for every scaled move, equal (to the control period's rounding) at full limits."""

@@ -3,8 +3,9 @@
 One cut (``vinebench.sim_execution.execute_in_sim``)::
 
     joint moves (velocity/acceleration/jerk scales) --> pre-cut pose (standoff_m back along the
-      approach axis) --(approach speed, straight line)--> cut pose --(dwell, close)--> open
-      --(retreat speed, straight line)--> pre-cut pose
+      approach axis) --(approach speed, straight line; the last near_wood_m at most near_wood_speed_mps)-->
+      cut pose --(dwell, close)--> open --(retreat speed, straight line; the first near_wood_m likewise)-->
+      pre-cut pose
 
 The free joint moves between cuts run at ``velocity_scale`` / ``acceleration_scale`` /
 ``jerk_scale`` of the arm's limits (ruckig). ``approach_tilt_deg`` turns the requested
@@ -49,6 +50,8 @@ RANGES: dict[str, tuple[float, float]] = {
     "open_time_s": (0.0, 0.5),
     "retreat_speed_mps": (0.02, 0.50),
     "retreat_accel_mps2": (0.2, 3.0),
+    "near_wood_m": (0.0, 0.08),
+    "near_wood_speed_mps": (0.01, 0.25),
 }
 
 #: ApproachParams field -> :class:`vinebench.sim_execution.MotionParams` field it sets.
@@ -63,6 +66,8 @@ MOTION_FIELDS: dict[str, str] = {
     "open_time_s": "open_time_s",
     "retreat_speed_mps": "retreat_speed",
     "retreat_accel_mps2": "retreat_accel",
+    "near_wood_m": "near_wood_m",
+    "near_wood_speed_mps": "near_wood_speed",
 }
 #: Fields applied before execution, on the planner's side (:meth:`ApproachParams.planner_kwargs`, :meth:`tilt`).
 PLANNER_FIELDS = ("standoff_m", "approach_tilt_deg")
@@ -107,7 +112,10 @@ class ApproachParams:
     open_time_s: time given to open the shear after the cut [s];
     retreat_speed_mps / retreat_accel_mps2: tool speed [m/s] and acceleration [m/s^2] on the straight
         way back out to the pre-cut pose (null speed: the approach's, as the executor retreats on the
-        reversed approach).
+        reversed approach);
+    near_wood_m / near_wood_speed_mps: the last near_wood_m [m] of the approach and the first of the
+        retreat, where the open jaw passes the cut cane and its neighbours, run at no more than
+        near_wood_speed_mps [m/s] (a guarded move; near_wood_m 0: no slow stretch).
     """
 
     standoff_m: float = _default("standoff_m")
@@ -122,6 +130,8 @@ class ApproachParams:
     open_time_s: float = _default("open_time_s")
     retreat_speed_mps: float | None = _default("retreat_speed_mps")
     retreat_accel_mps2: float = _default("retreat_accel_mps2")
+    near_wood_m: float = _default("near_wood_m")
+    near_wood_speed_mps: float = _default("near_wood_speed_mps")
 
     def __post_init__(self) -> None:
         for name, (lo, hi) in RANGES.items():

@@ -471,6 +471,8 @@ class MotionParams:
     straight approach's tool profile; retreat_speed [m/s] (None: approach_speed) / retreat_accel [m/s^2]:
     the retreat along the same line; close_dwell_s [s]: hold at the cut pose before closing;
     close_timeout_s [s]: longest the shear may take to close; open_time_s [s]: hold while it opens;
+    near_wood_m [m] / near_wood_speed [m/s]: the stretch of the approach and the retreat next to the cut
+    pose runs at no more than near_wood_speed (0 m: none; :class:`control.executor.CutMotion`);
     approach_driver: a :class:`control.executor.ApproachDriver` that drives each approach instead of the
     straight line (None: the line; e.g. :class:`vinebench.policy_driver.PolicyApproach`)."""
 
@@ -484,6 +486,8 @@ class MotionParams:
     close_dwell_s: float = 0.0
     close_timeout_s: float = 0.5
     open_time_s: float = 0.0
+    near_wood_m: float = 0.0
+    near_wood_speed: float = 0.1
     approach_driver: Any = None
 
     def limits(self, robot):
