@@ -3,6 +3,8 @@ lost to an interruption, bad input in one line with exit status 2."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import json
 
 import optuna
@@ -166,12 +168,19 @@ def test_a_new_study_minimizes_time_alone_and_pareto_is_a_choice_fixed_for_the_s
     assert "\n" not in str(exc.value)
 
 
-def test_a_new_study_tries_the_fast_corner_right_after_the_defaults(tmp_path, monkeypatch):
+def test_a_new_study_tries_the_fast_corners_right_after_the_defaults(tmp_path, monkeypatch):
     monkeypatch.setattr(tune, "evaluate", _fake_evaluate)
-    tune.run_study(3, range(0, 2), tmp_path / "s", progress=False)
+    tune.run_study(4, range(0, 2), tmp_path / "s", progress=False)
     study = optuna.load_study(study_name=tune.STUDY_NAME, storage=tune.storage_url(None, tmp_path / "s"))
-    first, second = study.trials[:2]
+    first, second, third = study.trials[:3]
     assert first.user_attrs.get("default") and second.user_attrs.get("anchor") == "fast corner"
-    corner = tune.params_of(second)
+    assert third.user_attrs.get("anchor") == "guarded fast corner"
+    corner, guarded = tune.params_of(second), tune.params_of(third)
     assert corner == tune.fast_corner() and corner.velocity_scale == 1.0 and corner.close_dwell_s == 0.0
     assert corner.standoff_m == ApproachParams().standoff_m  # the geometry stays the defaults'
+    assert corner.near_wood_m == ApproachParams().near_wood_m == 0.0
+    assert guarded == tune.guarded_fast_corner() and guarded.near_wood_m > 0.0
+    assert dataclasses.replace(guarded, near_wood_m=0.0, near_wood_speed_mps=ApproachParams().near_wood_speed_mps) == corner
+    tune.run_study(1, range(0, 2), tmp_path / "s", progress=False)  # a later call queues no anchor again
+    study = optuna.load_study(study_name=tune.STUDY_NAME, storage=tune.storage_url(None, tmp_path / "s"))
+    assert [t.user_attrs.get("anchor") for t in study.trials].count("guarded fast corner") == 1

@@ -50,7 +50,7 @@ def test_holdout_writes_holdout_json_with_the_issue_keys(tmp_path, capsys):
     assert (out / "holdout.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     page = (out / "report.html").read_text()
     assert "holdout.png" in page and "study.png" in page and "Held-out vines 7:9" in page
-    assert "held-out 2 vines" in capsys.readouterr().out
+    assert "held-out 2 small vines" in capsys.readouterr().out
 
 
 def test_holdout_alone_on_an_existing_study_with_trials_0(tmp_path, monkeypatch, capsys):
@@ -62,7 +62,7 @@ def test_holdout_alone_on_an_existing_study_with_trials_0(tmp_path, monkeypatch,
     doc = json.loads((out / "holdout.json").read_text())
     assert doc["seeds"] == [10, 11, 12, 13]
     assert (out / "study.db").stat().st_size == before
-    assert "held-out 4 vines" in capsys.readouterr().out
+    assert "held-out 4 small vines" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("argv,words", [
@@ -140,3 +140,40 @@ def test_paired_differences_and_their_bootstrap_intervals():
     lo, hi = p["time_per_cut_relative"]["interval95"]
     assert lo <= p["time_per_cut_relative"]["value"] <= hi < 0
     assert holdout.paired(b, d, timed, np.random.default_rng(0), resamples=2000) == p  # one seeded generator
+
+
+@pytest.mark.slow
+def test_holdout_on_full_vines_runs_whole_trials_as_vinebench_trials_does(tmp_path, monkeypatch, capsys):
+    """--holdout-vines full: each held-out vine is one whole cut trial (exact masks, pipeline points); its
+    record is that trial's metrics, and the report and the closing line say which vines were run."""
+    from vinebench.trial import trial_for_seed
+
+    monkeypatch.setattr(tune, "evaluate", _fake_evaluate())
+    out = tmp_path / "s"
+    tune.run_study(1, range(0, 2), out, progress=False)  # the defaults only: one full trial a vine
+    assert main(["tune", "--trials", "0", "--seeds", "0:2", "--holdout", "9980:9981", "--holdout-vines", "full",
+                 "--out", str(out)]) == 0
+    doc = json.loads((out / "holdout.json").read_text())
+    assert doc["vines"] == "full" and doc["seeds"] == [9980]
+    rec = doc["default"]["per_vine"][0]
+    m = trial_for_seed(9980, tmp_path, {"perception": "oracle", "approach": ApproachParams().to_dict()})["metrics"]
+    assert (rec["gt_cuts"], rec["cuts_succeeded"], rec["cuts_executed"]) == (m["gt_cuts"], m["cuts_succeeded"],
+                                                                             m["cuts_attempted"])
+    assert rec["gt_cuts"] > 3 and rec["time_per_cut_s"] == pytest.approx(m["time_per_cut_s"], abs=1e-3)
+    assert "whole cut trials" in (out / "report.html").read_text()
+    assert "held-out 1 full vines" in capsys.readouterr().out
+    # the small-vine cache is apart: the same seeds on small vines are evaluated again, not read back
+    calls = []
+    monkeypatch.setattr(tune, "evaluate", _fake_evaluate(calls))
+    holdout.run_holdout(tune.open_study(tune.storage_url(None, out), range(0, 2), "panda"), out, [9980], "panda",
+                        progress=False)
+    assert calls
+
+
+@pytest.mark.slow
+def test_held_out_vines_in_worker_processes_give_the_records_of_one_process(tmp_path):
+    p = ApproachParams(velocity_scale=1.0)
+    two = holdout.vine_records(p, [7, 8], "panda", tmp_path / "two", workers=2)
+    one = holdout.vine_records(p, [7, 8], "panda", tmp_path / "one", workers=1)
+    assert two == one and [r["seed"] for r in two] == [7, 8]
+    assert len(list((tmp_path / "two" / holdout.cache_key(p, "panda")).glob("*.json"))) == 2

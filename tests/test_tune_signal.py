@@ -192,8 +192,8 @@ def test_workers_exit_when_the_call_is_killed_and_their_trials_are_failed_on_res
                 study = optuna.load_study(study_name=tune.STUDY_NAME, storage=storage)
             except (KeyError, sqlalchemy.exc.OperationalError):  # the call has not created the study yet
                 continue
-            # trials 0 and 1 (the defaults, the fast corner) run in the call itself; 2 on is a worker's
-            if any(t.state == optuna.trial.TrialState.RUNNING and t.number > 1 for t in study.trials):
+            # the defaults and the anchors run in the call itself; the trials after them are a worker's
+            if any(t.state == optuna.trial.TrialState.RUNNING and t.number > len(tune.ANCHORS) for t in study.trials):
                 break
         workers = _children(proc.pid)
         assert workers

@@ -1,9 +1,12 @@
 """Held-out check of a tuning study: the picked parameters and the defaults on vines nothing was tuned on.
 
-:func:`run_holdout` evaluates both parameter sets (:func:`vinebench.tune.evaluate`, one
-``PruneVine-v0`` episode per vine) on the held-out seeds, vine by vine, caching each vine's record in
-``OUT/holdout/<key>/<seed>.json`` (key: a hash of the parameters and robot) so an interrupted check
-resumes, and writes ``OUT/holdout.json`` (:data:`FORMAT`), ``OUT/holdout.png`` and ``OUT/report.html``.
+:func:`run_holdout` evaluates both parameter sets on the held-out seeds, vine by vine, as :data:`VINES`
+says: ``small`` (the study's own evaluation, :func:`vinebench.tune.evaluate`, one ``PruneVine-v0``
+episode per small vine) or ``full`` (:func:`evaluate_full_vine`: a whole cut trial of the generated vine
+as ``vinebench trials`` runs it, exact masks and the pipeline's pruning points, one platform pass). Each
+vine's record is cached in ``OUT/holdout/<key>/<seed>.json`` (key: a hash of the parameters, robot and
+kind of vine) so an interrupted check resumes, and ``OUT/holdout.json`` (:data:`FORMAT`),
+``OUT/holdout.png`` and ``OUT/report.html`` are written.
 
 Figures per parameter set: the mean over vines of each vine's ``cut_success_rate``; the mean over
 vines of each vine's ``time_per_cut_s`` (simulated seconds per executed cut) over the *timed*
@@ -30,6 +33,10 @@ from vinebench.errors import UsageError
 
 FORMAT = "vinebench.holdout/1"
 VINE_FORMAT = "vinebench.holdout-vine/1"
+#: Which vines the held-out check runs: ``small`` the study's per-cut episodes (platform moved to every
+#: cut's stop), ``full`` whole trials of the generated vines (what ``vinebench trials`` runs).
+VINES = ("small", "full")
+VINE_WORDS = {"small": "the study's per-cut episodes on small vines", "full": "whole cut trials, exact masks"}
 RESAMPLES = 10000
 BOOTSTRAP_SEED = 0
 TIME_RULE = ("time_per_cut_s: mean over the vines where both parameter sets executed at least one cut; "
@@ -45,38 +52,98 @@ def check_holdout(holdout: Sequence[int], study_seeds: Sequence[int]) -> None:
                          f"be ones the study was not tuned on")
 
 
-def cache_key(params: ApproachParams, robot: str) -> str:
-    text = json.dumps({"params": params.to_dict(), "robot": robot}, sort_keys=True)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
+def cache_key(params: ApproachParams, robot: str, vines: str = "small") -> str:
+    key = {"params": params.to_dict(), "robot": robot} | ({} if vines == "small" else {"vines": vines})
+    return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def vine_records(params: ApproachParams, seeds: Sequence[int], robot: str, cache: Path, bar=None) -> list[dict]:
-    """Each seed's vine record for ``params``, read from ``cache`` when it holds that seed for the same
-    parameters and robot, else evaluated and written there atomically."""
+def check_vines(vines: str) -> None:
+    if vines not in VINES:
+        raise UsageError(f"--holdout-vines {vines!r}: choose one of {', '.join(VINES)}")
+
+
+def evaluate_full_vine(params: ApproachParams, seed: int, robot: str = "panda") -> dict[str, Any]:
+    """The record (:func:`vinebench.tune.vine_record`) of one whole cut trial of the generated vine of
+    ``seed`` with ``params``, as ``vinebench trials --perception oracle --approach FILE`` runs it (its files
+    go to a temporary folder and are dropped)."""
+    import tempfile
+
+    from vinebench.trial import trial_for_seed
+    from vinebench.tune import vine_record
+
+    with tempfile.TemporaryDirectory(prefix="vinebench-holdout-") as tmp:
+        m = trial_for_seed(int(seed), Path(tmp), {"perception": "oracle", "robot": robot,
+                                                   "approach": params.to_dict()})["metrics"]
+    return vine_record(int(seed), int(m["gt_cuts"]), int(m["cuts_succeeded"]), int(m["cuts_attempted"]),
+                       int(m["damaging_cuts"]), int(m["limit_violations"]), float(m["sim_time_s"]))
+
+
+def _evaluate(params_doc: dict[str, Any], seed: int, robot: str, vines: str) -> dict[str, Any]:
+    """One vine's record (a worker process's job: the parameters travel as their dict)."""
     from vinebench import tune
+
+    params = ApproachParams.from_dict(params_doc)
+    if vines == "small":
+        return tune.evaluate(params, [int(seed)], robot)["per_vine"][0]
+    return evaluate_full_vine(params, int(seed), robot)
+
+
+def _cached(path: Path, params: ApproachParams, robot: str) -> dict[str, Any] | None:
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    ok = (isinstance(doc, dict) and doc.get("format") == VINE_FORMAT and doc.get("params") == params.to_dict()
+          and doc.get("robot") == robot)
+    return doc["record"] if ok else None
+
+
+def vine_records(params: ApproachParams, seeds: Sequence[int], robot: str, cache: Path, bar=None,
+                 vines: str = "small", workers: int = 1) -> list[dict]:
+    """Each seed's vine record for ``params``, read from ``cache`` when it holds that seed for the same
+    parameters, robot and kind of vine (:data:`VINES`), else evaluated (in ``workers`` spawned processes
+    when more than one) and written there atomically as soon as it is done."""
     from vinebench.io import write_json
 
-    folder = cache / cache_key(params, robot)
+    folder = cache / cache_key(params, robot, vines)
     folder.mkdir(parents=True, exist_ok=True)
-    records = []
-    for seed in seeds:
-        path = folder / f"{int(seed):06d}.json"
-        rec = None
-        if path.is_file():
-            try:
-                doc = json.loads(path.read_text())
-            except (OSError, ValueError):
-                doc = None
-            if (isinstance(doc, dict) and doc.get("format") == VINE_FORMAT and doc.get("params") == params.to_dict()
-                    and doc.get("robot") == robot):
-                rec = doc["record"]
-        if rec is None:
-            rec = tune.evaluate(params, [int(seed)], robot)["per_vine"][0]
-            write_json(path, {"format": VINE_FORMAT, "params": params.to_dict(), "robot": robot, "record": rec})
-        records.append(rec)
+    paths = {int(s): folder / f"{int(s):06d}.json" for s in seeds}
+    records: dict[int, dict] = {}
+    for seed, path in paths.items():
+        rec = _cached(path, params, robot) if path.is_file() else None
+        if rec is not None:
+            records[seed] = rec
+            if bar is not None:
+                bar.update(1)
+    todo = [s for s in paths if s not in records]
+
+    def keep(seed: int, rec: dict) -> None:
+        write_json(paths[seed], {"format": VINE_FORMAT, "params": params.to_dict(), "robot": robot, "record": rec})
+        records[seed] = rec
         if bar is not None:
             bar.update(1)
-    return records
+
+    if workers <= 1 or len(todo) <= 1:
+        for seed in todo:
+            keep(seed, _evaluate(params.to_dict(), seed, robot, vines))
+    else:
+        import multiprocessing
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+        from vinebench.runner import _stop_workers
+
+        pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=multiprocessing.get_context("spawn"))
+        try:
+            pending = {pool.submit(_evaluate, params.to_dict(), s, robot, vines): s for s in todo}
+            while pending:
+                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    keep(pending.pop(fut), fut.result())
+        except BaseException:
+            _stop_workers(pool)
+            raise
+        pool.shutdown()
+    return [records[int(s)] for s in seeds]
 
 
 def bootstrap_mean(values: np.ndarray, rng: np.random.Generator, resamples: int = RESAMPLES) -> list[float]:
@@ -136,9 +203,10 @@ def paired(best: list[dict], default: list[dict], timed: list[bool], rng: np.ran
     }
 
 
-def run_holdout(study, out: Path, seeds: Sequence[int], robot: str, *, resamples: int = RESAMPLES,
-                bootstrap_seed: int = BOOTSTRAP_SEED, progress: bool = True) -> dict[str, Any]:
-    """Evaluate the study's pick and its defaults on ``seeds``; write holdout.json, holdout.png, report.html."""
+def run_holdout(study, out: Path, seeds: Sequence[int], robot: str, *, vines: str = "small", workers: int = 1,
+                resamples: int = RESAMPLES, bootstrap_seed: int = BOOTSTRAP_SEED, progress: bool = True) -> dict[str, Any]:
+    """Evaluate the study's pick and its defaults on ``seeds`` (``vines``: :data:`VINES`; ``workers``
+    processes); write holdout.json, holdout.png, report.html."""
     from tqdm import tqdm
 
     from vinebench import tune
@@ -149,12 +217,13 @@ def run_holdout(study, out: Path, seeds: Sequence[int], robot: str, *, resamples
     best_p, default_p = tune.params_of(best_t), ApproachParams()
     seeds = [int(s) for s in seeds]
     cache = out / "holdout"
+    check_vines(vines)
     same = cache_key(best_p, robot) == cache_key(default_p, robot)
     bar = tqdm(total=len(seeds) * (1 if same else 2), desc="holdout", unit="vine", file=sys.stderr,
                disable=not progress)
     try:
-        d_rec = vine_records(default_p, seeds, robot, cache, bar)
-        b_rec = d_rec if same else vine_records(best_p, seeds, robot, cache, bar)
+        d_rec = vine_records(default_p, seeds, robot, cache, bar, vines, workers)
+        b_rec = d_rec if same else vine_records(best_p, seeds, robot, cache, bar, vines, workers)
     finally:
         bar.close()
     timed = [bool(b["cuts_executed"] and d["cuts_executed"]) for b, d in zip(b_rec, d_rec)]
@@ -164,6 +233,7 @@ def run_holdout(study, out: Path, seeds: Sequence[int], robot: str, *, resamples
         "seeds": seeds,
         "study_seeds": study.user_attrs.get("seeds"),
         "robot": robot,
+        "vines": vines,
         "same_params": same,
         "time_rule": TIME_RULE,
         "bootstrap": {"resamples": resamples, "seed": bootstrap_seed, "unit": "vine", "percentiles": [2.5, 97.5]},
@@ -255,7 +325,7 @@ def render_report(study: dict[str, Any], hold: dict[str, Any] | None) -> str:
         rel = p["time_per_cut_relative"]
         parts += [
             f"<h2>Held-out vines {hold['seeds'][0]}:{hold['seeds'][-1] + 1} ({p['vines']} vines, "
-            f"{p['vines_timed']} timed)</h2>",
+            f"{p['vines_timed']} timed; {e(VINE_WORDS[hold.get('vines', 'small')])})</h2>",
             f"<p>{e(hold['time_rule'])}. Intervals: 95 % percentile bootstrap over vines, "
             f"{hold['bootstrap']['resamples']} resamples, seed {hold['bootstrap']['seed']}.</p>",
             "<table><tr><th></th><th>cut success rate</th><th>time per cut [s]</th><th>pooled time per cut [s]</th>"
@@ -297,7 +367,7 @@ def summary_line(hold: dict[str, Any]) -> str:
     """The command's closing line on the held-out vines."""
     b, d, p = hold["best"], hold["default"], hold["paired"]
     cs, rel = p["cut_success_rate"], p["time_per_cut_relative"]
-    return (f"held-out {p['vines']} vines: pick success {b['cut_success_rate']:.3f}, {_fmt(b['time_per_cut_s'], '.2f')} "
+    return (f"held-out {p['vines']} {hold.get('vines', 'small')} vines: pick success {b['cut_success_rate']:.3f}, {_fmt(b['time_per_cut_s'], '.2f')} "
             f"s/cut; defaults {d['cut_success_rate']:.3f}, {_fmt(d['time_per_cut_s'], '.2f')} s/cut; paired success "
             f"{cs['mean']:+.4f} [{_fmt(cs['interval95'][0], '+.4f')}, {_fmt(cs['interval95'][1], '+.4f')}], "
             f"time {_fmt(rel['value'], '+.1%')} [{_fmt(rel['interval95'][0], '+.1%')}, "

@@ -40,6 +40,7 @@ pruned trials, the Pareto front), ``study.png``; with held-out seeds :mod:`vineb
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import os
 import shutil
@@ -92,6 +93,9 @@ FAST_END: dict[str, str] = {
     "acceleration_scale": "high", "jerk_scale": "high", "close_dwell_s": "low", "open_time_s": "low",
     "retreat_speed_mps": "high", "retreat_accel_mps2": "high",
 }
+#: The near-wood stretch of :func:`guarded_fast_corner`: the approach's last and the retreat's first 2 cm at
+#: no more than 0.15 m/s (between the defaults' approach and retreat speeds).
+NEAR_WOOD_GUARD: dict[str, float] = {"near_wood_m": 0.02, "near_wood_speed_mps": 0.15}
 #: Random start-up trials of the TPE sampler.
 N_STARTUP_TRIALS = 8
 #: How often a worker process checks that the call that started it is still alive [s].
@@ -321,22 +325,37 @@ def enqueue_defaults(study) -> None:
 def fast_corner() -> ApproachParams:
     """The defaults with every parameter that only sets a pace at the fast end of its range (:data:`FAST_END`):
     the arm's full joint limits, the fastest tool speeds and accelerations, no dwell, no wait for the shear to
-    open. The geometry (stand-off, tilt) and the close timeout stay the defaults'."""
+    open. The geometry (stand-off, tilt), the close timeout and the near-wood stretch stay the defaults'."""
     return ApproachParams(**{n: RANGES[n][0 if end == "low" else 1] for n, end in FAST_END.items()})
 
 
-def enqueue_fast_corner(study) -> bool:
-    """Queue :func:`fast_corner` as the trial after the defaults, unless the study has it (a killed one is
-    queued again): the point a time objective is drawn to, so the sampler sees at once how fast a feasible
-    cut can be instead of finding that corner of a 12-dimensional box by chance. Returns whether it queued."""
+def guarded_fast_corner() -> ApproachParams:
+    """:func:`fast_corner` with the near-wood stretch of :data:`NEAR_WOOD_GUARD`: as fast in free space, but
+    as slow as a hand near the wood, where a fast jaw drags a kept cane."""
+    return dataclasses.replace(fast_corner(), **NEAR_WOOD_GUARD)
+
+
+#: Queued trials after the defaults (user attribute ``anchor``), in this order: the points a time objective
+#: is drawn to, so the sampler sees at once how fast a feasible cut can be instead of finding those corners of
+#: a box of every parameter by chance.
+ANCHORS = {"fast corner": fast_corner, "guarded fast corner": guarded_fast_corner}
+
+
+def enqueue_anchors(study, limit: int | None = None) -> int:
+    """Queue each of :data:`ANCHORS` the study does not have yet (a failed one is queued again), at most
+    ``limit`` (the trials this call still runs; a later call queues the rest); returns how many were queued."""
     import optuna
 
-    if any(t.user_attrs.get("anchor") == "fast corner" and t.state != optuna.trial.TrialState.FAIL
-           for t in study.get_trials(deepcopy=False)):
-        return False
-    corner = fast_corner()
-    study.enqueue_trial({n: float(corner.vector((n,))[0]) for n in tunable()}, user_attrs={"anchor": "fast corner"})
-    return True
+    have = {t.user_attrs.get("anchor") for t in study.get_trials(deepcopy=False)
+            if t.state != optuna.trial.TrialState.FAIL}
+    queued = 0
+    for name, make in ANCHORS.items():
+        if name in have or (limit is not None and queued >= limit):
+            continue
+        params = make()
+        study.enqueue_trial({n: float(params.vector((n,))[0]) for n in tunable()}, user_attrs={"anchor": name})
+        queued += 1
+    return queued
 
 
 @contextlib.contextmanager
@@ -590,10 +609,12 @@ def plot_study(trials: list, pruned: list, feasible_ids: set[int], best, default
 def run_study(n_trials: int, seeds: Sequence[int], out: Path, *, storage: str | None = None, robot: str = "panda",
               backend: str = "optuna", workers: int = 1, address: str | None = None, sampler_seed: int = 0,
               tolerance: float = SUCCESS_TOLERANCE, holdout: Sequence[int] | None = None,
-              objective_mode: str | None = None, force: bool = False, progress: bool = True) -> dict[str, Any]:
+              objective_mode: str | None = None, force: bool = False, progress: bool = True,
+              holdout_vines: str = "small") -> dict[str, Any]:
     """Run ``n_trials`` more trials of the study in ``out`` (created or continued); write the outputs; with
     ``holdout`` seeds, then evaluate the pick and the defaults on them (:func:`vinebench.holdout.run_holdout`:
-    ``holdout.json``, ``holdout.png``, ``report.html``; the summary gets a ``holdout`` key).
+    ``holdout.json``, ``holdout.png``, ``report.html``; the summary gets a ``holdout`` key), on the small
+    vines or on whole trials as ``holdout_vines`` says (:data:`vinebench.holdout.VINES`).
 
     ``out`` that is a non-empty folder holding neither a study nor vinebench's marker is refused, unless
     ``force`` (then its contents are deleted)."""
@@ -606,9 +627,10 @@ def run_study(n_trials: int, seeds: Sequence[int], out: Path, *, storage: str | 
     if not 0.0 <= tolerance < 1.0:
         raise UsageError(f"--success-tolerance {tolerance:g}: choose a cut success rate in [0, 1)")
     if holdout is not None:
-        from vinebench.holdout import check_holdout
+        from vinebench.holdout import check_holdout, check_vines
 
         check_holdout(holdout, seeds)
+        check_vines(holdout_vines)
     out = check_output_dir(out, force=force, accept=STUDY_FILES)
     url = storage_url(storage, out)
     if n_trials == 0 and storage is None and not (out / "study.db").is_file():
@@ -634,7 +656,7 @@ def run_study(n_trials: int, seeds: Sequence[int], out: Path, *, storage: str | 
             _optimize_embedded(study, 1, seeds, robot, tolerance, progress, desc="tune (defaults)")
             n_trials -= 1
         if n_trials:
-            enqueue_fast_corner(study)
+            enqueue_anchors(study, n_trials)
             # Queued trials run here, before any worker starts: two processes may pop the same queued trial.
             queued = len(study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.WAITING,)))
             if queued and (workers > 1 or backend == "ray"):
@@ -656,7 +678,8 @@ def run_study(n_trials: int, seeds: Sequence[int], out: Path, *, storage: str | 
         if holdout is not None:
             from vinebench.holdout import run_holdout
 
-            summary["holdout"] = run_holdout(study, out, holdout, robot, progress=progress)
+            summary["holdout"] = run_holdout(study, out, holdout, robot, vines=holdout_vines,
+                                             workers=workers if backend == "optuna" else 1, progress=progress)
         return summary
 
 

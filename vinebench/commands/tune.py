@@ -29,6 +29,9 @@ def add_parser(sub) -> None:
     p.add_argument("--holdout", default=None,
                    help="A:B after the search, run the pick and the defaults on seeds A to B-1 (not the study's): "
                         "holdout.json, holdout.png, report.html")
+    p.add_argument("--holdout-vines", choices=("small", "full"), default="small",
+                   help="what the held-out check runs: small, the study's per-cut episodes on small vines (default); "
+                        "full, whole cut trials of the generated vines as vinebench trials runs them (exact masks)")
     p.add_argument("--ray-address", default=None, help="Ray cluster address for --backend ray (default: start Ray here)")
     p.add_argument("--robot", default="panda", help="example-robot-data arm (default panda)")
     p.add_argument("--sampler-seed", type=int, default=0, help="seed of Optuna's TPE sampler (default 0)")
@@ -59,7 +62,8 @@ def run(args) -> int:
     tolerance = SUCCESS_TOLERANCE if args.success_tolerance is None else args.success_tolerance
     summary = run_study(args.trials, seeds, args.out, storage=args.storage, robot=args.robot, backend=args.backend,
                         workers=workers, address=args.ray_address, sampler_seed=args.sampler_seed,
-                        tolerance=tolerance, holdout=holdout, objective_mode=args.objective, force=args.force)
+                        tolerance=tolerance, holdout=holdout, objective_mode=args.objective, force=args.force,
+                        holdout_vines=args.holdout_vines)
     best, default = summary["best"], summary["default"]
     print(f"{summary['trials_complete']} trials complete ({summary['trials_feasible']} feasible), "
           f"{summary['trials_pruned']} pruned: pick (trial {best['trial']}"
