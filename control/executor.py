@@ -172,6 +172,10 @@ class ApproachGuard:
         return info.phase == "approach" and bool(np.max(np.abs(info.demand) / robot.tau_max) >= self.torque_ratio)
 
 
+#: [s] how often the arm, holding at the cut pose for a pushed neighbour to leave the jaw, looks again.
+SETTLE_CHECK_S = 0.02
+
+
 @dataclass(frozen=True)
 class CutMotion:
     """How the tool moves at a cut, between the pre-cut pose and the cut pose.
@@ -183,7 +187,10 @@ class CutMotion:
     opens (0: it opens on the way out); near_wood_m [m] / near_wood_speed [m/s]: the stretch of the line
     next to the cut pose (the approach's last, the retreat's first near_wood_m), where the open jaw passes
     the cut cane and its neighbours, runs at no more than near_wood_speed (a guarded move: fast in free
-    space, slow where a touch would press a kept cane; near_wood_m 0: no such stretch)."""
+    space, slow where a touch would press a kept cane; near_wood_m 0: no such stretch); settle_timeout_s [s]:
+    when the check before closing finds a neighbour pushed into the open jaw, how long the arm may hold at
+    the cut pose, looking again every :data:`SETTLE_CHECK_S`, for it to swing back out (0: the cut is
+    withheld at once)."""
 
     approach_speed: float = 0.05
     approach_accel: float = 0.5
@@ -194,6 +201,7 @@ class CutMotion:
     open_time_s: float = 0.0
     near_wood_m: float = 0.0
     near_wood_speed: float = 0.1
+    settle_timeout_s: float = 0.0
 
     def line(self, path, limits, dt: float, retreat: bool = False):
         """The straight approach along ``path`` (a :class:`control.trajectory.LinePath` from the pre-cut
@@ -262,9 +270,10 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
     ptp through the cut's via poses -> pre-cut, straight approach, [dwell], close, open, retreat (as
     ``motion``, a :class:`CutMotion`, says); home at the end.
 
-    ``before_close(cut) -> bool``: asked at the end of each approach (after the dwell); False leaves the
-    shear open (the cut is not made, the arm retreats), e.g. when a pushed neighbour now lies between the
-    blades. ``guard`` (:class:`ApproachGuard`) stops an approach that presses too hard: that cut is not
+    ``before_close(cut) -> bool``: asked at the end of each approach (after the dwell), e.g. whether a pushed
+    neighbour now lies between the blades; while it says False the arm holds and asks again, up to
+    ``motion.settle_timeout_s`` (phase ``dwell``); still False leaves the shear open (the cut is not
+    made, the arm retreats). ``guard`` (:class:`ApproachGuard`) stops an approach that presses too hard: that cut is not
     made either. ``limits`` is a :class:`control.trajectory.Limits` for the joint moves and the lines.
     The measured arm joints feed the kinematic model to give the tool position at the cut instant (the
     same computation a real arm allows). Every arm motion is kept in ``report.motions`` with its
@@ -350,7 +359,16 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
                 else:
                     aborted = aborted or move(q_hold, cut.q_pre, "retreat").aborted
             elif not aborted:
-                if before_close is None or before_close(cut):
+                clear = before_close is None or before_close(cut)
+                waited = 0.0
+                while not clear and not aborted and waited < motion.settle_timeout_s - 1e-9:
+                    step = min(SETTLE_CHECK_S, motion.settle_timeout_s - waited)
+                    t1 = io.time()
+                    aborted = executor.hold(q_close, step, on_step, "dwell").aborted
+                    report.arm_time += io.time() - t1
+                    waited += step
+                    clear = before_close(cut)
+                if clear and not aborted:
                     t1 = io.time()
                     aborted = executor.shear(True, q_close, timeout=motion.close_timeout_s, on_step=on_step).aborted
                     closed = io.shear_closed()

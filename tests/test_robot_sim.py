@@ -224,6 +224,40 @@ def test_before_close_false_leaves_the_shear_open_and_retreats():
     assert "close" not in phases and "retreat" in phases
 
 
+def test_the_arm_holds_for_a_pushed_neighbour_to_settle_then_closes_or_gives_up():
+    """settle_timeout_s: while before_close says False the arm holds at the cut pose (phase dwell), asking
+    again every SETTLE_CHECK_S; it closes once the check clears, and withholds the cut after the timeout."""
+    from control.executor import SETTLE_CHECK_S
+
+    robot, sim = _bare_world("panda")
+    plan = Planner(robot, rng=np.random.default_rng(0)).plan(
+        [target_from_axes("c", [0.1, 0.0, 1.0], [1, 0, 0], [0, 1, 0], 0.01)], base_x0=0.0)
+
+    def run(timeout, clear_after):
+        asked, dwell = [], []
+
+        def check(cut):
+            asked.append(sim.data.time)
+            return len(asked) > clear_after
+
+        def on_step(info):
+            if info.phase == "dwell":
+                dwell.append(info)
+
+        report = execute_plan(Executor(robot, sim), plan, Limits.of(robot), on_step,
+                              motion=CutMotion(settle_timeout_s=timeout), before_close=check)
+        return report, asked, len(dwell) * sim.control_dt
+
+    report, asked, held = run(0.3, 3)  # clear at the fourth look
+    assert report.cuts[0].closed and len(asked) == 4
+    assert held == pytest.approx(3 * SETTLE_CHECK_S, abs=sim.control_dt + 1e-9)
+    report, asked, held = run(0.1, 1000)  # never clear: five more looks, then the shear stays open
+    assert not report.cuts[0].closed and len(asked) == 1 + round(0.1 / SETTLE_CHECK_S)
+    assert held == pytest.approx(0.1, abs=sim.control_dt + 1e-9)
+    report, asked, held = run(0.0, 1000)  # no settling: withheld at once, no hold
+    assert not report.cuts[0].closed and len(asked) == 1 and held == 0.0
+
+
 def test_simulated_cuts_are_deterministic():
     def run():
         robot, sim = _bare_world("ur5")

@@ -180,7 +180,8 @@ def test_a_new_study_tries_the_fast_corners_right_after_the_defaults(tmp_path, m
     assert corner.standoff_m == ApproachParams().standoff_m  # the geometry stays the defaults'
     assert corner.near_wood_m == ApproachParams().near_wood_m == 0.0
     assert guarded == tune.guarded_fast_corner() and guarded.near_wood_m > 0.0
-    assert dataclasses.replace(guarded, near_wood_m=0.0, near_wood_speed_mps=ApproachParams().near_wood_speed_mps) == corner
+    assert guarded.settle_timeout_s > 0.0 and corner.settle_timeout_s == ApproachParams().settle_timeout_s
+    assert dataclasses.replace(guarded, **{k: getattr(ApproachParams(), k) for k in tune.GUARD}) == corner
     tune.run_study(1, range(0, 2), tmp_path / "s", progress=False)  # a later call queues no anchor again
     study = optuna.load_study(study_name=tune.STUDY_NAME, storage=tune.storage_url(None, tmp_path / "s"))
     assert [t.user_attrs.get("anchor") for t in study.trials].count("guarded fast corner") == 1

@@ -52,6 +52,7 @@ RANGES: dict[str, tuple[float, float]] = {
     "retreat_accel_mps2": (0.2, 3.0),
     "near_wood_m": (0.0, 0.08),
     "near_wood_speed_mps": (0.01, 0.25),
+    "settle_timeout_s": (0.0, 1.0),
 }
 
 #: ApproachParams field -> :class:`vinebench.sim_execution.MotionParams` field it sets.
@@ -68,6 +69,7 @@ MOTION_FIELDS: dict[str, str] = {
     "retreat_accel_mps2": "retreat_accel",
     "near_wood_m": "near_wood_m",
     "near_wood_speed_mps": "near_wood_speed",
+    "settle_timeout_s": "settle_timeout_s",
 }
 #: Fields applied before execution, on the planner's side (:meth:`ApproachParams.planner_kwargs`, :meth:`tilt`).
 PLANNER_FIELDS = ("standoff_m", "approach_tilt_deg")
@@ -115,7 +117,9 @@ class ApproachParams:
         reversed approach);
     near_wood_m / near_wood_speed_mps: the last near_wood_m [m] of the approach and the first of the
         retreat, where the open jaw passes the cut cane and its neighbours, run at no more than
-        near_wood_speed_mps [m/s] (a guarded move; near_wood_m 0: no slow stretch).
+        near_wood_speed_mps [m/s] (a guarded move; near_wood_m 0: no slow stretch);
+    settle_timeout_s: when a neighbour is pushed into the open jaw at the cut pose, how long the arm may
+        hold there for it to swing back out before the cut is withheld [s] (0: withheld at once).
     """
 
     standoff_m: float = _default("standoff_m")
@@ -132,6 +136,7 @@ class ApproachParams:
     retreat_accel_mps2: float = _default("retreat_accel_mps2")
     near_wood_m: float = _default("near_wood_m")
     near_wood_speed_mps: float = _default("near_wood_speed_mps")
+    settle_timeout_s: float = _default("settle_timeout_s")
 
     def __post_init__(self) -> None:
         for name, (lo, hi) in RANGES.items():

@@ -473,6 +473,7 @@ class MotionParams:
     close_timeout_s [s]: longest the shear may take to close; open_time_s [s]: hold while it opens;
     near_wood_m [m] / near_wood_speed [m/s]: the stretch of the approach and the retreat next to the cut
     pose runs at no more than near_wood_speed (0 m: none; :class:`control.executor.CutMotion`);
+    settle_timeout_s [s]: longest hold at the cut pose for a neighbour pushed into the jaw to swing out;
     approach_driver: a :class:`control.executor.ApproachDriver` that drives each approach instead of the
     straight line (None: the line; e.g. :class:`vinebench.policy_driver.PolicyApproach`)."""
 
@@ -488,6 +489,7 @@ class MotionParams:
     open_time_s: float = 0.0
     near_wood_m: float = 0.0
     near_wood_speed: float = 0.1
+    settle_timeout_s: float = 0.0
     approach_driver: Any = None
 
     def limits(self, robot):
@@ -606,6 +608,8 @@ def execute_in_sim(world: SimWorld, plan, *, params: MotionParams = MotionParams
         others = jaw_others(world, T[:3, 3], T[:3, 0], {cut.target.organ_id, *cut.target.touch_ok})
         if others:
             withheld[cut.target.id] = others
+        else:  # clear now (it may have settled while the arm held)
+            withheld.pop(cut.target.id, None)
         return not others
 
     report = run_plan(Executor(robot, sim), plan, params.limits(robot), on_step, motion=params.cut_motion(),

@@ -93,9 +93,10 @@ FAST_END: dict[str, str] = {
     "acceleration_scale": "high", "jerk_scale": "high", "close_dwell_s": "low", "open_time_s": "low",
     "retreat_speed_mps": "high", "retreat_accel_mps2": "high",
 }
-#: The near-wood stretch of :func:`guarded_fast_corner`: the approach's last and the retreat's first 2 cm at
-#: no more than 0.15 m/s (between the defaults' approach and retreat speeds).
-NEAR_WOOD_GUARD: dict[str, float] = {"near_wood_m": 0.02, "near_wood_speed_mps": 0.15}
+#: The guards of :func:`guarded_fast_corner`: the approach's last and the retreat's first 2 cm at no more
+#: than 0.15 m/s (between the defaults' approach and retreat speeds), and up to 0.3 s at the cut pose for a
+#: pushed neighbour to leave the jaw.
+GUARD: dict[str, float] = {"near_wood_m": 0.02, "near_wood_speed_mps": 0.15, "settle_timeout_s": 0.3}
 #: Random start-up trials of the TPE sampler.
 N_STARTUP_TRIALS = 8
 #: How often a worker process checks that the call that started it is still alive [s].
@@ -325,14 +326,15 @@ def enqueue_defaults(study) -> None:
 def fast_corner() -> ApproachParams:
     """The defaults with every parameter that only sets a pace at the fast end of its range (:data:`FAST_END`):
     the arm's full joint limits, the fastest tool speeds and accelerations, no dwell, no wait for the shear to
-    open. The geometry (stand-off, tilt), the close timeout and the near-wood stretch stay the defaults'."""
+    open. The geometry (stand-off, tilt), the close timeout and the guards (:data:`GUARD`) stay the defaults'."""
     return ApproachParams(**{n: RANGES[n][0 if end == "low" else 1] for n, end in FAST_END.items()})
 
 
 def guarded_fast_corner() -> ApproachParams:
-    """:func:`fast_corner` with the near-wood stretch of :data:`NEAR_WOOD_GUARD`: as fast in free space, but
-    as slow as a hand near the wood, where a fast jaw drags a kept cane."""
-    return dataclasses.replace(fast_corner(), **NEAR_WOOD_GUARD)
+    """:func:`fast_corner` with the guards of :data:`GUARD`: as fast in free space, but slow near the wood,
+    where a fast jaw drags a kept cane, and waiting at the cut pose for a neighbour the fast approach
+    pushed into the jaw to swing back out."""
+    return dataclasses.replace(fast_corner(), **GUARD)
 
 
 #: Queued trials after the defaults (user attribute ``anchor``), in this order: the points a time objective
