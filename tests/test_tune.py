@@ -169,19 +169,24 @@ def test_a_new_study_minimizes_time_alone_and_pareto_is_a_choice_fixed_for_the_s
 
 
 def test_a_new_study_tries_the_fast_corners_right_after_the_defaults(tmp_path, monkeypatch):
+    """The anchors are queued after the defaults, in order, once per study; one equal to the defaults or to an
+    earlier anchor is left out."""
     monkeypatch.setattr(tune, "evaluate", _fake_evaluate)
+    corner = tune.fast_corner()
+    assert corner.velocity_scale == 1.0 and corner.close_dwell_s == 0.0 and corner.retreat_accel_mps2 == 3.0
+    assert corner.standoff_m == ApproachParams().standoff_m  # the geometry and the guards stay the defaults'
+    assert {k: getattr(corner, k) for k in tune.GUARD} == {k: getattr(ApproachParams(), k) for k in tune.GUARD}
+    guarded = tune.guarded_fast_corner()
+    assert {k: getattr(guarded, k) for k in tune.GUARD} == tune.GUARD
+    assert dataclasses.replace(guarded, **{k: getattr(ApproachParams(), k) for k in tune.GUARD}) == corner
+    anchors = {"slow": lambda: ApproachParams(velocity_scale=0.3), "defaults": ApproachParams,
+               "slow again": lambda: ApproachParams(velocity_scale=0.3), "fast": lambda: ApproachParams(velocity_scale=0.9)}
+    monkeypatch.setattr(tune, "ANCHORS", anchors)
     tune.run_study(4, range(0, 2), tmp_path / "s", progress=False)
     study = optuna.load_study(study_name=tune.STUDY_NAME, storage=tune.storage_url(None, tmp_path / "s"))
-    first, second, third = study.trials[:3]
-    assert first.user_attrs.get("default") and second.user_attrs.get("anchor") == "fast corner"
-    assert third.user_attrs.get("anchor") == "guarded fast corner"
-    corner, guarded = tune.params_of(second), tune.params_of(third)
-    assert corner == tune.fast_corner() and corner.velocity_scale == 1.0 and corner.close_dwell_s == 0.0
-    assert corner.standoff_m == ApproachParams().standoff_m  # the geometry stays the defaults'
-    assert corner.near_wood_m == ApproachParams().near_wood_m == 0.0
-    assert guarded == tune.guarded_fast_corner() and guarded.near_wood_m > 0.0
-    assert guarded.settle_timeout_s > 0.0 and corner.settle_timeout_s == ApproachParams().settle_timeout_s
-    assert dataclasses.replace(guarded, **{k: getattr(ApproachParams(), k) for k in tune.GUARD}) == corner
+    assert study.trials[0].user_attrs.get("default")
+    assert [t.user_attrs.get("anchor") for t in study.trials[1:3]] == ["slow", "fast"]
+    assert [tune.params_of(t).velocity_scale for t in study.trials[1:3]] == [0.3, 0.9]
     tune.run_study(1, range(0, 2), tmp_path / "s", progress=False)  # a later call queues no anchor again
     study = optuna.load_study(study_name=tune.STUDY_NAME, storage=tune.storage_url(None, tmp_path / "s"))
-    assert [t.user_attrs.get("anchor") for t in study.trials].count("guarded fast corner") == 1
+    assert [t.user_attrs.get("anchor") for t in study.trials].count("fast") == 1 and len(study.trials) == 5

@@ -89,7 +89,8 @@ def _fake_evaluate(calls):
     def run(params: ApproachParams, seeds, robot="panda"):
         calls.append([int(s) for s in seeds])
         ok = 4 if params.standoff_m >= ApproachParams().standoff_m else 0
-        return tune.totals([tune.vine_record(int(s), 4, ok, 4, 0, 0, 4 * 5.0 / params.velocity_scale) for s in seeds])
+        took = 4 * 5.0 * (1.0 + params.close_timeout_s) / params.velocity_scale
+        return tune.totals([tune.vine_record(int(s), 4, ok, 4, 0, 0, took) for s in seeds])
     return run
 
 
@@ -116,7 +117,7 @@ def test_a_feasible_trial_runs_every_rung(tmp_path, monkeypatch):
     out = tmp_path / "s"
     tune.run_study(1, range(0, 8), out, progress=False)
     study = optuna.load_study(study_name=tune.STUDY_NAME, storage=tune.storage_url(None, out))
-    fast = {n: ApproachParams().vector((n,))[0] for n in tunable()} | {"velocity_scale": 1.0}
+    fast = {n: ApproachParams().vector((n,))[0] for n in tunable()} | {"close_timeout_s": 0.1}
     study.enqueue_trial(fast)
     summary = tune.run_study(1, range(0, 8), out, progress=False)
     assert calls[1:] == [[0, 1], [2, 3], [4, 5, 6, 7]]
@@ -130,7 +131,9 @@ def test_worker_seeds_are_distinct_and_reproducible():
 
 
 @pytest.mark.slow
-def test_two_worker_processes_fill_one_study_after_the_defaults(tmp_path):
+def test_two_worker_processes_fill_one_study_after_the_defaults(tmp_path, monkeypatch):
+    # an anchor other than the defaults (the shipped ones are the defaults themselves, so none is queued)
+    monkeypatch.setattr(tune, "ANCHORS", {"fast corner": lambda: ApproachParams(velocity_scale=0.5)})
     out = tmp_path / "s"
     summary = tune.run_study(4, range(1, 2), out, workers=2, progress=False)
     study = optuna.load_study(study_name=tune.STUDY_NAME, storage=tune.storage_url(None, out))
@@ -193,7 +196,8 @@ def test_workers_exit_when_the_call_is_killed_and_their_trials_are_failed_on_res
             except (KeyError, sqlalchemy.exc.OperationalError):  # the call has not created the study yet
                 continue
             # the defaults and the anchors run in the call itself; the trials after them are a worker's
-            if any(t.state == optuna.trial.TrialState.RUNNING and t.number > len(tune.ANCHORS) for t in study.trials):
+            if any(t.state == optuna.trial.TrialState.RUNNING and not t.user_attrs.get("default")
+                   and not t.user_attrs.get("anchor") for t in study.trials):
                 break
         workers = _children(proc.pid)
         assert workers

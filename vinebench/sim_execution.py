@@ -477,19 +477,19 @@ class MotionParams:
     approach_driver: a :class:`control.executor.ApproachDriver` that drives each approach instead of the
     straight line (None: the line; e.g. :class:`vinebench.policy_driver.PolicyApproach`)."""
 
-    velocity_scale: float = 0.8
-    acceleration_scale: float = 0.5
-    approach_speed: float = 0.10
-    retreat_speed: float | None = 0.20
-    approach_accel: float = 0.5
-    retreat_accel: float = 0.5
-    jerk_scale: float | None = None
+    velocity_scale: float = 1.0
+    acceleration_scale: float = 1.0
+    approach_speed: float = 0.25
+    retreat_speed: float | None = 0.50
+    approach_accel: float = 2.0
+    retreat_accel: float = 3.0
+    jerk_scale: float | None = 1.0
     close_dwell_s: float = 0.0
     close_timeout_s: float = 0.5
     open_time_s: float = 0.0
-    near_wood_m: float = 0.0
-    near_wood_speed: float = 0.1
-    settle_timeout_s: float = 0.0
+    near_wood_m: float = 0.02
+    near_wood_speed: float = 0.15
+    settle_timeout_s: float = 0.3
     approach_driver: Any = None
 
     def limits(self, robot):

@@ -344,17 +344,21 @@ ANCHORS = {"fast corner": fast_corner, "guarded fast corner": guarded_fast_corne
 
 
 def enqueue_anchors(study, limit: int | None = None) -> int:
-    """Queue each of :data:`ANCHORS` the study does not have yet (a failed one is queued again), at most
-    ``limit`` (the trials this call still runs; a later call queues the rest); returns how many were queued."""
+    """Queue each of :data:`ANCHORS` the study does not have yet (a failed one is queued again) and that is
+    neither the defaults nor an earlier anchor, at most ``limit`` (the trials this call still runs; a later
+    call queues the rest); returns how many were queued."""
     import optuna
 
     have = {t.user_attrs.get("anchor") for t in study.get_trials(deepcopy=False)
             if t.state != optuna.trial.TrialState.FAIL}
+    seen = [ApproachParams()]  # an anchor that is the defaults, or an earlier anchor, adds nothing
     queued = 0
     for name, make in ANCHORS.items():
-        if name in have or (limit is not None and queued >= limit):
-            continue
         params = make()
+        if name in have or params in seen or (limit is not None and queued >= limit):
+            seen.append(params)
+            continue
+        seen.append(params)
         study.enqueue_trial({n: float(params.vector((n,))[0]) for n in tunable()}, user_attrs={"anchor": name})
         queued += 1
     return queued
