@@ -21,8 +21,8 @@ def add_parser(sub) -> None:
                    help=f"train on the small generated vines of seeds A to B-1 (default {DEFAULT_VINE_SEEDS})")
     p.add_argument("--seed", type=int, default=0, help="seed of the run: network, exploration, episodes (default 0)")
     p.add_argument("--algo", choices=ALGOS, default="ppo", help="stable-baselines3 algorithm (default ppo)")
-    p.add_argument("--residual", type=float, default=0.5, metavar="R",
-                   help="learn a correction of R times [-1, 1] on the scripted approach's twist (default 0.5); "
+    p.add_argument("--residual", type=float, default=0.25, metavar="R",
+                   help="learn a correction of R times [-1, 1] on the scripted approach's twist (default 0.25); "
                         "0 learns the twist from scratch")
     p.add_argument("--time-penalty", type=float, default=1.0, metavar="W",
                    help="reward shaping: minus W per simulated second of an episode (default 1.0; 0: the "
