@@ -304,6 +304,13 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
     def move(q0, q1, phase):
         return arm(point_to_point(q0, q1, limits, dt), phase, time_optimal_segment(q0, q1, full))
 
+    def hold(q, seconds, phase) -> bool:
+        """Hold the arm at ``q`` for ``seconds``, counted as arm time; whether it was aborted."""
+        t0 = io.time()
+        aborted = executor.hold(q, seconds, on_step, phase).aborted
+        report.arm_time += io.time() - t0
+        return aborted
+
     tripped = (lambda info: guard.tripped(robot, info)) if guard is not None else None
 
     if np.max(np.abs(q_now - home)) > 1e-3:
@@ -338,19 +345,15 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
             stopped = way_in is not None and way_in.stopped_at is not None
             q_close = cut.q_cut if approach_driver is None or way_in is None or not way_in.q_ref else way_in.q_ref[-1]
             if not aborted and not stopped and motion.close_dwell_s > 0:
-                t1 = io.time()
-                aborted = executor.hold(q_close, motion.close_dwell_s, on_step, "dwell").aborted
-                report.arm_time += io.time() - t1
+                aborted = hold(q_close, motion.close_dwell_s, "dwell")
             t_cut = io.time()
             q_meas, _ = io.read()
             T = mount.world_from_base(io.base_x()) @ robot.tool_pose(q_meas)
             err = float(np.linalg.norm(T[:3, 3] - cut.tool_pose[:3, 3]))
             closed = False
             if not aborted and stopped:  # the guard: hold, then back out along the stretch made
-                t1 = io.time()
                 q_hold, _ = io.read()
-                aborted = executor.hold(q_hold, guard.hold_s, on_step, "retreat").aborted
-                report.arm_time += io.time() - t1
+                aborted = hold(q_hold, guard.hold_s, "retreat")
                 if approach_driver is None:
                     k = way_in.stopped_at + 1
                     made = JointTrajectory(approach.t[:k], approach.q[:k], approach.dq[:k], approach.ddq[:k])
@@ -363,9 +366,7 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
                 waited = 0.0
                 while not clear and not aborted and waited < motion.settle_timeout_s - 1e-9:
                     step = min(SETTLE_CHECK_S, motion.settle_timeout_s - waited)
-                    t1 = io.time()
-                    aborted = executor.hold(q_close, step, on_step, "dwell").aborted
-                    report.arm_time += io.time() - t1
+                    aborted = hold(q_close, step, "dwell")
                     waited += step
                     clear = before_close(cut)
                 if clear and not aborted:

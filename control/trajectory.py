@@ -70,28 +70,35 @@ class Limits:
         return bool(okv and oka)
 
 
-def _sample_ruckig(traj: ruckig.Trajectory, dt: float, n: int) -> JointTrajectory:
-    T = traj.duration
+def _sample_ruckig(pieces, dt: float, n: int) -> JointTrajectory:
+    """Sample ruckig trajectories run one after the other (a single one, or a sequence) every ``dt``."""
+    pieces = [pieces] if isinstance(pieces, ruckig.Trajectory) else list(pieces)
+    ends = np.cumsum([p.duration for p in pieces])
+    T = float(ends[-1])
     steps = max(1, int(np.ceil(T / dt - 1e-9)))
     t = np.arange(steps + 1) * dt
     q = np.empty((len(t), n))
     dq = np.empty_like(q)
     ddq = np.empty_like(q)
     for i, ti in enumerate(t):
-        p, v, a = traj.at_time(min(ti, T))
+        ti = min(ti, T)
+        k = min(int(np.searchsorted(ends, ti - 1e-12)), len(pieces) - 1)  # the piece ti falls in
+        p, v, a = pieces[k].at_time(ti - (ends[k - 1] if k else 0.0))
         q[i], dq[i], ddq[i] = p, v, a
     return JointTrajectory(t, q, dq, ddq)
 
 
-def _ruckig_plan(q0: np.ndarray, q1: np.ndarray, limits: Limits) -> ruckig.Trajectory:
-    """Time-optimal jerk-limited rest-to-rest motion from ``q0`` to ``q1`` (ruckig's, unsampled)."""
+def _ruckig_plan(q0: np.ndarray, q1: np.ndarray, limits: Limits, v0: np.ndarray | None = None,
+                 v1: np.ndarray | None = None) -> ruckig.Trajectory:
+    """Time-optimal jerk-limited motion from ``q0`` to ``q1`` (ruckig's, unsampled): from rest to rest, or
+    from speed ``v0`` to speed ``v1`` (zero acceleration at both ends)."""
     n = len(q0)
     inp = ruckig.InputParameter(n)
     inp.current_position = list(map(float, q0))
-    inp.current_velocity = [0.0] * n
+    inp.current_velocity = [0.0] * n if v0 is None else list(map(float, v0))
     inp.current_acceleration = [0.0] * n
     inp.target_position = list(map(float, q1))
-    inp.target_velocity = [0.0] * n
+    inp.target_velocity = [0.0] * n if v1 is None else list(map(float, v1))
     inp.target_acceleration = [0.0] * n
     inp.max_velocity = list(map(float, limits.v))
     inp.max_acceleration = list(map(float, limits.a))
@@ -161,20 +168,6 @@ def scalar_profile(length: float, v: float, a: float, j: float, dt: float) -> Jo
     return _ruckig(np.zeros(1), np.array([length]), Limits(np.array([v]), np.array([a]), np.array([j])), dt)
 
 
-def _ruckig_to(s0: float, v0: float, s1: float, v1: float, v: float, a: float, j: float) -> ruckig.Trajectory:
-    """Time-optimal 1-DoF profile from position ``s0`` at speed ``v0`` to ``s1`` at speed ``v1`` (zero
-    acceleration at both ends) within speed ``v``, acceleration ``a`` and jerk ``j``."""
-    inp = ruckig.InputParameter(1)
-    inp.current_position, inp.current_velocity, inp.current_acceleration = [s0], [v0], [0.0]
-    inp.target_position, inp.target_velocity, inp.target_acceleration = [s1], [v1], [0.0]
-    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [v], [a], [j]
-    traj = ruckig.Trajectory(1)
-    result = ruckig.Ruckig(1).calculate(inp, traj)
-    if result not in (ruckig.Result.Working, ruckig.Result.Finished):
-        raise TrajectoryError(f"ruckig could not plan the motion: {result}")
-    return traj
-
-
 def slowed_end_profile(length: float, v: float, a: float, j: float, dt: float, slow_length: float,
                        slow_speed: float) -> JointTrajectory:
     """Jerk-limited rest-to-rest profile of s from 0 to ``length`` [m] whose last ``slow_length`` [m] run
@@ -187,22 +180,19 @@ def slowed_end_profile(length: float, v: float, a: float, j: float, dt: float, s
         return scalar_profile(length, v, a, j, dt)
     if slow_length >= length:
         return scalar_profile(length, slow_speed, a, j, dt)
-    pieces = [_ruckig_to(0.0, 0.0, length - slow_length, slow_speed, v, a, j),
-              _ruckig_to(length - slow_length, slow_speed, length, 0.0, slow_speed, a, j)]
+
+    def lim(speed: float) -> Limits:
+        return Limits(np.array([speed]), np.array([a]), np.array([j]))
+
+    start = length - slow_length
+    pieces = [_ruckig_plan(np.zeros(1), np.array([start]), lim(v), v1=np.array([slow_speed])),
+              _ruckig_plan(np.array([start]), np.array([length]), lim(slow_speed), v0=np.array([slow_speed]))]
     # a fast stretch shorter than the slow-down needs would make ruckig overshoot and come back
     for piece in pieces:
         ts = np.linspace(0.0, piece.duration, 64)
         if min(piece.at_time(float(t))[1][0] for t in ts) < -1e-9:
             return scalar_profile(length, slow_speed, a, j, dt)
-    T0 = pieces[0].duration
-    T = T0 + pieces[1].duration
-    t = np.arange(max(1, int(np.ceil(T / dt - 1e-9))) + 1) * dt
-    q, dq, ddq = (np.empty((len(t), 1)) for _ in range(3))
-    for i, ti in enumerate(t):
-        ti = min(ti, T)
-        p, vel, acc = pieces[0].at_time(ti) if ti <= T0 else pieces[1].at_time(ti - T0)
-        q[i], dq[i], ddq[i] = p, vel, acc
-    return JointTrajectory(t, q, dq, ddq)
+    return _sample_ruckig(pieces, dt, 1)
 
 
 #: [1/s] jerk over acceleration of a straight tool line's speed profile when no jerk is given.

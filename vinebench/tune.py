@@ -355,10 +355,10 @@ def enqueue_anchors(study, limit: int | None = None) -> int:
     queued = 0
     for name, make in ANCHORS.items():
         params = make()
-        if name in have or params in seen or (limit is not None and queued >= limit):
-            seen.append(params)
-            continue
+        skip = name in have or params in seen or (limit is not None and queued >= limit)
         seen.append(params)
+        if skip:
+            continue
         study.enqueue_trial({n: float(params.vector((n,))[0]) for n in tunable()}, user_attrs={"anchor": name})
         queued += 1
     return queued
