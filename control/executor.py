@@ -106,9 +106,11 @@ class Executor:
                 break
         return log
 
-    def shear(self, closed: bool, q: np.ndarray, timeout: float = 0.5, on_step: OnStep | None = None) -> TrackingLog:
-        """Command the shear and hold the arm at ``q`` until the blade is closed (or ``timeout`` [s])."""
-        self.io.command_shear(closed)
+    def shear(self, closed: bool, q: np.ndarray, timeout: float = 0.5, on_step: OnStep | None = None,
+              feed_limit_n: float | None = None) -> TrackingLog:
+        """Command the shear (``feed_limit_n``: :meth:`RobotInterface.command_shear`) and hold the arm at ``q``
+        until the blade is closed (or ``timeout`` [s])."""
+        self.io.command_shear(closed, feed_limit_n)
         if closed:
             return self.hold(q, timeout, on_step, "close", until=lambda: self.io.shear_closed() or self.io.shear_stalled())
         return self.hold(q, timeout, on_step, "open")
@@ -371,7 +373,8 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
                     clear = before_close(cut)
                 if clear and not aborted:
                     t1 = io.time()
-                    aborted = executor.shear(True, q_close, timeout=motion.close_timeout_s, on_step=on_step).aborted
+                    aborted = executor.shear(True, q_close, timeout=motion.close_timeout_s * cut.feed_slowdown,
+                                             on_step=on_step, feed_limit_n=cut.feed_limit_n).aborted
                     closed = io.shear_closed()
                     # opens on the way out (open_time_s 0); that step is watched too
                     executor.shear(False, q_close, timeout=motion.open_time_s, on_step=on_step)

@@ -28,6 +28,10 @@ from control.model import RobotModel
 POSITION_TOL = 1e-4  # [m] converged IK (the tests ask for 1 mm)
 ROTATION_TOL = 1e-3  # [rad] (the tests ask for 1 degree)
 STALL_ITER = 40  # iterations without 1 % progress before a solve gives up (solve_pose)
+#: [rad] every configuration IK returns keeps this far inside the URDF position limits, so that the
+#: computed-torque tracking (a few mrad off the plan under contact) does not carry a joint past its limit,
+#: which :class:`control.limits.LimitWatch` would report as a violation.
+JOINT_MARGIN_RAD = 0.02
 NEAR_POSITION_M = 0.01  # [m] a failed solve this near the pose goes on without the stall test (solve_from)
 NEAR_ROTATION_RAD = 0.1  # [rad]
 
@@ -103,12 +107,13 @@ def solve_pose(
     stall test allows, while failing ones run until it stops them, so in a trial's planning the
     failures take most of the IK time: a shorter test saves it without losing successes
     (``benchmarks/bench_planning.py`` counts the iterations)."""
-    conf = pink.Configuration(robot.model, robot.data, np.clip(q0, robot.q_lower, robot.q_upper))
+    lower, upper = robot.q_lower + JOINT_MARGIN_RAD, robot.q_upper - JOINT_MARGIN_RAD
+    conf = pink.Configuration(robot.model, robot.data, np.clip(q0, lower, upper))
     task = FrameTask(TOOL_LINK, position_cost=1.0, orientation_cost=0.3)
     task.set_target(pin.SE3(target[:3, :3].copy(), target[:3, 3].copy()))
     posture = PostureTask(cost=posture_cost)
     posture.set_target(np.asarray(q0, float))
-    limit = ConfigurationLimit(robot.model, config_limit_gain=0.6)
+    limit = ConfigurationLimit(robot.margin_model(JOINT_MARGIN_RAD), config_limit_gain=0.6)
     tool = conf.data.oMf[robot.tool_frame]  # kept current by conf.update (the configuration's own data)
     dp = dr = np.inf
     it = 0
@@ -119,7 +124,7 @@ def solve_pose(
         except NoSolutionFound:  # the QP became infeasible (numerically, at a limit): report failure
             break
         # Clip: the QP's tolerance lets a joint overshoot its limit by ~1e-6 rad.
-        conf.update(np.clip(pin.integrate(robot.model, conf.q, v * dt), robot.q_lower, robot.q_upper))
+        conf.update(np.clip(pin.integrate(robot.model, conf.q, v * dt), lower, upper))
         dp, dr = _error_from(tool.translation, tool.rotation, target)  # pose_error, from conf.update's kinematics
         if dp < position_tol and dr < rotation_tol:
             break
@@ -129,7 +134,7 @@ def solve_pose(
         elif it - best_it > stall_iter:  # stuck at a limit or in a local minimum
             break
     q = conf.q.copy()
-    ok = dp < position_tol and dr < rotation_tol and robot.within_limits(q)
+    ok = dp < position_tol and dr < rotation_tol and robot.within_limits(q, JOINT_MARGIN_RAD - 1e-9)
     return IKResult(q=q, success=bool(ok), position_error=dp, rotation_error=dr, iterations=it)
 
 

@@ -33,8 +33,10 @@ class RobotInterface(Protocol):
         """Joint torques [N m] applied until the next command."""
         ...
 
-    def command_shear(self, closed: bool) -> None:
-        """Close (True) or open (False) the shear."""
+    def command_shear(self, closed: bool, feed_limit_n: float | None = None) -> None:
+        """Close (True) or open (False) the shear. ``feed_limit_n`` [N]: the most force the tool's feed may
+        press the wood with while it closes (a rotary cutter's feed slows to keep to it); None: the tool's own.
+        :meth:`shear_closed` holds off until the cut is through."""
         ...
 
     def shear_closed(self) -> bool:

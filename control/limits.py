@@ -39,6 +39,29 @@ class JointLimits:
         return np.abs(np.asarray(tau, float)) / self.effort_nm
 
 
+#: Share of each joint's effort limit that a held reaction force may take (:func:`holding_force_n`); the
+#: rest is left to the tracking law's answer to the force's onset, which overshoots the static torque.
+HOLD_TORQUE_SHARE = 0.6
+
+
+def holding_force_n(robot: RobotModel, q: np.ndarray, direction: np.ndarray,
+                    share: float = HOLD_TORQUE_SHARE) -> float:
+    """[N] the largest force along unit ``direction`` (base frame) on the tool frame's origin that the arm
+    holds at rest at ``q`` [rad] with every joint's torque, gravity's and the force's together, within
+    ``share`` of its effort limit; 0 when gravity alone is over that.
+
+    The motors hold a force F on the tool with tau = g(q) - J(q)^T F (J: the tool frame's linear Jacobian)."""
+    q = np.asarray(q, float)
+    g = robot.inverse_dynamics(q, np.zeros(robot.nq), np.zeros(robot.nq))
+    a = -robot.jacobian(q)[:3].T @ (np.asarray(direction, float) / np.linalg.norm(direction))  # [N m per N]
+    cap = share * robot.tau_max
+    if np.any(np.abs(g) > cap):
+        return 0.0
+    with np.errstate(divide="ignore"):
+        room = np.where(a > 0, (cap - g) / a, np.where(a < 0, (cap + g) / -a, np.inf))
+    return float(room.min())
+
+
 @dataclass(frozen=True)
 class LimitRecord:
     """What one stretch of motion did to the limits: per joint the peak torque ratio [-] (:meth:`JointLimits.torque_ratio`),

@@ -8,7 +8,7 @@ targets into base-frame ones.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
@@ -37,6 +37,8 @@ class RobotModel:
     q_home: np.ndarray  # [rad]
     reach_centre: np.ndarray  # [m] first joint's origin (base frame)
     reach_radius: float  # [m] no tool position lies farther than this from reach_centre
+    #: :meth:`margin_model`'s copies, by margin [rad]
+    _margin_models: dict[float, pin.Model] = field(default_factory=dict, repr=False, compare=False)
 
     def can_reach(self, p: np.ndarray) -> bool:
         """False only when base-frame point ``p`` [m] is certainly out of reach (cheap sphere bound)."""
@@ -69,6 +71,18 @@ class RobotModel:
     def inverse_dynamics(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
         """tau = M(q) ddq + C(q, dq) dq + g(q) [N m] by Pinocchio's RNEA."""
         return pin.rnea(self.model, self.data, q, dq, ddq).copy()
+
+    def margin_model(self, margin: float) -> pin.Model:
+        """A copy of :attr:`model` whose position limits are shrunk by ``margin`` [rad] (bounded joints only),
+        for an IK that must keep inside them; one copy per margin, kept."""
+        m = self._margin_models.get(margin)
+        if m is None:
+            m = pin.Model(self.model)
+            bounded = (m.upperPositionLimit < 1e20) & (m.lowerPositionLimit > -1e20)
+            m.lowerPositionLimit = np.where(bounded, m.lowerPositionLimit + margin, m.lowerPositionLimit)
+            m.upperPositionLimit = np.where(bounded, m.upperPositionLimit - margin, m.upperPositionLimit)
+            self._margin_models[margin] = m
+        return m
 
     def within_limits(self, q: np.ndarray, margin: float = 0.0) -> bool:
         """True when every joint is inside its range shrunk by ``margin`` [rad]."""

@@ -20,6 +20,7 @@ import numpy as np
 import pinocchio as pin
 
 from control.ik import cut_pose_candidates, solve_cached, solve_pose
+from control.limits import holding_force_n
 from control.model import RobotModel
 from control.planner_params import PlannerParams
 from control.robots import BaseMount
@@ -88,6 +89,12 @@ class PlannedCut:
     approach: LinePath  # joint waypoints from pre-cut to cut
     q_back: tuple[np.ndarray, ...] = ()  # [rad] pre-cut pose drawn back further (``Planner.clear_back``), near to far
     via: tuple[np.ndarray, ...] = ()  # [rad] configurations passed on the way in from the previous pose
+    #: [N] the most the tool's feed may press with at ``q_cut``: what the arm holds there
+    #: (:func:`control.limits.holding_force_n`); None for a tool whose blades' forces cancel in the wood
+    feed_limit_n: float | None = None
+    #: [-] how much slower than its own the feed may run for that, at the top of the cultivars' range
+    #: (:meth:`control.tool_spec.ToolSpec.held_feed`): the close may take this many times its timeout
+    feed_slowdown: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -534,7 +541,8 @@ class Planner:
                 refusal = refusal or Refusal(target, COLLISION, "no collision-free transfer from home to the pre-cut pose")
                 continue
             planned = PlannedCut(target, base_x, world_pose, sol.turn,
-                                 path.q[0].copy(), path.q[-1].copy(), path, tuple(q_back))
+                                 path.q[0].copy(), path.q[-1].copy(), path, tuple(q_back),
+                                 **self._feed(path.q[-1], target))
             roomy = self.clearance is None or self._approach_room(path, base_x, target) >= self.roomy_m
             if roomy and not self._ploughs(path, base_x, target):
                 return planned
@@ -564,6 +572,16 @@ class Planner:
         if self.plough_check is None:
             return False
         return any(self.plough_check(q, base_x, target) is not None for q in list(path.q[::2]))
+
+    def _feed(self, q_cut: np.ndarray, target: CutTarget) -> dict[str, float]:
+        """:class:`PlannedCut`'s feed fields at ``q_cut``: none for a tool with no reaction on the arm."""
+        tool = self.robot.tool
+        if tool.reaction_n(target.diameter, CULTIVAR_STRENGTH_N_PER_MM2[1]) <= 0.0:
+            return {}
+        # the reaction on the tool points along tool +y (the moving part sweeps towards -y)
+        limit = holding_force_n(self.robot, q_cut, self.robot.tool_pose(q_cut)[:3, 1])
+        _, slow = tool.held_feed(target.diameter, CULTIVAR_STRENGTH_N_PER_MM2[1], limit)
+        return {"feed_limit_n": round(limit, 3), "feed_slowdown": slow}
 
     def _approach_room(self, path: LinePath, base_x: float, target: CutTarget) -> float:
         """[m] the least :attr:`clearance` along the straight approach (every other waypoint and the cut pose)."""

@@ -42,6 +42,11 @@ CULTIVAR_STRENGTH_N_PER_MM2 = (10.0, 18.0)
 #: the simulation models anyway). A rotary cutter has nothing behind the wood, so its whole feed force is
 #: reacted through the arm and pushes the cane.
 REACTION_SHARE = {"bypass": 0.0, "rotary": 1.0}
+#: The most a rotary cutter's feed slows to keep its force within what the arm holds (:meth:`ToolSpec.held_feed`).
+#: A spinning bit's feed force grows with its feed rate (the chip each cutting edge takes), while the energy
+#: per cut stays that of the section: at 1/s of its feed rate the bit presses with 1/s of the force for s
+#: times as long.
+MAX_FEED_SLOWDOWN = 8.0
 JOINT_TYPES = ("revolute", "prismatic")
 SHAPE_TYPES = ("box", "cylinder", "capsule")
 TOOLS_DIR = Path(__file__).with_name("tools")
@@ -137,6 +142,16 @@ class ToolSpec:
     def reaction_n(self, diameter_m: float, strength_n_per_mm2: float) -> float:
         """[N] the force on the wood (and, opposite, on the tool) while the blade cuts it (:data:`REACTION_SHARE`)."""
         return REACTION_SHARE[self.kind] * self.force_needed_n(diameter_m, strength_n_per_mm2)
+
+    def held_feed(self, diameter_m: float, strength_n_per_mm2: float, limit_n: float | None) -> tuple[float, float]:
+        """(reaction [N], slowdown [-]) of a cut whose feed may press with at most ``limit_n`` [N] (None: no
+        limit): the feed slows by the factor its force exceeds the limit, up to :data:`MAX_FEED_SLOWDOWN`,
+        and presses with its :meth:`reaction_n` divided by that factor, for that many times as long."""
+        push = self.reaction_n(diameter_m, strength_n_per_mm2)
+        if limit_n is None or push <= limit_n:
+            return push, 1.0
+        slow = min(MAX_FEED_SLOWDOWN, push / max(limit_n, 1e-9))
+        return push / slow, slow
 
     def traverse_time_s(self, diameter_m: float) -> float:
         """[s] how long the closing blade takes through wood of ``diameter_m``: its share of the opening."""
@@ -287,5 +302,5 @@ def load_tool(name_or_file: str | Path) -> ToolSpec:
     return tool
 
 
-__all__ = ["BLADE_FORCE_FACTOR", "CULTIVAR_STRENGTH_N_PER_MM2", "REACTION_SHARE", "DEFAULT_TOOL", "FORMAT", "KINDS", "MovingPart", "Part", "Shape", "ToolError",
+__all__ = ["BLADE_FORCE_FACTOR", "CULTIVAR_STRENGTH_N_PER_MM2", "MAX_FEED_SLOWDOWN", "REACTION_SHARE", "DEFAULT_TOOL", "FORMAT", "KINDS", "MovingPart", "Part", "Shape", "ToolError",
            "ToolSpec", "as_tool", "beyond_tool_note", "load_tool", "shipped_tools"]

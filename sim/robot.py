@@ -148,6 +148,10 @@ class MujocoRobot:
         self.base_x0 = float(model.body_pos[self.platform_body][0])
         self.tool_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, prefix + TOOL_LINK)
         self.stalled = False  # the closing blade stopped on wood it cannot cut (shear_stalled)
+        self.feed_limit_n: float | None = None  # the last close's feed limit (command_shear)
+        #: [s] the cut in the jaw is through at this time: set by whoever cuts (the trial's
+        #: :class:`vinebench.sim_execution.CutTrigger`); the shear does not read closed before it
+        self.cutting_until_s = -1.0
 
     # --- RobotInterface -------------------------------------------------------------
     @property
@@ -163,9 +167,11 @@ class MujocoRobot:
     def command_torque(self, tau: np.ndarray) -> None:
         self.data.ctrl[self.motor] = tau
 
-    def command_shear(self, closed: bool) -> None:
+    def command_shear(self, closed: bool, feed_limit_n: float | None = None) -> None:
         self.data.ctrl[self.shear_act] = self.robot.tool.moving.closed if closed else 0.0
         self.stalled = False
+        self.feed_limit_n = feed_limit_n if closed else None
+        self.cutting_until_s = -1.0
 
     def shear_stalled(self) -> bool:
         """The simulation's stall detection: set by whoever judges the cut (``stalled``; the trial's
@@ -173,6 +179,10 @@ class MujocoRobot:
         return self.stalled
 
     def shear_closed(self) -> bool:
+        return self.blade_closed() and self.data.time >= self.cutting_until_s
+
+    def blade_closed(self) -> bool:
+        """Whether the moving part has reached its closed position (the cut may still be going through)."""
         return bool(self.data.qpos[self.blade_qadr] >= self.robot.tool.moving.closed - CLOSED_TOLERANCE[self.robot.tool.moving.joint])
 
     def base_x(self) -> float:

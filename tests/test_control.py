@@ -106,7 +106,8 @@ def test_cut_pose_uses_free_rotation_about_the_organ_axis(robot):
 
 def test_the_planners_short_ik_stall_test_finds_the_same_cut_poses(robot):
     """The cut-pose search abandons a stalled IK after PlannerParams.cut_pose_stall_iter iterations, not STALL_ITER: on cut
-    targets in front of the arm it finds the same rotations, with the same joint solutions."""
+    targets in front of the arm it finds the same rotations, with the same joint solutions except where the
+    full test went on with a start the short one gave up (then the short one's next start solved the pose)."""
     from control.ik import cut_pose_candidates
     from control.planner_params import PlannerParams
 
@@ -122,7 +123,9 @@ def test_the_planners_short_ik_stall_test_finds_the_same_cut_poses(robot):
         assert {(c.angle, c.flip) for c in short} == {(c.angle, c.flip) for c in full}
         for c in short:
             twin = next(f for f in full if (f.angle, f.flip) == (c.angle, c.flip))
-            assert np.allclose(c.ik.q, twin.ik.q, atol=1e-9)
+            assert c.ik.success
+            if twin.ik.iterations <= PlannerParams.cut_pose_stall_iter:
+                assert np.allclose(c.ik.q, twin.ik.q, atol=1e-9)
 
 
 def count_ik_solves(monkeypatch) -> list[int]:
@@ -344,10 +347,10 @@ def test_refused_square_cut_is_planned_with_the_blade_plane_tilted_within_the_li
 
 
 def _cut_from_above():
-    """A level cane at 1.1 m whose unweighted plan comes from above: (robot, target, the approach axis in
+    """A level cane at 1.2 m whose unweighted plan comes from above: (robot, target, the approach axis in
     the world of a configuration, that plan)."""
     robot = load_robot_model("panda")
-    t = target_from_axes("t", [0.0, 0.0, 1.1], [1, 0, 0], [0, 1, 0], 0.01)
+    t = target_from_axes("t", [0.0, 0.0, 1.2], [1, 0, 0], [0, 1, 0], 0.01)
     base = robot.info.mount.world_from_base(0.0)
     plain = Planner(robot).plan_at(t, 0.0)
     assert plain.tool_pose[2, 2] < 0.0, "the test needs the unweighted choice to come from above"

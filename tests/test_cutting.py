@@ -144,7 +144,7 @@ def test_crossings_keep_a_long_capsule_whose_centre_lies_beyond_the_jaw(scene):
                for o, s in found), found
 
 
-def _reaction_world(tool_name: str, s: float):
+def _reaction_world(tool_name: str, s: float, feed_limit_n: float | None = None):
     """The small vine's world with ``tool_name`` and a cut just made on cane 3 at arc length ``s`` [m]."""
     from control.tool_spec import load_tool
     from sim.cutting import CutEvent
@@ -156,27 +156,58 @@ def _reaction_world(tool_name: str, s: float):
     cane = vine.organ(3)
     world.trigger.events = [CutEvent(3, s, [float(v) for v in cane.point_at(s)], 0.0, cane.radius_at(s),
                                      float(world.data.time))]
-    world.trigger.start_reaction(world.data)
+    world.trigger.start_reaction(world.data, feed_limit_n)
     world.trigger.apply_reaction(world.data)
     return tool, vine, world
+
+
+def _pushes_at(world, t: float):
+    """(stub force, tool force) [N, world] applied at time ``t`` [s], and the closing direction."""
+    data, trigger = world.data, world.trigger
+    data.time = t
+    trigger.apply_reaction(data)
+    stub = trigger.pushes[0][0]
+    closing = -data.xmat[world.sim.tool_body].reshape(3, 3)[:, 1]
+    return data.xfrc_applied[stub, :3].copy(), data.xfrc_applied[world.sim.tool_body, :3].copy(), closing
 
 
 def test_a_rotary_cutters_feed_pushes_the_stub_and_the_tool_equally_and_oppositely_while_it_cuts():
     """From a cut on, for the bit's time through the wood, the stub (the cane's last capsule wholly below
     the cut; the crossed one goes with the part cut off) is pushed at the cut along the sweep (tool -y)
-    by the whole feed force, the tool the other way; then both forces end."""
+    by the feed force, the tool the other way: a half sine over the traverse that peaks at the whole feed
+    force halfway; then both forces end."""
     s = 0.1
     tool, vine, world = _reaction_world("rotary", s)
     data, trigger, cane = world.data, world.trigger, vine.organ(3)
     need = tool.force_needed_n(2 * cane.radius_at(s), vine.cutting_strength_n_per_mm2)
-    closing = -data.xmat[world.sim.tool_body].reshape(3, 3)[:, 1]
+    t0, span = float(data.time), tool.traverse_time_s(2 * cane.radius_at(s))
+    assert trigger.push_until_s == pytest.approx(t0 + span)
     stub = max((g for g in world.cutter.segments if g.organ_id == 3 and g.s1 <= s), key=lambda g: g.s1).body_id
-    np.testing.assert_allclose(data.xfrc_applied[stub, :3], need * closing, rtol=1e-9)
-    np.testing.assert_allclose(data.xfrc_applied[world.sim.tool_body, :3], -need * closing, rtol=1e-9)
-    assert trigger.push_until_s == pytest.approx(data.time + tool.traverse_time_s(2 * cane.radius_at(s)))
+    assert trigger.pushes[0][0] == stub
+    for frac, share in ((0.5, 1.0), (0.25, np.sin(np.pi / 4))):
+        on_stub, on_tool, closing = _pushes_at(world, t0 + frac * span)
+        np.testing.assert_allclose(on_stub, share * need * closing, rtol=1e-9)
+        np.testing.assert_allclose(on_tool, -share * need * closing, rtol=1e-9)
     data.time = trigger.push_until_s + 1e-3
     trigger.apply_reaction(data)
     assert not data.xfrc_applied.any()
+
+
+def test_a_rotary_feed_held_to_a_limit_presses_with_that_much_for_longer():
+    """Held to half its force, the feed runs at half its rate: it peaks at the limit and takes twice as long."""
+    s = 0.1
+    tool, vine, _ = _reaction_world("rotary", s)
+    d = 2 * vine.organ(3).radius_at(s)
+    need = tool.force_needed_n(d, vine.cutting_strength_n_per_mm2)
+    _, _, world = _reaction_world("rotary", s, feed_limit_n=need / 2)
+    t0 = float(world.data.time)
+    assert world.trigger.push_until_s == pytest.approx(t0 + 2 * tool.traverse_time_s(d))
+    on_stub, _, closing = _pushes_at(world, t0 + tool.traverse_time_s(d))
+    np.testing.assert_allclose(on_stub, need / 2 * closing, rtol=1e-9)
+    assert tool.held_feed(d, vine.cutting_strength_n_per_mm2, need / 2) == pytest.approx((need / 2, 2.0))
+    assert tool.held_feed(d, vine.cutting_strength_n_per_mm2, 2 * need) == (pytest.approx(need), 1.0)
+    from control.tool_spec import MAX_FEED_SLOWDOWN
+    assert tool.held_feed(d, vine.cutting_strength_n_per_mm2, 0.0)[1] == MAX_FEED_SLOWDOWN
 
 
 def test_a_bypass_shears_blades_hold_the_wood_between_them_and_push_nothing():

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from control.limits import JointLimits, LimitWatch
+from control.limits import HOLD_TORQUE_SHARE, JointLimits, LimitWatch, holding_force_n
 from control.model import load_robot_model
 from control.self_collision import SelfCollision
 from vinebench.attempts import CutAttempt, TargetRecord
@@ -44,6 +44,36 @@ def test_the_watch_keeps_the_peak_ratio_smallest_margin_and_self_collision_steps
     calm = LimitWatch(lim, lambda q: "self-collision: a touches b")
     calm.step(panda.q_home, np.zeros(panda.nq))
     assert calm.take().self_collisions == 1
+
+
+def test_the_holding_force_brings_the_most_loaded_joint_to_its_share_of_the_limit(panda):
+    """tau = g - J^T F: at the holding force one joint is at exactly the share, a tenth more goes over it."""
+    q = panda.q_home
+    g = panda.inverse_dynamics(q, np.zeros(panda.nq), np.zeros(panda.nq))
+    J = panda.jacobian(q)[:3]
+    for direction in np.eye(3):
+        f = holding_force_n(panda, q, direction)
+        assert 0.0 < f < np.inf
+        ratio = np.abs(g - J.T @ (f * direction)) / panda.tau_max
+        assert ratio.max() == pytest.approx(HOLD_TORQUE_SHARE, rel=1e-9)
+        assert (np.abs(g - J.T @ (1.1 * f * direction)) / panda.tau_max).max() > HOLD_TORQUE_SHARE
+    # gravity alone over the share: nothing more is held
+    assert holding_force_n(panda, q, np.eye(3)[2], share=0.5 * (np.abs(g) / panda.tau_max).max()) == 0.0
+
+
+def test_ik_keeps_its_solutions_inside_the_joint_limits_by_the_margin(panda):
+    """A pose whose exact solution has a joint at its limit is solved that joint's margin inside it:
+    tracking a few mrad off the plan then stays within the URDF's range."""
+    from control.ik import JOINT_MARGIN_RAD, solve_pose
+
+    q = panda.q_home.copy()
+    q[6] = panda.q_upper[6]  # the last joint at its limit: only it turns the tool about its axis
+    T = panda.tool_pose(q)
+    res = solve_pose(panda, T, panda.q_home, position_tol=1e-3, rotation_tol=0.05)
+    assert res.success and res.q[6] <= panda.q_upper[6] - JOINT_MARGIN_RAD + 1e-9
+    assert panda.within_limits(res.q, JOINT_MARGIN_RAD - 1e-9)
+    assert panda.margin_model(JOINT_MARGIN_RAD).upperPositionLimit[6] == pytest.approx(panda.q_upper[6] - JOINT_MARGIN_RAD)
+    assert panda.model.upperPositionLimit[6] == panda.q_upper[6]  # the arm's own model keeps its limits
 
 
 def test_an_attempts_limits_round_trip_through_its_json():

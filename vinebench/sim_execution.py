@@ -152,10 +152,12 @@ class CutTrigger:
     crosses the blade plane within the jaw, or when the shear is closed (whatever lies in the jaw then).
 
     The blade's reaction: from the cut on, for as long as the blade takes through the wood
-    (``ToolSpec.traverse_time_s``), each cut organ's stub is pushed at the cut point along the closing
-    direction (tool -y) by ``ToolSpec.reaction_n`` (a share of the cutting force, by tool kind), and
-    the tool body by the opposite force (MuJoCo ``xfrc_applied``), so the compliant cane and the arm
-    feel it."""
+    (``ToolSpec.traverse_time_s``, times the feed's slowdown), each cut organ's stub is pushed at the cut
+    point along the closing direction (tool -y), and the tool body by the opposite force (MuJoCo
+    ``xfrc_applied``), so the compliant cane and the arm feel it. The force rises and falls as a half
+    sine, as the length of wood the blade engages does across a round section, and peaks at
+    ``ToolSpec.reaction_n`` (a share of the cutting force, by tool kind; ``ToolSpec.held_feed`` with a
+    feed limit)."""
 
     cutter: ShearCutter
     monitor: ContactMonitor
@@ -165,6 +167,7 @@ class CutTrigger:
     fired: bool = False
     #: the reaction being applied: (body, point [m, world], force [N, world]) per push, and until when [s]
     pushes: list[tuple[int, np.ndarray, np.ndarray]] = field(default_factory=list)
+    push_from_s: float = -1.0
     push_until_s: float = -1.0
 
     def arm(self, model: mujoco.MjModel) -> None:
@@ -176,7 +179,7 @@ class CutTrigger:
         """Stop the blade's reaction forces."""
         for body, _, _ in self.pushes:
             data.xfrc_applied[body] = 0.0
-        self.pushes, self.push_until_s = [], -1.0
+        self.pushes, self.push_from_s, self.push_until_s = [], -1.0, -1.0
 
     def apply_reaction(self, data: mujoco.MjData) -> None:
         """Apply (or, their time over, end) the reaction forces of the last cut."""
@@ -187,26 +190,30 @@ class CutTrigger:
             return
         for body, _, _ in self.pushes:
             data.xfrc_applied[body] = 0.0
+        span = self.push_until_s - self.push_from_s
+        share = float(np.sin(np.pi * (data.time - self.push_from_s) / span)) if span > 0 else 1.0
         for body, point, force in self.pushes:
-            data.xfrc_applied[body, :3] += force
-            data.xfrc_applied[body, 3:] += np.cross(point - data.xipos[body], force)
+            data.xfrc_applied[body, :3] += share * force
+            data.xfrc_applied[body, 3:] += np.cross(point - data.xipos[body], share * force)
 
-    def start_reaction(self, data: mujoco.MjData) -> None:
-        """Start the reaction forces of the cuts just made (:attr:`events`)."""
+    def start_reaction(self, data: mujoco.MjData, feed_limit_n: float | None = None) -> None:
+        """Start the reaction forces of the cuts just made (:attr:`events`), each feed held to at most
+        ``feed_limit_n`` [N] (:meth:`control.tool_spec.ToolSpec.held_feed`: slower, for longer)."""
         tool = self.cutter.tool
         k = self.cutter.vine.cutting_strength_n_per_mm2
         closing = -data.xmat[self.tool_body].reshape(3, 3)[:, 1]  # the moving part closes towards tool -y
         longest = 0.0
         for e in self.events:
-            push_n = tool.reaction_n(2 * e.radius, k)
+            push_n, slow = tool.held_feed(2 * e.radius, k, feed_limit_n)
             if push_n <= 0.0:
                 continue  # a bypass shear: the blades' forces cancel in the wood
             f = push_n * closing
             point = np.asarray(e.point, float)
             stub = self.cutter.stub_segment(e.organ, e.s)
             self.pushes += ([(stub.body_id, point, f)] if stub is not None else []) + [(self.tool_body, point, -f)]
-            longest = max(longest, tool.traverse_time_s(2 * e.radius))
-        self.push_until_s = float(data.time) + longest
+            longest = max(longest, slow * tool.traverse_time_s(2 * e.radius))
+        self.push_from_s = float(data.time)
+        self.push_until_s = self.push_from_s + longest
 
     def stall_note(self) -> str | None:
         """Why the last closing cut nothing, when it stalled on wood the tool cannot cut."""
@@ -218,7 +225,9 @@ class CutTrigger:
         what = "; ".join(f"organ {o} ({beyond_tool_note(self.cutter.tool, d, k)})" for o, _, d, _ in self.cutter.stalled)
         return f"stalled on {what}"
 
-    def step(self, model: mujoco.MjModel, data: mujoco.MjData, closed: bool) -> None:
+    def step(self, model: mujoco.MjModel, data: mujoco.MjData, closed: bool, feed_limit_n: float | None = None) -> None:
+        """One control step of a closing shear: cut when the blade meets the wood (or is ``closed``), then
+        apply the reaction (``feed_limit_n``: :meth:`start_reaction`)."""
         if self.fired:
             self.apply_reaction(data)
             return
@@ -230,7 +239,7 @@ class CutTrigger:
         if closed or self.cutter.crossings(model, data, p, n):
             self.events = self.cutter.close(model, data, p, n)
             self.fired = True
-            self.start_reaction(data)
+            self.start_reaction(data, feed_limit_n)
             self.apply_reaction(data)
 
 
@@ -558,8 +567,9 @@ class _AttemptLog:
         if info.phase == "close":
             if self.phase != "close":
                 w.trigger.arm(w.model)
-            w.trigger.step(w.model, w.data, w.sim.shear_closed())
+            w.trigger.step(w.model, w.data, w.sim.blade_closed(), w.sim.feed_limit_n)
             w.sim.stalled = w.trigger.fired and bool(w.cutter.stalled)  # the drive stops and the shear opens
+            w.sim.cutting_until_s = w.trigger.push_until_s  # the shear reads closed once the cut is through
         elif self.phase == "close" and self.attempts:
             w.trigger.release(w.data)
             self.attempts[-1]["cuts"] = [e.to_dict() for e in w.trigger.events]

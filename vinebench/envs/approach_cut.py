@@ -340,7 +340,7 @@ class ApproachCutEnv(gym.Env):
         w.sim.command_torque(self.law.torque(q, dq, self.q_ref, dq_ref, ddq_ref))
         w.monitor.step(w.data, phase)
         if phase == "close":
-            w.trigger.step(w.model, w.data, w.sim.shear_closed())
+            w.trigger.step(w.model, w.data, w.sim.blade_closed())
         w.sim.step()
 
     def _joint_rates(self, a: np.ndarray) -> np.ndarray:
