@@ -1,9 +1,11 @@
 """Every shipped tool on the same vines, the arm working from one side and with both sides' views.
 
     python benchmarks/compare_tools.py --seeds A:B [--targets pipeline|ground_truth] [--workers N]
-                                       [--out FILE.json] [--work DIR]
+                                       [--sets [A+B+...] ...] [--out FILE.json] [--work DIR]
 
-For each tool of ``vinebench tools`` and each of ``--sides one`` and ``--sides both``, runs the trials of
+For each tool of ``vinebench tools``, then each tool set of ``--sets`` (``--tool A+B+...``: the arm
+carries A, a tool changer the others; default one set, the default tool then the other shipped tools;
+``--sets`` alone: none), and each of ``--sides one`` and ``--sides both``, runs the trials of
 the generated vines A..B-1 (``vinebench.runner.run_trials``, oracle perception, the pipeline's cuts or,
 with ``--targets ground_truth``, the exact ones) into ``DIR/<tool>-<sides>`` (``--work``, default a
 temporary folder; an existing run there is resumed), then prints one row per tool and sides: the mean
@@ -23,7 +25,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, not an installed copy
 
-from control.tool_spec import DEFAULT_TOOL, load_tool, shipped_tools  # noqa: E402
+from control.tool_spec import DEFAULT_TOOL, TOOL_SET_SEP, ToolError, load_tool_set, shipped_tools  # noqa: E402
 from vinebench.io import parse_seed_range, write_json  # noqa: E402
 from vinebench.runner import run_trials, trial_dir  # noqa: E402
 from vinebench.trial import trial_for_seed  # noqa: E402
@@ -70,16 +72,26 @@ def format_rows(rows: list[dict]) -> str:
     return "\n".join("  ".join(v.ljust(w) for v, w in zip(line, widths)).rstrip() for line in table)
 
 
-def compare(seeds: list[int], work: Path, workers: int = 1, targets: str = "pipeline") -> list[dict]:
-    """Run every shipped tool with each of :data:`SIDES` on ``seeds`` under ``work``; the table's rows."""
+def default_sets() -> list[str]:
+    """The default ``--sets``: one set, the default tool first, then the other shipped tools by name."""
+    return [TOOL_SET_SEP.join([DEFAULT_TOOL] + [t for t in shipped_tools() if t != DEFAULT_TOOL])]
+
+
+def compare(seeds: list[int], work: Path, workers: int = 1, targets: str = "pipeline",
+            sets: list[str] = ()) -> list[dict]:
+    """Run every shipped tool, then every tool set of ``sets``, with each of :data:`SIDES` on ``seeds`` under
+    ``work``; the table's rows."""
     rows = []
-    for tool in shipped_tools():
+    for tool in [*shipped_tools(), *sets]:
+        mounted, *rack = load_tool_set(tool)
         for sides in SIDES:
             options = {"perception": "oracle", "robot": "panda", "targets": targets}
             if sides != "one":
                 options["sides"] = sides
-            if tool != DEFAULT_TOOL:
-                options["tool"] = load_tool(tool).to_json()
+            if mounted.name != DEFAULT_TOOL or rack:
+                options["tool"] = mounted.to_json()
+            if rack:
+                options["tool_rack"] = [t.to_json() for t in rack]
             run = work / f"{tool}-{sides}"
             run_trials(seeds, run, trial_for_seed, options=options, workers=workers, resume=run.is_dir(),
                        progress=False)
@@ -95,10 +107,20 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--out", type=Path, default=None, help="write the table as JSON here")
     ap.add_argument("--work", type=Path, default=None, help="folder for the trial runs (default: a temporary one)")
+    ap.add_argument("--sets", nargs="*", default=None, metavar="A+B+...",
+                    help=f"tool sets to run after the single tools (default: {' '.join(default_sets())}; "
+                         "--sets alone: none)")
     args = ap.parse_args()
     seeds = list(parse_seed_range(args.seeds))
+    sets = default_sets() if args.sets is None else args.sets
+    for text in sets:
+        try:
+            load_tool_set(text)
+        except ToolError as exc:
+            print(f"compare_tools: --sets: {exc}", file=sys.stderr)
+            return 2
     with tempfile.TemporaryDirectory() as tmp:
-        rows = compare(seeds, args.work or Path(tmp), args.workers, args.targets)
+        rows = compare(seeds, args.work or Path(tmp), args.workers, args.targets, sets)
     print(format_rows(rows))
     if args.out is not None:
         write_json(args.out, {"format": FORMAT, "seeds": seeds, "targets": args.targets, "rows": rows})

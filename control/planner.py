@@ -123,6 +123,7 @@ class Plan:
     refusals: list[Refusal]
     base_start: float  # [m]
     mount: BaseMount | None = None  # where the platform carries the arm (None: the robot's registry entry)
+    tool: str | None = None  # the name of the tool it was planned for (None: not said)
 
     @property
     def cuts(self) -> list[PlannedCut]:
@@ -659,7 +660,7 @@ class Planner:
                 refusals.append(Refusal(last.target, COLLISION, "no collision-free way back from the pre-cut pose"))
             if stop.cuts:
                 ordered.append(stop)
-        return Plan(ordered, refusals, base_x0, self.mount)
+        return Plan(ordered, refusals, base_x0, self.mount, self.robot.tool.name)
 
     def segment_collision(self, qa: np.ndarray, qb: np.ndarray, base_x: float, target: CutTarget | None,
                           step: float | None = None) -> str | None:

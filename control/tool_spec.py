@@ -302,5 +302,56 @@ def load_tool(name_or_file: str | Path) -> ToolSpec:
     return tool
 
 
-__all__ = ["BLADE_FORCE_FACTOR", "CULTIVAR_STRENGTH_N_PER_MM2", "MAX_FEED_SLOWDOWN", "REACTION_SHARE", "DEFAULT_TOOL", "FORMAT", "KINDS", "MovingPart", "Part", "Shape", "ToolError",
-           "ToolSpec", "as_tool", "beyond_tool_note", "load_tool", "shipped_tools"]
+#: Joins the tools of a tool set in ``--tool`` (``bypass25+narrow_nose+rotary``): the arm carries the first,
+#: a tool changer on the platform holds the others.
+TOOL_SET_SEP = "+"
+
+
+def load_tool_set(text: str | Path) -> tuple[ToolSpec, ...]:
+    """The tools of ``--tool NAME|FILE`` or ``--tool A+B+...`` (each a shipped name or a file), the mounted one
+    first; :class:`ToolError` for an unknown one or a tool named twice. Members are read left to right, each
+    the shortest run of ``+``-joined pieces that names a shipped tool or an existing file, so a file whose
+    name has a ``+`` in it is one member."""
+    text = str(text)
+    known = set(shipped_tools())
+    pieces = text.split(TOOL_SET_SEP)
+    parts, start = [], 0
+    for end in range(1, len(pieces) + 1):
+        run = TOOL_SET_SEP.join(pieces[start:end])
+        if run in known or (run and Path(run).is_file()):
+            parts.append(run)
+            start = end
+    rest = pieces[start:]
+    if rest:
+        if not all(rest):
+            raise ToolError(f"tool set {text!r}: an empty name between {TOOL_SET_SEP!r} signs")
+        load_tool(rest[0])  # neither a shipped tool nor a file: raises, naming it
+    tools = tuple(load_tool(p) for p in parts)
+    names = [t.name for t in tools]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ToolError(f"tool set {text!r}: {', '.join(twice)} named more than once")
+    return tools
+
+
+def as_tool_set(tools) -> tuple[ToolSpec, ...]:
+    """A tool set from one tool (:func:`as_tool`: a ToolSpec, a name, a file or None), a ``+`` set
+    (:func:`load_tool_set`) or a sequence of those, the mounted one first."""
+    if isinstance(tools, (list, tuple)):
+        out = tuple(as_tool(t) for t in tools)
+        if not out:
+            raise ToolError("tool set: no tool")
+        return out
+    if isinstance(tools, (str, Path)):
+        return load_tool_set(tools)
+    return (as_tool(tools),)
+
+
+def can_any_cut(tools, diameter_m: float, strength_n_per_mm2: float) -> bool:
+    """Whether some tool of ``tools`` (a ToolSpec or a sequence of them) cuts that wood (:meth:`ToolSpec.can_cut`)."""
+    return any(t.can_cut(diameter_m, strength_n_per_mm2) for t in (tools if isinstance(tools, (list, tuple)) else (tools,)))
+
+
+__all__ = ["BLADE_FORCE_FACTOR", "CULTIVAR_STRENGTH_N_PER_MM2", "MAX_FEED_SLOWDOWN", "REACTION_SHARE", "DEFAULT_TOOL", "FORMAT",
+           "KINDS", "MovingPart", "Part", "Shape", "TOOL_SET_SEP", "ToolError", "ToolSpec", "as_tool", "as_tool_set",
+           "beyond_tool_note", "can_any_cut", "load_tool", "load_tool_set", "shipped_tools"]

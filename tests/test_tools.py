@@ -90,3 +90,72 @@ def test_a_tool_is_given_as_itself_by_name_by_file_or_as_the_default(tmp_path):
     mine.write_text(json.dumps({**rotary.to_json(), "name": "mine"}))
     assert as_tool(None) == SHEAR and as_tool("rotary") == rotary and as_tool(rotary) is rotary
     assert as_tool(mine).name == "mine" and as_tool(str(mine)).moving == rotary.moving
+
+
+def test_a_tool_set_is_its_tools_in_order_and_a_bad_one_is_one_line_exit_2(tmp_path, capsys):
+    """``--tool A+B+...``: the mounted tool first, then the rack's; a file, even one with a + in its name,
+    is one tool; an unknown member, an empty one or a tool named twice is refused before any work."""
+    from control.tool_spec import as_tool_set, load_tool_set
+
+    assert [t.name for t in load_tool_set("bypass25+narrow_nose+rotary")] == ["bypass25", "narrow_nose", "rotary"]
+    assert [t.name for t in load_tool_set("rotary")] == ["rotary"]
+    plus = tmp_path / "a+b.json"
+    plus.write_text(json.dumps({**load_tool("rotary").to_json(), "name": "mine"}))
+    assert [t.name for t in load_tool_set(str(plus))] == ["mine"]
+    assert [t.name for t in load_tool_set(f"bypass25+{plus}")] == ["bypass25", "mine"]
+    assert [t.name for t in as_tool_set(["rotary", None])] == ["rotary", "bypass25"]
+    for bad, message in (("bypass25+chainsaw", "chainsaw"), ("bypass25++rotary", "empty"),
+                         ("rotary+bypass25+rotary", "rotary named more than once")):
+        with pytest.raises(ToolError, match=message):
+            load_tool_set(bad)
+        assert main(["trials", "--seeds", "0:1", "--tool", bad, "--out", str(tmp_path / "run")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and message in err
+        assert not (tmp_path / "run").exists()
+
+
+def test_a_cut_left_by_one_tool_goes_to_the_next_and_the_records_become_one():
+    """Refused for access or force, stalled, or closed on nothing harmlessly: for another tool; a cut made,
+    or refused as damaging, is not. The combined record is the tool that made the cut, with the first
+    tool's try in ``retry``."""
+    import dataclasses
+
+    from control.planner import target_from_axes
+    from vinebench.attempts import CutAttempt, TargetRecord
+    from vinebench.tool_rack import combine, for_another_tool
+
+    target = target_from_axes("cut0", [0.0, 0.0, 1.1], [1, 0, 0], [0, 1, 0], 0.01, organ_id=3)
+    rec = TargetRecord("cut0", 3, (0.0, 0.0, 1.1), 0.01)
+    made = CutAttempt(0, rec, "executed", cuts=[{"organ": 3, "s": 0.05}], tool="bypass25")
+    stalled = CutAttempt(0, rec, "executed", stalled="stalled on organ 3", tool="bypass25")
+    nothing = CutAttempt(0, rec, "executed", tool="bypass25")
+    pressed = dataclasses.replace(nothing, contacts=[{"with": "cordon", "organ": 1, "peak_force_n": 40.0, "s": 0.2}])
+    refused = {r: CutAttempt.refused(0, rec, r, "why") for r in ("collision", "unreachable", "insufficient_force", "damaging")}
+    limit = 5.0
+    assert [for_another_tool(a, target, limit) for a in (made, stalled, nothing, pressed)] == [False, True, True, False]
+    assert {r: for_another_tool(a, target, limit) for r, a in refused.items()} == \
+        {"collision": True, "unreachable": True, "insufficient_force": True, "damaging": False}
+    again = dataclasses.replace(made, tool="rotary")
+    merged = combine(stalled, again)
+    assert merged.tool == "rotary" and merged.cuts == again.cuts and merged.retry == "with bypass25: stalled on organ 3"
+    first = dataclasses.replace(refused["collision"], tool="bypass25")
+    taken = combine(first, again)
+    assert taken.tool == "rotary" and taken.retry == "refused with bypass25: collision: why"
+    kept = combine(first, dataclasses.replace(refused["unreachable"], tool="rotary"))
+    assert kept.tool == "bypass25" and kept.reason == "collision" and kept.retry == "refused with rotary: unreachable: why"
+
+
+def test_compare_tools_runs_the_shipped_tools_as_a_set_and_refuses_a_bad_set_in_one_line():
+    import importlib.util
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("compare_tools", root / "benchmarks" / "compare_tools.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.default_sets() == ["bypass25+narrow_nose+rotary"]
+    run = subprocess.run([sys.executable, str(root / "benchmarks" / "compare_tools.py"), "--seeds", "0:1",
+                          "--sets", "bypass25+chainsaw"], capture_output=True, text=True)
+    assert run.returncode == 2 and len(run.stderr.strip().splitlines()) == 1 and "chainsaw" in run.stderr

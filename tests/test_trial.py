@@ -212,6 +212,36 @@ def test_a_cane_needing_more_than_the_tools_force_fails_as_insufficient_force_an
         assert change_beyond_cut(kept) < 10.0 < change_beyond_cut(cut)
 
 
+def test_a_tool_set_cuts_with_its_next_tool_what_the_first_could_not(tmp_path):
+    """The weak 1,400 N shear mounted and the default shear in the rack (``tool=(weak, SHEAR)``): the thick
+    canes that stall the weak one (organs 3 and 6) are cut after a change of tool, on the vine the weak one
+    left; every ground-truth cut is made and none is beyond the set. Each record names its tool, the two
+    changes (there and back) count in the cycle, and the second tool's pass is in ``passes``."""
+    from control.description import SHEAR
+    from control.planner_params import PlannerParams
+    from vinebench.tool_rack import TOOL_CHANGE_S
+
+    vine = load_spec(VINE)
+    weak = dataclasses.replace(SHEAR, name="weak", max_force_n=1400.0)
+    for name in ("alone", "set"):
+        (tmp_path / name).mkdir()
+    alone = run_trial(vine, 0, tmp_path / "alone", planner=PlannerParams(replan=False), tool=weak)
+    results = run_trial(vine, 0, tmp_path / "set", planner=PlannerParams(replan=False), tool=(weak, SHEAR))
+    assert results["tool"]["name"] == "weak" and [t["name"] for t in results["tool_rack"]] == [SHEAR.name]
+    by_organ = {a["target"]["organ"]: a for a in results["execution"]}
+    for o in (3, 6):
+        assert by_organ[o]["tool"] == SHEAR.name and by_organ[o]["cuts"]
+        assert by_organ[o]["retry"].startswith("with weak: stalled on organ")
+    assert all(by_organ[o]["tool"] == "weak" for o in (4, 7))
+    m = results["metrics"]
+    assert m["cut_success_rate"] == 1.0 and m["left_for_hand"] == 0 and m["tool_changes"] == 2
+    assert m["cuts_by_tool"] == {"weak": {"executed": 2, "succeeded": 2}, SHEAR.name: {"executed": 2, "succeeded": 2}}
+    assert [(p["side"], p["tool"]) for p in results["passes"]] == [("-y", "weak"), ("-y", SHEAR.name)]
+    assert m["sim_time_s"] > alone["metrics"]["sim_time_s"] + 2 * TOOL_CHANGE_S
+    pruned = load_spec(tmp_path / "set" / "pruned_vine.json")
+    assert all(pruned.organ(o).length < vine.organ(o).length - 0.05 for o in (3, 4, 6, 7))
+
+
 def test_video_writer_writes_a_readable_mp4(tmp_path):
     path = tmp_path / "v.mp4"
     with VideoWriter(path, fps=10) as w:

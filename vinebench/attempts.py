@@ -77,6 +77,8 @@ class CutAttempt:
     #: the attempt's arm motions in order, each {"phase", "motion_time_s", "time_optimal_s"} [s]
     #: (control.executor.MotionRecord: the time it ran and ruckig's bound at the arm's full limits)
     motions: list[dict[str, Any]] | None = None
+    #: the tool the arm made it with (its ``name``), when the robot carries a tool set (``--tool A+B``)
+    tool: str | None = None
 
     @property
     def executed(self) -> bool:
@@ -106,7 +108,7 @@ class CutAttempt:
         for key, value in (("withheld", self.withheld), ("stalled", self.stalled), ("retry", self.retry),
                            ("side", self.side), ("peak_torque_ratio", self.peak_torque_ratio),
                            ("min_joint_margin_rad", self.min_joint_margin_rad), ("self_collisions", self.self_collisions),
-                           ("motions", self.motions)):
+                           ("motions", self.motions), ("tool", self.tool)):
             if value is not None:
                 d[key] = value
         return d
@@ -123,7 +125,7 @@ class CutAttempt:
                    phase_time_s=d.get("phase_time_s"), sim_time_s=float(d.get("sim_time_s", 0.0)),
                    withheld=d.get("withheld"), stalled=d.get("stalled"), retry=d.get("retry"), side=d.get("side"),
                    peak_torque_ratio=d.get("peak_torque_ratio"), min_joint_margin_rad=d.get("min_joint_margin_rad"),
-                   self_collisions=d.get("self_collisions"), motions=d.get("motions"))
+                   self_collisions=d.get("self_collisions"), motions=d.get("motions"), tool=d.get("tool"))
 
     @classmethod
     def refused(cls, index: int, target: TargetRecord, reason: str, detail: str) -> "CutAttempt":

@@ -36,6 +36,7 @@ METRIC_NAMES = {
     "base_travel_m": "Platform travel [m]", "pruning_cuts": "Pruning points planned",
     "max_tracking_error_m": "Largest tracking error at a cut [m]",
     "limit_violations": "Cuts over a limit (torque, joint range, self-collision)",
+    "cuts_by_side": "Cuts by side of the row", "cuts_by_tool": "Cuts by tool", "tool_changes": "Tool changes",
     "wall_time_s": "Wall time [s]",
     "pruning.pp_precision": "Pruning-point precision", "pruning.pp_recall": "Pruning-point recall",
     "pruning.pp_median_error_mm": "Pruning-point median error [mm]", "pruning.n_cuts": "Pruning points",
@@ -90,10 +91,13 @@ def _table(rows: list[dict[str, Any]], cols: list[str]) -> str:
 
 
 def _metrics_table(m: dict[str, Any]) -> str:
-    items = [(k, v) for k, v in m.items() if not isinstance(v, dict) or k == "failures"]
+    counts = ("cuts_by_side", "cuts_by_tool")  # {name: {"executed", "succeeded"}}
+    items = [(k, v) for k, v in m.items() if not isinstance(v, dict) or k in ("failures", *counts)]
     items += [(f"pruning.{k}", v) for k, v in m.get("pruning", {}).items() if not isinstance(v, dict)]
     rows = []
     for k, v in items:
+        if k in counts:
+            v = {name: f"{c['succeeded']} made of {c['executed']} executed" for name, c in v.items()}
         value = (", ".join(f"{r}: {n}" for r, n in v.items()) or "none") if isinstance(v, dict) else v
         cls = " class='bad'" if k == "limit_violations" and v else ""
         rows.append(f"<tr><td title='{html.escape(k)}'>{html.escape(metric_name(k))} <small class='key'>{html.escape(k)}</small></td>"
@@ -146,7 +150,7 @@ def cut_rows(results: dict[str, Any]) -> list[dict[str, Any]]:
 
 #: Phase shading of the telemetry plot.
 _PHASE_COLOURS = {"base": "#bbbbbb", "to_pre": "#9ecae1", "approach": "#fdd0a2", "close": "#fc9272",
-                  "open": "#c7e9c0", "retreat": "#dadaeb", "home": "#eeeeee"}
+                  "open": "#c7e9c0", "retreat": "#dadaeb", "home": "#eeeeee", "tool_change": "#fee391"}
 
 
 def telemetry_png(tel) -> bytes:

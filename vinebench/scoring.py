@@ -25,8 +25,8 @@ every vine part the ground truth keeps other than the attempt's own organ.
 A *damaging cut* is any cut on the main cordon or one that removes a bud the
 ground truth keeps; damaging cuts are counted on their own.
 
-With the trial's tool (a :class:`control.tool_spec.ToolSpec`), a ground-truth cut that the tool cannot
-make (wood thicker than its opening, or needing more force than its ``max_force_n`` with the vine's
+With the trial's tool (a :class:`control.tool_spec.ToolSpec`; with a tool set, every tool on the robot),
+a ground-truth cut that no tool on the robot can make (wood thicker than its opening, or needing more force than its ``max_force_n`` with the vine's
 true cutting strength) fails as ``beyond_tool`` and is listed in ``left_for_hand_cuts``: work left for
 a hand pruner, not hidden. ``cut_success_rate`` stays over all ground-truth cuts;
 ``cut_success_rate_within_tool`` is over the others (None when there are none).
@@ -283,25 +283,28 @@ class TrialScore:
 
 
 def beyond_tool(vine: VineSpec, g: dict, tool) -> dict[str, Any] | None:
-    """The record of ground-truth cut ``g`` when ``tool`` cannot make it with the vine's true cutting
-    strength (organ, s [m], diameter_mm, force_needed_n, detail); None when it can."""
-    from control.tool_spec import beyond_tool_note
+    """The record of ground-truth cut ``g`` when ``tool`` (a ToolSpec, or a tool set: a sequence of them)
+    cannot make it with the vine's true cutting strength (organ, s [m], diameter_mm, force_needed_n: the
+    first tool's, detail: each tool's reason); None when it (some tool of the set) can."""
+    from control.tool_spec import beyond_tool_note, can_any_cut
 
+    tools = tuple(tool) if isinstance(tool, (list, tuple)) else (tool,)
     organ = int(g["window"]["organ"])
     s = float(g.get("s", g["window"]["s_min"]))
     d, k = 2.0 * vine.organ(organ).radius_at(s), vine.cutting_strength_n_per_mm2
-    if tool.can_cut(d, k):
+    if can_any_cut(tools, d, k):
         return None
     return {"organ": organ, "s": round(s, 5), "diameter_mm": round(d * 1000, 2),
-            "force_needed_n": round(tool.force_needed_n(d, k), 1), "detail": beyond_tool_note(tool, d, k)}
+            "force_needed_n": round(tools[0].force_needed_n(d, k), 1),
+            "detail": "; ".join(beyond_tool_note(t, d, k) for t in tools)}
 
 
 def score_trial(vine: VineSpec, gt_cuts: list[dict], attempts: list[dict],
                 params: ScoringParams = ScoringParams(), tool=None) -> TrialScore:
     """Per ground-truth cut results, damaging cuts, and the trial's cut metrics. ``attempts`` in their JSON
     form (:meth:`vinebench.attempts.CutAttempt.to_json`, results.json's ``execution``), so a trial's file
-    can be scored again. ``tool`` (:class:`control.tool_spec.ToolSpec`, None: none judged): the ground-truth
-    cuts it cannot make fail as ``beyond_tool``."""
+    can be scored again. ``tool`` (:class:`control.tool_spec.ToolSpec` or a tool set, a sequence of them;
+    None: none judged): the ground-truth cuts it (no tool of the set) can make fail as ``beyond_tool``."""
     kept, kept_buds, kept_to = kept_parts(vine, gt_cuts)
     per_gt = [score_gt_cut(vine, g, attempts, kept, kept_to, params) for g in gt_cuts]
     hand = []

@@ -60,6 +60,19 @@ class Telemetry:
         self.torque_ratio.append([round(float(r), 4) for r in self._ratio])
         self._force, self._ratio = 0.0, None
 
+    def pause(self, seconds: float, phase: str) -> None:
+        """A stretch of ``seconds`` [s] after the last sample (after 0 when there is none) that the arm spent off
+        the controller's log (a tool change), as ``phase``: a sample one period in and one at its end, with no
+        tracking error, force or torque."""
+        t0 = self.t_s[-1] if self.t_s else 0.0
+        period = self.every_steps * self.control_dt_s
+        for t in (t0 + min(period, float(seconds)), t0 + float(seconds)):
+            self.t_s.append(round(t, 4))
+            self.phase.append(phase)
+            self.tracking_error_m.append(0.0)
+            self.contact_force_n.append(0.0)
+            self.torque_ratio.append([0.0] * len(self.joints))
+
     def to_json(self) -> dict[str, Any]:
         return {"format": FORMAT, "every_steps": self.every_steps, "control_dt_s": self.control_dt_s,
                 "joints": list(self.joints), "t_s": self.t_s, "phase": self.phase,

@@ -63,20 +63,21 @@ def check_options(options: dict[str, Any]) -> None:
         robot_info(options.get("robot", "panda"))
     except RobotError as exc:
         raise UsageError(str(exc)) from None
-    if options.get("tool") is not None:
+    if options.get("tool") is not None or options.get("tool_rack"):
         options_tool(options)
 
 
 def options_tool(options: dict[str, Any]):
-    """The :class:`control.tool_spec.ToolSpec` of a run's options (its ``tool`` document), None for the default."""
-    from control.tool_spec import ToolError, ToolSpec
+    """The tool of a run's options: the :class:`control.tool_spec.ToolSpec` of its ``tool`` document (None for
+    the default); with ``tool_rack`` (a tool set's spare tools' documents) the whole set, a tuple."""
+    from control.tool_spec import ToolError, ToolSpec, as_tool
 
-    if options.get("tool") is None:
-        return None
     try:
-        return ToolSpec.from_json(options["tool"], "options tool")
+        mounted = ToolSpec.from_json(options["tool"], "options tool") if options.get("tool") is not None else None
+        rack = [ToolSpec.from_json(d, f"options tool_rack[{i}]") for i, d in enumerate(options.get("tool_rack") or [])]
     except ToolError as exc:
         raise UsageError(str(exc)) from None
+    return (as_tool(mounted), *rack) if rack else mounted
 
 
 class StageClock:
@@ -111,14 +112,21 @@ class TrialScene:
     #: its planner's stream
     other: Any = None
     rng_plan_other: np.random.Generator | None = None
+    #: the tool set's spare tools (control.tool_spec.ToolSpec), in the order they are tried
+    #: (:mod:`vinebench.tool_rack`); their worlds are built when needed (:func:`rack_scene`)
+    rack: tuple = ()
+    #: what :func:`rack_scene` builds a spare tool's world(s) from: the vine, the robot's name, the scene
+    #: stream as it was before the first world, and per spare tool its planners' streams (this side, other)
+    rack_source: Any = None
 
 
 def trial_scene(vine: VineSpec, seed: int, robot: str = "panda", views: int | str = "auto",
-                clock: StageClock | None = None, sides: str = "one", tool=None) -> TrialScene:
+                clock: StageClock | None = None, sides: str = "one", tool=None, rack: tuple = ()) -> TrialScene:
     """The trial's world and views for ``seed``, from the trial's own random streams (scene looks,
     camera poses, depth noise, planner), so a benchmark sees exactly what :func:`run_trial` sees.
 
-    ``views``, ``sides`` and ``tool`` as in :func:`run_trial`. Times the ``scene`` and ``render`` stages on ``clock``.
+    ``views``, ``sides`` and ``tool`` as in :func:`run_trial` (``tool`` the mounted one; ``rack`` the tool
+    set's others). Times the ``scene`` and ``render`` stages on ``clock``.
     """
     from sim.camera import camera_for_vine, row_views
     from sim.render import SceneRenderer
@@ -127,11 +135,13 @@ def trial_scene(vine: VineSpec, seed: int, robot: str = "panda", views: int | st
     clock = clock or StageClock()
     multi = views != 1
     # SeedSequence children do not depend on how many are spawned: the first four are the one-side trial's
-    rng_scene, rng_camera, rng_noise, rng_plan, rng_plan_other = (
-        np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(5))
+    rng_scene, rng_camera, rng_noise, rng_plan, rng_plan_other, *rng_rack = (
+        np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(5 + 2 * len(rack)))
     with clock("scene"):
         x_centre = float(np.mean(vine.main_cordon.points[:, 0]))
         rng_other = copy.deepcopy(rng_scene)  # the same arena looks for the other side's world
+        source = ((vine, robot, copy.deepcopy(rng_scene), [tuple(rng_rack[2 * k:2 * k + 2]) for k in range(len(rack))])
+                  if rack else None)
         world = build_sim_world(vine, robot, rng_scene, x_centre, tool)
         other = (build_sim_world(vine, robot, rng_other, x_centre, tool, mount=world.mount.other_side())
                  if sides == "both" else None)
@@ -144,7 +154,25 @@ def trial_scene(vine: VineSpec, seed: int, robot: str = "panda", views: int | st
             view = renderer.render(world.data, camera, vine, rng_noise)
             pviews = [renderer.render(world.data, c, vine, rng_noise) for c in cams] if multi else [view]
     return TrialScene(world, renderer, camera, view, cams, pviews, x_centre, rng_plan, other,
-                      rng_plan_other if other is not None else None)
+                      rng_plan_other if other is not None else None, tuple(rack), source)
+
+
+def rack_scene(ts: TrialScene, k: int) -> TrialScene:
+    """``ts`` with the world(s) of its ``k``-th spare tool instead of the mounted one's: the same vine and
+    arena looks, the same sides of the row, the platform where the mounted tool's pass left it."""
+    from vinebench.sim_execution import build_sim_world
+
+    vine, robot, rng_scene, streams = ts.rack_source
+    tool, (rng_plan, rng_plan_other) = ts.rack[k], streams[k]
+    x = ts.world.sim.base_x()
+    world = build_sim_world(vine, robot, copy.deepcopy(rng_scene), ts.x_centre, tool)
+    other = (build_sim_world(vine, robot, copy.deepcopy(rng_scene), ts.x_centre, tool, mount=world.mount.other_side())
+             if ts.other is not None else None)
+    for w in (world, other):
+        if w is not None:
+            w.sim.reset(w.robot.q_home, x)
+    return dataclasses.replace(ts, world=world, other=other, rng_plan=rng_plan,
+                               rng_plan_other=rng_plan_other if other is not None else None, rack=(), rack_source=None)
 
 
 @dataclasses.dataclass
@@ -199,6 +227,7 @@ class Execution:
     sim_time_s: float
     telemetry: Any = None  # vinebench.telemetry.Telemetry
     last_cut_pose: tuple[np.ndarray, float, str] | None = None
+    tool_changes: int = 0  # with a tool set: the changes of tool made, the change back included
 
     @property
     def plans(self) -> list:
@@ -253,7 +282,7 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     (:class:`vinebench.policy_driver.PolicyApproach`; None: the straight line); results.json then names it
     (``approach_policy``: file, sha256, algorithm, steps).
     """
-    from control.tool_spec import ToolError, as_tool
+    from control.tool_spec import ToolError, as_tool_set
     from vinebench.api import resolve_model
     from vinebench.scoring import score_trial
 
@@ -261,10 +290,10 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     _check_trial_args(perception, robot, views, targets_from, sides, model)
     out, wall0, clock = Path(out), time.perf_counter(), StageClock()
     try:
-        tool = as_tool(tool)
+        tools = as_tool_set(tool)
     except ToolError as exc:
         raise UsageError(str(exc)) from None
-    ts = trial_scene(vine, seed, robot, views, clock, sides, tool)
+    ts = trial_scene(vine, seed, robot, views, clock, sides, tools[0], rack=tools[1:])
     with clock("render"):
         write_before(ts, out)
     with clock("perception"):
@@ -283,10 +312,11 @@ def run_trial(vine: VineSpec, seed: int, out: Path, *, perception: str = "oracle
     if recorder is not None:
         recorder.close()
     with clock("scoring"):
-        scoring = score_trial(vine, pruning.gt, [a.to_json() for a in execution.attempts], tool=tool)
+        scoring = score_trial(vine, pruning.gt, [a.to_json() for a in execution.attempts],
+                              tool=tools if len(tools) > 1 else tools[0])
     with clock("images"):
         write_after(ts, vine, seg, pruning, execution, scoring, multi=views != 1 or model == "3d", out=out)
-    metrics = trial_metrics(scoring, planning, execution, pruning, wall0, clock)
+    metrics = trial_metrics(scoring, planning, execution, pruning, wall0, clock, [t.name for t in tools])
     results = trial_results(pruning, ts, planning, execution, scoring, metrics, seed=seed, robot=robot,
                             targets_from=targets_from, approach=approach, planner=planner)
     if approach_policy is not None:
@@ -495,13 +525,13 @@ def execute_stage(ts: TrialScene, planning: PlanningStage, params: PlannerParams
 
     motion = motion_params(approach, motion)
     telemetry = Telemetry(ts.world.robot.joint_names, ts.world.sim.control_dt)
-    if ts.other is None:
-        attempts, ran, sim_time = _side_pass(ts.world, planning.plan, planning.targets, planning.planner, params,
-                                             motion, on_frame, clock, telemetry)
-        passes = [ran]
-    else:
-        attempts, passes, sim_time = _both_sides(ts, planning, params, approach, motion, on_frame, clock, cuts,
-                                                 telemetry)
+    attempts, passes, sim_time = _tool_passes(ts, planning, params, approach, motion, on_frame, clock, cuts, telemetry)
+    last_pose = _last_cut_pose(passes, attempts, ts.world.mount)  # robot.png shows the mounted tool
+    tool_changes = 0
+    if ts.rack:
+        attempts, more, t, tool_changes = _rack_passes(ts, planning, attempts, params, approach, motion, on_frame,
+                                                       clock, cuts, telemetry)
+        passes, sim_time = passes + more, sim_time + t
     with clock("execution"):
         attempts = sorted(attempts + planning.refused, key=lambda a: a.index)
         moved = dict(planning.moved)
@@ -513,7 +543,67 @@ def execute_stage(ts: TrialScene, planning: PlanningStage, params: PlannerParams
                 moved[c.target.id] = round(moved.get(c.target.id, 0.0) + d, 4)
         for a in attempts:
             a.target.moved_m = moved.get(a.target.id, 0.0)
-    return Execution(attempts, passes, sim_time, telemetry, _last_cut_pose(passes, attempts, ts.world.mount))
+    return Execution(attempts, passes, sim_time, telemetry, last_pose, tool_changes)
+
+
+def _tool_passes(ts: TrialScene, planning: PlanningStage, params: PlannerParams, approach, motion, on_frame,
+                 clock: StageClock, cuts, telemetry) -> tuple[list[CutAttempt], list[list], float]:
+    """The passes of ``ts.world``'s tool: along one side of the row, or both (``ts.other``)."""
+    if ts.other is None:
+        attempts, ran, sim_time = _side_pass(ts.world, planning.plan, planning.targets, planning.planner, params,
+                                             motion, on_frame, clock, telemetry)
+        return attempts, [ran], sim_time
+    return _both_sides(ts, planning, params, approach, motion, on_frame, clock, cuts, telemetry)
+
+
+def _rack_passes(ts: TrialScene, planning: PlanningStage, attempts: list[CutAttempt], params: PlannerParams,
+                 approach, motion, on_frame, clock: StageClock, cuts,
+                 telemetry) -> tuple[list[CutAttempt], list[list], float, int]:
+    """After the mounted tool's passes, each spare tool's (:mod:`vinebench.tool_rack`) on what the tools so far
+    left and it may make, on the vine as they left it: (one attempt per target, each naming its tool; the
+    spare tools' passes; their simulated time [s], the tool changes' included; the number of changes)."""
+    from vinebench.scoring import ScoringParams
+    from vinebench.tool_rack import TOOL_CHANGE_S, combine, for_another_tool
+
+    force_limit = ScoringParams().force_limit_n
+    targets = {t.id: t for t in planning.targets}
+    mounted = ts.world.robot.tool.name
+    records = {a.target.id: dataclasses.replace(a, tool=mounted) for a in attempts}
+    passes: list[list] = []
+    sim_time, changes = 0.0, 0
+    for k, spare in enumerate(ts.rack):
+        ids = [i for i, a in records.items() if i in targets and for_another_tool(a, targets[i], force_limit)]
+        if not ids:
+            continue
+        made = [(c["organ"], c["s"]) for a in records.values() for c in a.cuts]
+        with clock("scene"):
+            sub = rack_scene(ts, k)
+        for w in (sub.world, sub.other):
+            if w is not None:
+                w.cutter.replay(w.model, made)
+        asked = [targets[i] for i in ids]
+        with clock("planning"):
+            planner = make_planner(sub.world, cuts, params, approach, sub.rng_plan)
+            plan = planner.plan(asked, sub.world.sim.base_x(), sides=not params.replan)
+        sim_time += TOOL_CHANGE_S
+        changes += 1
+        if on_frame is not None:
+            on_frame.follow(sub.world)  # the VideoRecorder films the spare tool's world from here on
+        telemetry.pause(TOOL_CHANGE_S, "tool_change")
+        # one time line: this world's clock starts anew (both sides' passes set their own offsets)
+        telemetry.offset_s = telemetry.t_s[-1] - sub.world.sim.time()
+        got, more, t = _tool_passes(sub, PlanningStage(asked, [], {}, plan, planner, {}), params, approach, motion,
+                                    on_frame, clock, cuts, telemetry)
+        passes += more
+        sim_time += t
+        for a in got:
+            a = dataclasses.replace(a, tool=spare.name)
+            records[a.target.id] = combine(records[a.target.id], a) if a.target.id in records else a
+    if changes:
+        sim_time += TOOL_CHANGE_S  # back to the mounted tool for the next vine
+        changes += 1
+    ts.world.cutter.replay(ts.world.model, [(c["organ"], c["s"]) for a in records.values() for c in a.cuts])
+    return list(records.values()), passes, sim_time, changes
 
 
 def _last_cut_pose(passes: list[list], attempts: list[CutAttempt], mount) -> tuple[np.ndarray, float, str] | None:
@@ -646,10 +736,11 @@ def write_after(ts: TrialScene, vine: VineSpec, seg: Segmentation, pruning: Prun
 
 
 def trial_metrics(scoring: TrialScore, planning: PlanningStage, execution: Execution, pruning: PruningStage,
-                  wall0: float, clock: StageClock) -> dict[str, Any]:
+                  wall0: float, clock: StageClock, tools: list[str] | None = None) -> dict[str, Any]:
     """``results.json["metrics"]``: the scoring's, simulated time, base travel, tracking error, the executed
     cuts that broke a limit (:attr:`vinebench.attempts.CutAttempt.limit_violation`), wall times."""
     m = scoring.metrics.to_json()
+    tools = tools or [planning.planner.robot.tool.name]
     executed = scoring.metrics.cuts_attempted
     plans = execution.plans or [planning.plan]
     return {
@@ -658,6 +749,8 @@ def trial_metrics(scoring: TrialScore, planning: PlanningStage, execution: Execu
         "time_per_cut_s": round(execution.sim_time_s / executed, 4) if executed else None,
         "base_travel_m": round(sum(p.base_travel for p in plans), 4),
         "cuts_by_side": cuts_by_side(scoring, execution.attempts),
+        "cuts_by_tool": cuts_by_tool(scoring, execution.attempts, tools),
+        "tool_changes": execution.tool_changes,
         "pruning_cuts": len(pruning.cuts),
         "max_tracking_error_m": max((a.tracking_error_m or 0.0 for a in execution.attempts), default=0.0),
         "limit_violations": sum(1 for a in execution.attempts if a.limit_violation),
@@ -684,8 +777,27 @@ def cuts_by_side(scoring: TrialScore, attempts: list[CutAttempt]) -> dict[str, d
     return out
 
 
+def cuts_by_tool(scoring: TrialScore, attempts: list[CutAttempt], tools: list[str]) -> dict[str, dict[str, int]]:
+    """``metrics.cuts_by_tool``: per tool of the robot's set (``tools``, names, the mounted one first) the
+    executed attempts made with it and the ground-truth cuts they made (an attempt naming no tool: the mounted one)."""
+    tool_of = {a.index: a.tool or tools[0] for a in attempts if a.executed}
+    out = {name: {"executed": 0, "succeeded": 0} for name in tools}
+    for name in tool_of.values():
+        out[name]["executed"] += 1
+    for g in scoring.gt:
+        name = tool_of.get(g.get("attempt"))
+        if g.get("success") and name is not None:
+            out[name]["succeeded"] += 1
+    return out
+
+
 def _side_of(plan, ts: TrialScene) -> str:
     return (plan.mount or ts.world.mount).side
+
+
+def _tool_of(plan, ts: TrialScene) -> str:
+    """The name of the tool a pass's plan was made for (its cuts' targets are planned with that tool's robot)."""
+    return plan.tool or ts.world.robot.tool.name
 
 
 def trial_results(pruning: PruningStage, ts: TrialScene, planning: PlanningStage, execution: Execution,
@@ -703,15 +815,16 @@ def trial_results(pruning: PruningStage, ts: TrialScene, planning: PlanningStage
         "seed": seed,
         "robot": robot,
         "tool": ts.world.robot.tool.to_json(),
+        **({"tool_rack": [t.to_json() for t in ts.rack]} if ts.rack else {}),
         "targets_from": targets_from,
         "approach": (approach if approach is not None else ApproachParams()).to_dict(),
         "planner": planner.to_dict(),
         "camera": ts.camera.to_json(),
         "camera_in_base": _camera_in_base(ts.world.robot, ts.x_centre, ts.camera.world_from_camera),
         "plan": {**first[0].summary().to_json(), "retry": retry.summary().to_json() if retry else None},
-        **({"passes": [{"side": _side_of(ran[0], ts), "plan": ran[0].summary().to_json(),
+        **({"passes": [{"side": _side_of(ran[0], ts), "tool": _tool_of(ran[0], ts), "plan": ran[0].summary().to_json(),
                         "retry": ran[1].summary().to_json() if len(ran) > 1 else None} for ran in execution.passes]}
-           if ts.other is not None else {}),
+           if ts.other is not None or ts.rack else {}),
         "execution": [a.to_json() for a in execution.attempts],
         "scoring": {"gt": scoring.gt, "damaging": scoring.damaging},
         "metrics": metrics,

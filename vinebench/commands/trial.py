@@ -22,11 +22,12 @@ def load_planner(path: Path | None):
 
 
 def load_tool_arg(text: str):
-    """``--tool NAME|FILE`` as :class:`control.tool_spec.ToolSpec` (a bad file: one line, exit status 2)."""
-    from control.tool_spec import ToolError, load_tool
+    """``--tool NAME|FILE`` or ``--tool A+B+...`` as the tool set, a tuple of :class:`control.tool_spec.ToolSpec`
+    with the mounted one first (a bad file or name: one line, exit status 2)."""
+    from control.tool_spec import ToolError, load_tool_set
 
     try:
-        return load_tool(text)
+        return load_tool_set(text)
     except ToolError as exc:
         raise UsageError(str(exc)) from None
 
@@ -35,9 +36,10 @@ def add_tool(p) -> None:
     """The ``--tool`` option of the commands that run the arm."""
     from control.tool_spec import DEFAULT_TOOL, shipped_tools
 
-    p.add_argument("--tool", default=DEFAULT_TOOL, metavar="NAME|FILE",
+    p.add_argument("--tool", default=DEFAULT_TOOL, metavar="NAME|FILE[+...]",
                    help=f"the cutting tool: a shipped one ({', '.join(shipped_tools())}; default {DEFAULT_TOOL}) or a "
-                        "vinebench.tool/1 JSON file (docs/tools.md)")
+                        "vinebench.tool/1 JSON file (docs/tools.md); A+B+...: a tool set, the arm carries A and a "
+                        "tool changer the others, tried in order on what the tools before left")
 
 
 def add_parser(sub) -> None:

@@ -74,9 +74,11 @@ def run(args) -> int:
     from control.tool_spec import DEFAULT_TOOL
     from vinebench.commands.trial import load_tool_arg
 
-    tool = load_tool_arg(args.tool)
-    if args.tool != DEFAULT_TOOL:  # the default stays out of options.json, so older runs resume
-        options["tool"] = tool.to_json()
+    mounted, *rack = load_tool_arg(args.tool)
+    if mounted.name != DEFAULT_TOOL or rack:  # the default stays out of options.json, so older runs resume
+        options["tool"] = mounted.to_json()
+    if rack:
+        options["tool_rack"] = [t.to_json() for t in rack]
     check_options(options)
     if args.workers < 1:
         raise UsageError(f"--workers {args.workers}: need at least 1")
