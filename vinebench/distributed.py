@@ -104,7 +104,11 @@ def tune_on_ray(url: str, n_trials: int, seeds: Sequence[int], robot: str, out: 
 
     # Ray Tune's newer console output prints its tables whatever verbose says; the classic one honours verbose=0.
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
+    # Its result files: JSON and CSV (below), not TensorBoard's, which cannot log a trial's per-vine list and
+    # warns about it on the console.
+    os.environ.setdefault("TUNE_DISABLE_AUTO_CALLBACK_LOGGERS", "1")
     from ray import tune
+    from ray.tune.logger import CSVLoggerCallback, JsonLoggerCallback
     from ray.tune.search.optuna import OptunaSearch
 
     from vinebench.tune import (
@@ -148,7 +152,8 @@ def tune_on_ray(url: str, n_trials: int, seeds: Sequence[int], robot: str, out: 
     tuner = tune.Tuner(
         tune.with_resources(fn, {"cpu": 1}),
         tune_config=tune.TuneConfig(search_alg=searcher, num_samples=n_trials, max_concurrent_trials=workers),
-        run_config=tune.RunConfig(storage_path=str((Path(out) / "ray").resolve()), name="tune", verbose=0),
+        run_config=tune.RunConfig(storage_path=str((Path(out) / "ray").resolve()), name="tune", verbose=0,
+                                  callbacks=[JsonLoggerCallback(), CSVLoggerCallback()]),
     )
     results = tuner.fit()
     errors = [r.error for r in results if r.error is not None]
