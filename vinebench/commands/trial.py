@@ -104,5 +104,8 @@ def run(args) -> int:
     print(f"{vine.name}: cut success {m['cut_success_rate']:.2f} ({m['cuts_succeeded']}/{m['gt_cuts']}), "
           f"damaging {m['damaging_cuts']}, collisions {m['collisions']}, unreachable {m['unreachable']}, "
           f"{m['time_per_cut_s'] if m['time_per_cut_s'] is not None else '-'} s/cut simulated, wall {m['wall_time_s']:.1f} s")
+    if results.get("tool_rack"):
+        made = ", ".join(f"{name} {c['succeeded']}" for name, c in m["cuts_by_tool"].items())
+        print(f"cuts made by tool: {made} ({m['tool_changes']} tool changes)")
     print(f"report: {args.out / 'report.html'}")
     return 0
