@@ -115,9 +115,20 @@ class TrialScene:
     #: the tool set's spare tools (control.tool_spec.ToolSpec), in the order they are tried
     #: (:mod:`vinebench.tool_rack`); their worlds are built when needed (:func:`rack_scene`)
     rack: tuple = ()
-    #: what :func:`rack_scene` builds a spare tool's world(s) from: the vine, the robot's name, the scene
-    #: stream as it was before the first world, and per spare tool its planners' streams (this side, other)
-    rack_source: Any = None
+    #: what :func:`rack_scene` builds the spare tools' worlds from (None without a rack)
+    rack_source: "RackSource | None" = None
+
+
+@dataclasses.dataclass(frozen=True)
+class RackSource:
+    """What a tool set's spare tool's world(s) are built from (:func:`rack_scene`): the vine, the robot's
+    name, the scene stream as it was before the first world (each build takes a copy: the same arena
+    looks), and per spare tool its planners' streams (this side, the other side)."""
+
+    vine: VineSpec
+    robot: str
+    rng_scene: np.random.Generator
+    rng_plans: tuple[tuple[np.random.Generator, np.random.Generator], ...]
 
 
 def trial_scene(vine: VineSpec, seed: int, robot: str = "panda", views: int | str = "auto",
@@ -140,7 +151,8 @@ def trial_scene(vine: VineSpec, seed: int, robot: str = "panda", views: int | st
     with clock("scene"):
         x_centre = float(np.mean(vine.main_cordon.points[:, 0]))
         rng_other = copy.deepcopy(rng_scene)  # the same arena looks for the other side's world
-        source = ((vine, robot, copy.deepcopy(rng_scene), [tuple(rng_rack[2 * k:2 * k + 2]) for k in range(len(rack))])
+        source = (RackSource(vine, robot, copy.deepcopy(rng_scene),
+                             tuple((rng_rack[2 * k], rng_rack[2 * k + 1]) for k in range(len(rack))))
                   if rack else None)
         world = build_sim_world(vine, robot, rng_scene, x_centre, tool)
         other = (build_sim_world(vine, robot, rng_other, x_centre, tool, mount=world.mount.other_side())
@@ -162,11 +174,12 @@ def rack_scene(ts: TrialScene, k: int) -> TrialScene:
     arena looks, the same sides of the row, the platform where the mounted tool's pass left it."""
     from vinebench.sim_execution import build_sim_world
 
-    vine, robot, rng_scene, streams = ts.rack_source
-    tool, (rng_plan, rng_plan_other) = ts.rack[k], streams[k]
+    src = ts.rack_source
+    tool, (rng_plan, rng_plan_other) = ts.rack[k], src.rng_plans[k]
     x = ts.world.sim.base_x()
-    world = build_sim_world(vine, robot, copy.deepcopy(rng_scene), ts.x_centre, tool)
-    other = (build_sim_world(vine, robot, copy.deepcopy(rng_scene), ts.x_centre, tool, mount=world.mount.other_side())
+    world = build_sim_world(src.vine, src.robot, copy.deepcopy(src.rng_scene), ts.x_centre, tool)
+    other = (build_sim_world(src.vine, src.robot, copy.deepcopy(src.rng_scene), ts.x_centre, tool,
+                             mount=world.mount.other_side())
              if ts.other is not None else None)
     for w in (world, other):
         if w is not None:
@@ -571,16 +584,20 @@ def _rack_passes(ts: TrialScene, planning: PlanningStage, attempts: list[CutAtte
     records = {a.target.id: dataclasses.replace(a, tool=mounted) for a in attempts}
     passes: list[list] = []
     sim_time, changes = 0.0, 0
+
+    def made() -> list[tuple[int, float]]:
+        """Every cut made so far (organ, s [m])."""
+        return [(c["organ"], c["s"]) for a in records.values() for c in a.cuts]
+
     for k, spare in enumerate(ts.rack):
         ids = [i for i, a in records.items() if i in targets and for_another_tool(a, targets[i], force_limit)]
         if not ids:
             continue
-        made = [(c["organ"], c["s"]) for a in records.values() for c in a.cuts]
         with clock("scene"):
             sub = rack_scene(ts, k)
         for w in (sub.world, sub.other):
             if w is not None:
-                w.cutter.replay(w.model, made)
+                w.cutter.replay(w.model, made())
         asked = [targets[i] for i in ids]
         with clock("planning"):
             planner = make_planner(sub.world, cuts, params, approach, sub.rng_plan)
@@ -602,7 +619,7 @@ def _rack_passes(ts: TrialScene, planning: PlanningStage, attempts: list[CutAtte
     if changes:
         sim_time += TOOL_CHANGE_S  # back to the mounted tool for the next vine
         changes += 1
-    ts.world.cutter.replay(ts.world.model, [(c["organ"], c["s"]) for a in records.values() for c in a.cuts])
+    ts.world.cutter.replay(ts.world.model, made())  # after.png is rendered in the mounted tool's world
     return list(records.values()), passes, sim_time, changes
 
 
