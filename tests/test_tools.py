@@ -159,3 +159,23 @@ def test_compare_tools_runs_the_shipped_tools_as_a_set_and_refuses_a_bad_set_in_
     run = subprocess.run([sys.executable, str(root / "benchmarks" / "compare_tools.py"), "--seeds", "0:1",
                           "--sets", "bypass25+chainsaw"], capture_output=True, text=True)
     assert run.returncode == 2 and len(run.stderr.strip().splitlines()) == 1 and "chainsaw" in run.stderr
+
+
+def test_resuming_a_tool_set_run_with_another_tool_names_the_tools_in_one_line(tmp_path):
+    """A run's tool documents stay in options.json; a resume with other tools is refused naming them by name."""
+    from vinebench.errors import UsageError
+    from vinebench.io import mark_dir
+    from vinebench.runner import OPTIONS_FILE, prepare_out, trial_dir
+
+    out = tmp_path / "run"
+    (trial_dir(out, 0)).mkdir(parents=True)
+    (trial_dir(out, 0) / "results.json").write_text("{}")
+    mark_dir(out, "trials")
+    stored = {"perception": "oracle", "tool": load_tool("bypass25").to_json(), "tool_rack": [load_tool("rotary").to_json()]}
+    (out / OPTIONS_FILE).write_text(json.dumps(stored))
+    assert prepare_out(out, stored, resume=True) == {0}
+    with pytest.raises(UsageError) as err:
+        prepare_out(out, {"perception": "oracle", "tool": load_tool("narrow_nose").to_json()}, resume=True)
+    message = str(err.value)
+    assert "tool 'bypass25' (now 'narrow_nose')" in message and "tool_rack ['rotary'] (now None)" in message
+    assert "\n" not in message and "shapes" not in message

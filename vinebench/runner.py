@@ -83,6 +83,16 @@ def _remove_partial(out: Path) -> None:
 RUN_FILES: tuple[str, ...] = (OPTIONS_FILE, "summary.json")
 
 
+def _brief(value: Any) -> str:
+    """An option's value as the mismatch message names it: a document with a ``name`` (a tool) by its name,
+    a list of them by their names, anything else as it is."""
+    if isinstance(value, dict) and "name" in value:
+        return repr(value["name"])
+    if isinstance(value, list) and value and all(isinstance(v, dict) and "name" in v for v in value):
+        return repr([v["name"] for v in value])
+    return repr(value)
+
+
 def prepare_out(out: Path, options: dict, resume: bool, force: bool = False) -> set[int]:
     """Check ``out`` for a run with ``options`` and return its finished seeds: a folder holding trials needs
     ``resume``, and those trials must have been run with the same options (``options.json``; folders from
@@ -105,7 +115,7 @@ def prepare_out(out: Path, options: dict, resume: bool, force: bool = False) -> 
             sep = " is " if str(exc).startswith("not ") else ": "
             raise UsageError(f"--resume: {path}{sep}{exc}; delete it to resume with this run's options") from None
         if stored != wanted:
-            diff = ", ".join(f"{k} {stored.get(k)!r} (now {wanted.get(k)!r})"
+            diff = ", ".join(f"{k} {_brief(stored.get(k))} (now {_brief(wanted.get(k))})"
                              for k in sorted(set(stored) | set(wanted)) if stored.get(k) != wanted.get(k))
             raise UsageError(f"--resume: {out} holds trials run with other options: {diff}; "
                              f"run them again with those options or choose another folder")
