@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, n
 from control.tool_spec import DEFAULT_TOOL, TOOL_SET_SEP, ToolError, load_tool_set, shipped_tools  # noqa: E402
 from vinebench.io import parse_seed_range, write_json  # noqa: E402
 from vinebench.runner import run_trials, trial_dir  # noqa: E402
-from vinebench.trial import trial_for_seed  # noqa: E402
+from vinebench.trial import tool_options, trial_for_seed  # noqa: E402
 
 FORMAT = "vinebench.compare_tools/1"
 SIDES = ("one", "both")
@@ -83,15 +83,11 @@ def compare(seeds: list[int], work: Path, workers: int = 1, targets: str = "pipe
     ``work``; the table's rows."""
     rows = []
     for tool in [*shipped_tools(), *sets]:
-        mounted, *rack = load_tool_set(tool)
+        tools = load_tool_set(tool)
         for sides in SIDES:
-            options = {"perception": "oracle", "robot": "panda", "targets": targets}
+            options = {"perception": "oracle", "robot": "panda", "targets": targets, **tool_options(tools)}
             if sides != "one":
                 options["sides"] = sides
-            if mounted.name != DEFAULT_TOOL or rack:
-                options["tool"] = mounted.to_json()
-            if rack:
-                options["tool_rack"] = [t.to_json() for t in rack]
             run = work / f"{tool}-{sides}"
             run_trials(seeds, run, trial_for_seed, options=options, workers=workers, resume=run.is_dir(),
                        progress=False)

@@ -179,3 +179,21 @@ def test_resuming_a_tool_set_run_with_another_tool_names_the_tools_in_one_line(t
     message = str(err.value)
     assert "tool 'bypass25' (now 'narrow_nose')" in message and "tool_rack ['rotary'] (now None)" in message
     assert "\n" not in message and "shapes" not in message
+
+
+def test_a_runs_options_keep_its_tools_and_read_back_as_the_same_set(tmp_path):
+    """The default tool alone stays out of options.json (older runs resume); any other tool, even a file that
+    calls itself bypass25, is kept; a set keeps its rack; options_tool reads each back."""
+    from control.tool_spec import as_tool
+    from vinebench.trial import options_tool, tool_options
+
+    default = as_tool(None)
+    assert tool_options((default,)) == {}
+    assert options_tool(tool_options((default,))) is None
+    odd = tmp_path / "odd.json"
+    odd.write_text(json.dumps({**default.to_json(), "max_force_n": 1000.0}))
+    assert tool_options((load_tool(odd),))["tool"]["max_force_n"] == 1000.0
+    rotary = load_tool("rotary")
+    opts = tool_options((default, rotary))
+    assert opts["tool"] == default.to_json() and opts["tool_rack"] == [rotary.to_json()]
+    assert options_tool(json.loads(json.dumps(opts))) == (default, rotary)

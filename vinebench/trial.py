@@ -67,6 +67,21 @@ def check_options(options: dict[str, Any]) -> None:
         options_tool(options)
 
 
+def tool_options(tools) -> dict[str, Any]:
+    """The options keys of a tool set (a sequence of :class:`control.tool_spec.ToolSpec`, the mounted one first),
+    as :func:`options_tool` reads them back: ``tool`` (the mounted one's document) unless the set is the default
+    tool alone, so older runs of the default resume; ``tool_rack`` (the spare tools' documents) with a set."""
+    from control.tool_spec import as_tool
+
+    mounted, *rack = tools
+    out: dict[str, Any] = {}
+    if mounted != as_tool(None) or rack:
+        out["tool"] = mounted.to_json()
+    if rack:
+        out["tool_rack"] = [t.to_json() for t in rack]
+    return out
+
+
 def options_tool(options: dict[str, Any]):
     """The tool of a run's options: the :class:`control.tool_spec.ToolSpec` of its ``tool`` document (None for
     the default); with ``tool_rack`` (a tool set's spare tools' documents) the whole set, a tuple."""

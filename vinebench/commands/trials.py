@@ -62,7 +62,7 @@ def run(args) -> int:
     from vinebench.errors import UsageError
     from vinebench.io import check_output_dir
     from vinebench.runner import RUN_FILES, format_table, run_trials
-    from vinebench.trial import check_options, trial_for_seed
+    from vinebench.trial import check_options, tool_options, trial_for_seed
 
     seeds = parse_seed_range(args.seeds)
     options = {"perception": args.perception, "robot": args.robot, "targets": args.targets}
@@ -71,14 +71,9 @@ def run(args) -> int:
     model = _model(args)
     if model != "2d":
         options["model"] = model
-    from control.tool_spec import DEFAULT_TOOL
     from vinebench.commands.trial import load_tool_arg
 
-    mounted, *rack = load_tool_arg(args.tool)
-    if mounted.name != DEFAULT_TOOL or rack:  # the default stays out of options.json, so older runs resume
-        options["tool"] = mounted.to_json()
-    if rack:
-        options["tool_rack"] = [t.to_json() for t in rack]
+    options.update(tool_options(load_tool_arg(args.tool)))
     check_options(options)
     if args.workers < 1:
         raise UsageError(f"--workers {args.workers}: need at least 1")
