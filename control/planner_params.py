@@ -60,6 +60,15 @@ class PlannerParams:
     sweep_room: bool = True
     #: Check the moving blade's closing sweep at each cut pose.
     close_sweep: bool = True
+    #: [m] the closing sweep is checked at positions of the moving part no point of which moves more than
+    #: this between two (``control.tool_spec.MovingPart.sweep``: 8 for the 25 mm bypass shear, 12 for the
+    #: rotary cutter's 48 mm stroke).
+    sweep_step_m: float = 0.004
+    #: [m] at each of them the moving part keeps at least this far from what does not give way (the cordon,
+    #: posts, wires, trunk): with samples ``sweep_step_m`` apart, 3 mm at each leaves at least 1 mm between
+    #: them, for the arm giving about a millimetre while the blade goes through the wood. 0: touching is all
+    #: that counts.
+    sweep_clearance_m: float = 0.003
     #: [m] how far the shear may press into canes near the target (0: any contact is a collision).
     soft_depth_m: float = 0.0
     #: After the plan, plan the targets it refused as collision again on the vine as the cuts left it, and
@@ -193,9 +202,12 @@ def _check(p: PlannerParams) -> None:
             raise PlannerParamsError(f"{key}: angles lie in [-90, 90] deg")
     if not 0 <= p.refine_steps <= 10:
         raise PlannerParamsError(f"refine_steps {p.refine_steps}: expected 0 to 10")
-    for key, hi in (("shallow_m", 0.02), ("soft_depth_m", 0.02), ("room_margin_m", 0.02), ("transfer_clearance_m", 0.02)):
+    for key, hi in (("shallow_m", 0.02), ("soft_depth_m", 0.02), ("room_margin_m", 0.02), ("transfer_clearance_m", 0.02),
+                    ("sweep_clearance_m", 0.02)):
         if not 0.0 <= getattr(p, key) <= hi:
             raise PlannerParamsError(f"{key} {getattr(p, key)}: expected 0 to {hi} m")
+    if not 0.0005 <= p.sweep_step_m <= 0.05:
+        raise PlannerParamsError(f"sweep_step_m {p.sweep_step_m}: expected 0.0005 to 0.05 m")
     if not 0 <= p.ik_seeds <= 32:
         raise PlannerParamsError(f"ik_seeds {p.ik_seeds}: expected 0 to 32")
     if not 1 <= p.cut_pose_stall_iter <= 1000:

@@ -65,6 +65,15 @@ class Shape:
     centre_m: tuple[float, float, float]
     size_m: tuple[float, ...]
 
+    @property
+    def reach_m(self) -> float:
+        """[m] the farthest any point of the shape lies from its frame's origin."""
+        c = math.sqrt(sum(x * x for x in self.centre_m))
+        if self.type == "box":
+            return c + 0.5 * math.sqrt(sum(x * x for x in self.size_m))
+        r, length = self.size_m[0], self.size_m[1]
+        return c + (math.hypot(r, 0.5 * length) if self.type == "cylinder" else r + 0.5 * length)
+
     def to_json(self) -> dict[str, Any]:
         return {"type": self.type, "centre_m": list(self.centre_m), "size_m": list(self.size_m)}
 
@@ -91,6 +100,21 @@ class MovingPart(Part):
     axis: tuple[float, float, float] = (1.0, 0.0, 0.0)
     closed: float = 0.0
     range: tuple[float, float] = (0.0, 0.0)
+
+    @property
+    def travel_m(self) -> float:
+        """[m] the farthest any point of the part moves from open to closed: along the joint's stroke, or
+        on the arc its farthest point from the joint's origin sweeps."""
+        if self.joint == "prismatic":
+            return self.closed
+        return self.closed * max(s.reach_m for s in self.shapes)
+
+    def sweep(self, step_m: float) -> tuple[float, ...]:
+        """Positions [rad or m] from open (excluded) to ``closed`` (included), evenly spaced, at which no
+        point of the part has moved more than ``step_m`` [m] since the last: the closing sweep sampled so
+        that a gap kept at each sample leaves at least the gap less half a step between them."""
+        n = max(1, math.ceil(self.travel_m / step_m - 1e-9))
+        return tuple(self.closed * k / n for k in range(1, n + 1))
 
     def to_json(self) -> dict[str, Any]:
         return {"joint": self.joint, "origin_m": list(self.origin_m), "axis": list(self.axis), "closed": self.closed,

@@ -286,6 +286,14 @@ def tool_geoms(robot_sim: MujocoRobot) -> np.ndarray:
     return np.array([g for g in robot_sim.robot_geoms() if model.geom_bodyid[g] in rigid], int)
 
 
+def moving_geoms(robot_sim: MujocoRobot) -> np.ndarray:
+    """The robot's geoms on the tool's moving part (the ``shear_blade`` body: a shear's moving blade, a
+    rotary cutter's bit)."""
+    model = robot_sim.model
+    blade = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"{robot_sim.prefix}shear_blade")
+    return np.array([g for g in robot_sim.robot_geoms() if model.geom_bodyid[g] == blade], int)
+
+
 def unyielding_geoms(robot_sim: MujocoRobot, scene) -> np.ndarray:
     """The geoms that do not give way when the tool strikes them: the main cordon (with ``scene``, which
     names it) and the arena's solid geoms (posts, wires, trunk, distractors; the ground plane aside), off
@@ -314,7 +322,8 @@ def collision_checker(robot_sim: MujocoRobot, scene=None) -> Callable[[np.ndarra
     position, a blade's angle or a bit's travel (0 = open, the default; the closing sweep is checked at the cut pose).
     ``clearance_m`` [m]: the tool (:func:`tool_geoms`) must also keep this far from what does not give way
     (:func:`unyielding_geoms`), else the report says how near it passes ("robot/shear_blade would pass
-    within 1.2 mm of vine/o1/s6"); 0 (the default): touching is all that counts."""
+    within 1.2 mm of vine/o1/s6"); 0 (the default): touching is all that counts. ``blade_clearance_m``
+    [m]: the same for the moving part alone (:func:`moving_geoms`; the larger of the two holds for it)."""
     from sim.scene import geom_maps
 
     model = robot_sim.model
@@ -323,17 +332,21 @@ def collision_checker(robot_sim: MujocoRobot, scene=None) -> Callable[[np.ndarra
     is_robot = np.zeros(model.ngeom, bool)
     is_robot[robot_sim.robot_geoms()] = True
     geom_s = geom_arc_lengths(scene, model.ngeom) if scene is not None else None
-    tool = tool_geoms(robot_sim)
+    tool, moving = tool_geoms(robot_sim), moving_geoms(robot_sim)
     hard = np.zeros(model.ngeom, bool)
     hard[unyielding_geoms(robot_sim, scene)] = True
+    keep = np.zeros(model.ngeom)  # [m] per robot geom, the gap it keeps from hard geoms in this call
 
-    def check(q: np.ndarray, base_x: float, target, blade: float = 0.0, clearance_m: float = 0.0) -> str | None:
+    def check(q: np.ndarray, base_x: float, target, blade: float = 0.0, clearance_m: float = 0.0,
+              blade_clearance_m: float = 0.0) -> str | None:
         _place(robot_sim, scratch, q, base_x, blade)
-        if clearance_m > 0:
+        keep[tool] = clearance_m
+        keep[moving] = max(clearance_m, blade_clearance_m)
+        if clearance_m > 0 or blade_clearance_m > 0:
             # MuJoCo reports a pair as a contact while its distance is under the larger of the two geoms'
             # margins: with the tool's set to the clearance for this one call, its near passes come too
             margin = model.geom_margin[tool].copy()
-            model.geom_margin[tool] = clearance_m
+            model.geom_margin[tool] = keep[tool]
             try:
                 mujoco.mj_collision(model, scratch)
             finally:
@@ -349,9 +362,9 @@ def collision_checker(robot_sim: MujocoRobot, scene=None) -> Callable[[np.ndarra
             mine, other = (int(g1[k]), int(g2[k])) if is_robot[g1[k]] else (int(g2[k]), int(g1[k]))
             if excused(other):
                 continue
-            if dist[k] < 0.0 or clearance_m <= 0:
+            if dist[k] < 0.0 or keep[mine] <= 0:
                 return _touch_report(model, mine, other)
-            if near is None and hard[other] and dist[k] < clearance_m:
+            if near is None and hard[other] and dist[k] < keep[mine]:
                 near = (mine, other, float(dist[k]))
         return _touch_report(model, *near) if near is not None else None
 
@@ -366,8 +379,10 @@ def tool_checker(robot_sim: MujocoRobot, scene=None) -> Callable[..., str | None
     before solving the arm's IK (``control.planner.Planner(tool_check=...)``). The same contact bits,
     excuses (``target.organ_id``, ``touch_ok``, ``touch_beyond`` with ``scene``) and report text
     ("robot/shear would touch vine/o3/s0") as :func:`collision_checker`; the scene (vine, cut-away wood)
-    is read as it is now. Geometry: MuJoCo's signed distance between each tool geom and each geom whose
-    bounding sphere it may reach (contact iff below 0: the scene's geoms have no margin)."""
+    is read as it is now. ``blade_clearance_m`` [m]: the moving part (:func:`moving_geoms`) must also keep
+    this far from what does not give way (:func:`unyielding_geoms`), as in :func:`collision_checker`.
+    Geometry: MuJoCo's signed distance between each tool geom and each geom whose bounding sphere it may
+    reach (contact iff below 0: the scene's geoms have no margin)."""
     from sim.scene import geom_maps
 
     model = robot_sim.model
@@ -378,6 +393,9 @@ def tool_checker(robot_sim: MujocoRobot, scene=None) -> Callable[..., str | None
     others = np.flatnonzero(~on_platform)
     plane = model.geom_type[others] == mujoco.mjtGeom.mjGEOM_PLANE
     geom_s = geom_arc_lengths(scene, model.ngeom) if scene is not None else None
+    on_blade = np.isin(mine, moving_geoms(robot_sim))
+    hard = np.zeros(model.ngeom, bool)
+    hard[unyielding_geoms(robot_sim, scene)] = True
     # blade angle -> tool-frame positions and rotations of the tool geoms, and the radius [m] about the
     # tool frame's origin of a sphere holding all their bounding spheres
     in_tool: dict[float, tuple[np.ndarray, np.ndarray, float]] = {}
@@ -394,8 +412,9 @@ def tool_checker(robot_sim: MujocoRobot, scene=None) -> Callable[..., str | None
             state["qpos"] = None  # the scratch now holds the arm at home
         return in_tool[blade]
 
-    def check(T: np.ndarray, target, blade: float = 0.0) -> str | None:
+    def check(T: np.ndarray, target, blade: float = 0.0, blade_clearance_m: float = 0.0) -> str | None:
         pos, rot, reach = tool_frame_geoms(float(blade))
+        reach += blade_clearance_m
         if state["qpos"] is None or not np.array_equal(state["qpos"], robot_sim.data.qpos):
             scratch.qpos[:] = robot_sim.data.qpos  # the vine as it is now
             mujoco.mj_kinematics(model, scratch)
@@ -415,21 +434,30 @@ def tool_checker(robot_sim: MujocoRobot, scene=None) -> Callable[..., str | None
         # MuJoCo's contact bits, read now: cutting clears them on the wood it removes and the kerf
         contype, conaffinity = model.geom_contype, model.geom_conaffinity
         pairs = (contype[mine][:, None] & conaffinity[near][None]) | (contype[near][None] & conaffinity[mine][:, None])
-        for i, j in zip(*np.nonzero((gap < 0.0) & (pairs != 0))):
+        keep = np.where(on_blade[:, None] & hard[near][None], blade_clearance_m, 0.0)
+        first_near = None
+        for i, j in zip(*np.nonzero((gap < keep) & (pairs != 0))):
             g, h = int(mine[i]), int(near[j])
-            if excused(h) or mujoco.mj_geomDistance(model, scratch, g, h, 0.0, None) >= 0.0:
+            if excused(h):
                 continue
-            return _touch_report(model, g, h)
-        return None
+            d = mujoco.mj_geomDistance(model, scratch, g, h, keep[i, j], None)
+            if d < 0.0:
+                return _touch_report(model, g, h)
+            if first_near is None and d < keep[i, j]:
+                first_near = (g, h, float(d))
+        return _touch_report(model, *first_near) if first_near is not None else None
 
     return check
 
 
 def touching_body(msg: str) -> str | None:
-    """The robot body a :func:`collision_checker` report names (``"robot/shear"``), or None for any
-    other message."""
-    body, sep, _ = msg.partition(TOUCH)
-    return body if sep else None
+    """The robot body a :func:`collision_checker` report of a touch or of a clearance not kept names
+    (``"robot/shear"``), or None for any other message."""
+    for word in (TOUCH, NEAR):
+        body, sep, _ = msg.partition(word)
+        if sep:
+            return body
+    return None
 
 
 def clearance_meter(robot_sim: MujocoRobot, scene=None, reach_m: float = 0.02, sweep: tuple[float, ...] = (),
@@ -512,5 +540,5 @@ def _beyond(nearest: dict[int, float], organ_id: int, s: float) -> bool:
     return organ_id in nearest and s >= nearest[organ_id]
 
 
-__all__ = ["DEFAULT_PREFIX", "MujocoRobot", "PLATFORM_MASS", "attach_robot", "beyond_ok", "clearance_meter", "nearest_cuts", "collision_checker", "tool_checker", "touching_body",
+__all__ = ["DEFAULT_PREFIX", "MujocoRobot", "PLATFORM_MASS", "attach_robot", "beyond_ok", "moving_geoms", "clearance_meter", "nearest_cuts", "collision_checker", "tool_checker", "touching_body",
            "geom_arc_lengths", "touch_rule"]

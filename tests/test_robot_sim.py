@@ -396,9 +396,11 @@ def test_touch_rule_frees_an_organ_beyond_its_nearest_cut_as_beyond_ok_does():
     assert may_touch(4, 0.02) and not may_touch(4, 0.019) and may_touch(7, 0.0) and not may_touch(9, 0.05)
 
 
-def _probe_world(name: str, along_m: float):
+def _probe_world(name: str, along_m: float, across_m: float = 0.0, aside_m: float = 0.0):
     """(robot, sim, T): Panda at home and a 2 mm sphere geom ``name`` ``along_m`` [m] from the cutting point
-    along the approach axis (negative: behind it, between the open blades); T the tool's world pose."""
+    along the approach axis (negative: behind it, between the open blades), ``across_m`` [m] along the
+    blade-plane normal (tool x: positive on the moving blade's side) and ``aside_m`` [m] along tool y (the
+    open moving blade at +16.5 mm, the fixed one at -16.5 mm); T the tool's world pose."""
     from sim.scene import TIMESTEP_S
 
     robot = load_robot_model("panda")
@@ -406,7 +408,7 @@ def _probe_world(name: str, along_m: float):
     world = mujoco.MjSpec()
     world.option.timestep = TIMESTEP_S
     world.worldbody.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.002, 0, 0],
-                             pos=(T[:3, 3] + along_m * T[:3, 2]).tolist())
+                             pos=(T[:3, 3] + along_m * T[:3, 2] + across_m * T[:3, 0] + aside_m * T[:3, 1]).tolist())
     attach_robot(world, "panda", 0.0)
     model = world.compile()
     sim = MujocoRobot(model, mujoco.MjData(model), robot)
@@ -421,6 +423,43 @@ def test_collision_checker_sees_the_closing_blade_sweep():
     check = collision_checker(sim)
     assert check(robot.q_home, 0.0, None) is None
     assert "shear_blade would touch arena/post/probe" in check(robot.q_home, 0.0, None, blade=robot.tool.moving.closed)
+
+
+@pytest.mark.parametrize("gap_mm, near", [(1.0, True), (2.5, True), (4.0, False)])
+def test_the_closing_blade_keeps_its_clearance_from_a_post_beside_its_plane(gap_mm, near):
+    """A post probe ``gap_mm`` beside the moving blade's outer face (x 4.5 mm), 1 cm behind the cutting
+    point: the closing blade passes it without touching. With ``blade_clearance_m`` 3 mm a gap under 3 mm is
+    reported at some position of the sweep, with the gap there (no less than the gap beside the plane), by the
+    collision checker and the tool checker alike."""
+    from sim.robot import NEAR, tool_checker
+
+    robot, sim, T = _probe_world("arena/post/probe", -0.01, 0.0045 + 0.002 + gap_mm / 1000)
+    check, tool = collision_checker(sim), tool_checker(sim)
+    sweep = robot.tool.moving.sweep(0.004)
+    assert all(check(robot.q_home, 0.0, None, blade=b) is None for b in sweep)
+    reports = [check(robot.q_home, 0.0, None, blade=b, blade_clearance_m=0.003) for b in sweep]
+    assert reports == [tool(T, None, blade=b, blade_clearance_m=0.003) for b in sweep]
+    found = [r for r in reports if r is not None]
+    assert bool(found) == near
+    assert all(r.startswith(f"robot/shear_blade{NEAR}") and r.endswith("arena/post/probe")
+               and gap_mm - 0.05 <= float(r.split(NEAR)[1].split()[0]) < 3.0 for r in found)
+
+
+def test_the_blade_clearance_holds_for_the_moving_part_alone():
+    """A post probe 1 mm beside the fixed blade's outer face, where the moving blade never passes: the blade
+    clearance does not report it; the whole tool's ``clearance_m`` does, and so does a probe of kept wood the
+    closing blade passes 1 mm from (only what does not give way keeps the clearance)."""
+    from sim.robot import NEAR
+
+    robot, sim, _ = _probe_world("arena/post/probe", -0.01, -(0.0045 + 0.002 + 0.001), -0.0165)
+    check = collision_checker(sim)
+    closed = robot.tool.moving.closed
+    assert check(robot.q_home, 0.0, None, blade=closed, blade_clearance_m=0.003) is None
+    assert NEAR in check(robot.q_home, 0.0, None, blade=closed, clearance_m=0.003)
+    robot, sim, _ = _probe_world("vine/o7/s0", -0.01, 0.0045 + 0.002 + 0.001)
+    check = collision_checker(sim)
+    assert all(check(robot.q_home, 0.0, None, blade=b, blade_clearance_m=0.003) is None
+               for b in robot.tool.moving.sweep(0.004))
 
 
 def test_clearance_meter_measures_the_gap_to_what_the_shear_must_not_touch():

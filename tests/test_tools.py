@@ -55,6 +55,25 @@ BAD = [
 ]
 
 
+def test_the_closing_sweep_is_sampled_so_no_point_moves_more_than_a_step():
+    """Each shipped tool's sweep ends closed, is evenly spaced, and its farthest point (the shear's blade
+    tip on its arc about the pivot, the bit along its stroke) moves at most the step between samples."""
+    import math
+
+    for name in ("bypass25", "narrow_nose", "rotary"):
+        moving = load_tool(name).moving
+        for step in (0.002, 0.004, 0.01):
+            sweep = moving.sweep(step)
+            assert sweep[-1] == pytest.approx(moving.closed) and all(b > a for a, b in zip((0.0, *sweep), sweep))
+            gaps = [b - a for a, b in zip((0.0, *sweep), sweep)]
+            assert max(gaps) == pytest.approx(min(gaps))
+            assert moving.travel_m / len(sweep) <= step + 1e-12 < moving.travel_m / max(1, len(sweep) - 1) + 1e-12
+    shear, rotary = load_tool("bypass25").moving, load_tool("rotary").moving
+    tip = math.hypot(math.hypot(0.0025 + 0.002, 0.0165 + 0.004), 0.0225 + 0.0225)  # the blade box's far corner
+    assert shear.travel_m == pytest.approx(0.56 * tip, rel=0.05)
+    assert rotary.travel_m == pytest.approx(0.048) and len(rotary.sweep(0.004)) == 12
+
+
 @pytest.mark.parametrize("field, value, message", BAD, ids=[b[0] for b in BAD])
 def test_a_tool_file_with_a_bad_field_gets_one_line_naming_it_and_exit_status_2(tmp_path, capsys, field, value, message):
     bad = tmp_path / "bad.json"

@@ -315,6 +315,7 @@ def test_the_shears_own_blocks_are_told_from_the_arms():
     assert tool_pose_blocked("robot/shear_blade would touch arena/wire/cordon")
     assert tool_pose_blocked("closing: robot/shear_blade would touch vine/o7/s1")
     assert tool_pose_blocked("closing would also cut organ(s) [26] (inside the jaw)")
+    assert tool_pose_blocked("closing: robot/shear_blade would pass within 1.2 mm of vine/o1/s6")
     assert not tool_pose_blocked("robot/panda_link7 would touch vine/o4/s0")
     assert not tool_pose_blocked("self-collision: robot/shear touches robot/panda_link5")
 

@@ -321,8 +321,6 @@ def jaw_others(world: SimWorld, point: np.ndarray, normal: np.ndarray, own: set,
     return sorted({seg.organ_id for seg, s, _ in found if not beyond_ok(beyond, seg.organ_id, s)} - own)
 
 
-#: Fractions of the closing angle at which the moving blade's sweep is checked at the cut pose.
-CLOSE_SWEEP = (0.25, 0.5, 0.75, 1.0)
 #: jaw_clear_check's reports (read back by tool_pose_blocked): another organ between the blades, and a
 #: collision of the closing blade (the collision checker's report after this prefix).
 JAW_OTHERS = "closing would also cut"
@@ -332,7 +330,7 @@ CLOSING = "closing: "
 
 
 def jaw_clear_check(world: SimWorld, base_check, soft_depth_m: float = 0.0, tol_m: float = 0.003,
-                    soft_radius_m: float = 0.11, close_sweep: bool = False):
+                    soft_radius_m: float = 0.11, sweep: tuple[float, ...] = (), sweep_clearance_m: float = 0.0):
     """Wrap a planner collision check (``check(q, base_x, target)``) for a compliant vine.
 
     * Near the target (cutting point within ``soft_radius_m`` [m] of it: the approach from the
@@ -343,9 +341,11 @@ def jaw_clear_check(world: SimWorld, base_check, soft_depth_m: float = 0.0, tol_
     * A configuration that puts the cutting point on the target (within ``tol_m`` [m]) is refused
       when another organ lies between the blades (:func:`jaw_others`): closing would cut it too.
       The target's own organ and its ``touch_ok`` organs do not count there.
-    * With ``close_sweep`` (``base_check`` then takes ``blade=`` [rad or m], as :func:`sim.robot.collision_checker`
-      does) the moving blade is also checked at each of :data:`CLOSE_SWEEP` at the cut pose: its sweep must not
-      strike a structure or kept wood beside the jaw.
+    * With ``sweep`` (moving-part positions [rad or m], e.g. :meth:`control.tool_spec.MovingPart.sweep`;
+      ``base_check`` then takes ``blade=`` and ``blade_clearance_m=``, as :func:`sim.robot.collision_checker`
+      does) the moving blade is also checked at each of them at the cut pose: its sweep must not strike kept
+      wood beside the jaw, and must pass the cordon and the trellis ``sweep_clearance_m`` [m] away (the gap
+      between two samples, and the arm giving a little while the blade goes through the wood).
     """
     model, sim = world.model, world.sim
     scratch = mujoco.MjData(model)
@@ -386,20 +386,21 @@ def jaw_clear_check(world: SimWorld, base_check, soft_depth_m: float = 0.0, tol_
             msg = base_check(q, base_x, target)
         if msg is not None or dist > tol_m:
             return msg
-        return _jaw_verdict(world, T, own, (lambda blade: base_check(q, base_x, target, blade=blade)) if close_sweep else None)
+        return _jaw_verdict(world, T, own, sweep, lambda blade: base_check(
+            q, base_x, target, blade=blade, blade_clearance_m=sweep_clearance_m))
 
     return check
 
 
-def _jaw_verdict(world: SimWorld, T: np.ndarray, own: set, closing=None) -> str | None:
+def _jaw_verdict(world: SimWorld, T: np.ndarray, own: set, sweep: tuple[float, ...], closing) -> str | None:
     """At a cut pose ``T`` (world), why closing there is refused: another organ than ``own`` between the
     blades, else the first report of ``closing(blade)`` (the check with the moving blade at ``blade`` [rad or m],
-    None when clear) at each of :data:`CLOSE_SWEEP` (no sweep without ``closing``); None when neither."""
+    None when clear) at each position of ``sweep``; None when neither."""
     others = jaw_others(world, T[:3, 3], T[:3, 0], own)
     if others:
         return f"{JAW_OTHERS} organ(s) {others} (inside the jaw)"
-    for frac in CLOSE_SWEEP if closing is not None else ():
-        msg = closing(frac * world.robot.tool.moving.closed)
+    for blade in sweep:
+        msg = closing(blade)
         if msg is not None:
             return f"{CLOSING}{msg}"
     return None
@@ -415,19 +416,20 @@ def transfer_clear_check(world: SimWorld, contacts, clearance_m: float, soft_dep
     return jaw_clear_check(world, functools.partial(contacts, clearance_m=clearance_m), soft_depth_m)
 
 
-def tool_pose_check(world: SimWorld, base_tool_check, soft_depth_m: float = 0.0, close_sweep: bool = False):
+def tool_pose_check(world: SimWorld, base_tool_check, soft_depth_m: float = 0.0, sweep: tuple[float, ...] = (),
+                    sweep_clearance_m: float = 0.0):
     """A planner ``tool_check(T, target)`` (``control.planner.Planner(tool_check=...)``): the verdict of
     :func:`jaw_clear_check` on a cut pose that needs the tool's world pose ``T`` (4x4) alone: the shear's
     housing or open blade touching something (``base_tool_check``, :func:`sim.robot.tool_checker`), another
-    organ between the blades, the closing blade's sweep (with ``close_sweep``). None when ``soft_depth_m``
-    > 0: pressing into canes is judged with the whole robot placed, so no pose is dropped early."""
+    organ between the blades, the closing blade's ``sweep`` with its ``sweep_clearance_m``. None when
+    ``soft_depth_m`` > 0: pressing into canes is judged with the whole robot placed, so no pose is dropped early."""
     if soft_depth_m > 0:
         return None
 
     def check(T: np.ndarray, target) -> str | None:
         return base_tool_check(T, target) or _jaw_verdict(
-            world, T, {target.organ_id, *target.touch_ok},
-            (lambda blade: base_tool_check(T, target, blade=blade)) if close_sweep else None)
+            world, T, {target.organ_id, *target.touch_ok}, sweep,
+            lambda blade: base_tool_check(T, target, blade=blade, blade_clearance_m=sweep_clearance_m))
 
     return check
 
