@@ -64,10 +64,11 @@ class Executor:
         self.law = ComputedTorque(robot, gains)
 
     def _track(self, q_ref, dq_ref, ddq_ref, phase: str, log: TrackingLog,
-               on_step: OnStep | None) -> tuple[bool, StepInfo]:
+               on_step: OnStep | None, law: ComputedTorque | None = None) -> tuple[bool, StepInfo]:
+        law = law or self.law
         q, dq = self.io.read()
-        demand = self.law.demand(q, dq, q_ref, dq_ref, ddq_ref)
-        tau = self.law.saturate(demand)
+        demand = law.demand(q, dq, q_ref, dq_ref, ddq_ref)
+        tau = law.saturate(demand)
         self.io.command_torque(tau)
         log.t.append(self.io.time())
         log.q.append(q)
@@ -79,12 +80,14 @@ class Executor:
         return abort, info
 
     def follow(self, traj: JointTrajectory, on_step: OnStep | None = None, phase: str = "move",
-               stop: Callable[[StepInfo], bool] | None = None) -> TrackingLog:
+               stop: Callable[[StepInfo], bool] | None = None, gains: Gains | None = None) -> TrackingLog:
         """Track every sample of ``traj`` (sampled at the interface's control period); ``stop(info)`` true ends
-        the motion after that step (``log.stopped_at``), as ``on_step``'s abort ends the whole plan."""
+        the motion after that step (``log.stopped_at``), as ``on_step``'s abort ends the whole plan.
+        ``gains``: the torque law's for this motion (None: the executor's)."""
         log = TrackingLog()
+        law = ComputedTorque(self.robot, gains) if gains is not None else None
         for i in range(len(traj.t)):
-            abort, info = self._track(traj.q[i], traj.dq[i], traj.ddq[i], phase, log, on_step)
+            abort, info = self._track(traj.q[i], traj.dq[i], traj.ddq[i], phase, log, on_step, law)
             if abort:
                 log.aborted = True
                 break
@@ -94,14 +97,15 @@ class Executor:
         return log
 
     def hold(self, q: np.ndarray, duration: float, on_step: OnStep | None = None, phase: str = "hold",
-             until: Callable[[], bool] | None = None) -> TrackingLog:
-        """Hold joints ``q`` for ``duration`` [s] (or until ``until()`` is true)."""
+             until: Callable[[], bool] | None = None, gains: Gains | None = None) -> TrackingLog:
+        """Hold joints ``q`` for ``duration`` [s] (or until ``until()`` is true); ``gains`` as :meth:`follow`'s."""
         log = TrackingLog()
         zero = np.zeros(self.robot.nq)
+        law = ComputedTorque(self.robot, gains) if gains is not None else None
         for _ in range(max(1, int(round(duration / self.io.control_dt)))):
             if until is not None and until():
                 break
-            if self._track(q, zero, zero, phase, log, on_step)[0]:
+            if self._track(q, zero, zero, phase, log, on_step, law)[0]:
                 log.aborted = True
                 break
         return log
@@ -163,10 +167,15 @@ class ApproachGuard:
     ``torque_ratio`` of its URDF effort limit [-]. On the slow straight line the arm's own dynamics need
     little torque, so such a demand is the tool pressing on something it does not push through; going on
     would ask a joint for more than it has. The arm then holds ``hold_s`` [s] and backs out along the
-    stretch of the approach it made. None of ``execute_plan``'s ``guard``: no reflex."""
+    stretch of the approach it made, both with the softer ``back_out_gains`` (a reflex that lowers the
+    arm's stiffness: pressed on stiff wood, the tracking gains would fight every rebound of the wood
+    with more torque than the joints have; softer, the arm gives a few mm and lets the wood go).
+    None of ``execute_plan``'s ``guard``: no reflex."""
 
     torque_ratio: float = 0.9
     hold_s: float = 0.05
+    #: critically damped at 20 rad/s, against the tracking gains' 50 rad/s
+    back_out_gains: Gains = Gains(kp=400.0, kd=40.0)
 
     def tripped(self, robot, info: StepInfo) -> bool:
         """Whether the approach step ``info`` asks any joint for ``torque_ratio`` of the effort limit the
@@ -294,22 +303,22 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
     q_now, _ = io.read()
     owner: str | None = None  # the cut the next motions belong to (read by arm)
 
-    def arm(traj, phase, bound_s, stop=None):
+    def arm(traj, phase, bound_s, stop=None, gains=None):
         t0 = io.time()
-        log = executor.follow(traj, on_step, phase, stop)
+        log = executor.follow(traj, on_step, phase, stop, gains)
         report.arm_time += io.time() - t0
         k = log.stopped_at if log.stopped_at is not None else len(log.t) - 1
         ran = float(traj.t[max(0, min(k, len(traj.t) - 1))])
         report.motions.append(MotionRecord(phase, owner, ran, bound_s))
         return log
 
-    def move(q0, q1, phase):
-        return arm(point_to_point(q0, q1, limits, dt), phase, time_optimal_segment(q0, q1, full))
+    def move(q0, q1, phase, gains=None):
+        return arm(point_to_point(q0, q1, limits, dt), phase, time_optimal_segment(q0, q1, full), gains=gains)
 
-    def hold(q, seconds, phase) -> bool:
+    def hold(q, seconds, phase, gains=None) -> bool:
         """Hold the arm at ``q`` for ``seconds``, counted as arm time; whether it was aborted."""
         t0 = io.time()
-        aborted = executor.hold(q, seconds, on_step, phase).aborted
+        aborted = executor.hold(q, seconds, on_step, phase, gains=gains).aborted
         report.arm_time += io.time() - t0
         return aborted
 
@@ -353,16 +362,17 @@ def execute_plan(executor: Executor, plan, limits, on_step: OnStep | None = None
             T = mount.world_from_base(io.base_x()) @ robot.tool_pose(q_meas)
             err = float(np.linalg.norm(T[:3, 3] - cut.tool_pose[:3, 3]))
             closed = False
-            if not aborted and stopped:  # the guard: hold, then back out along the stretch made
+            if not aborted and stopped:  # the guard: hold, then back out along the stretch made, softly
+                soft = guard.back_out_gains if guard is not None else None
                 q_hold, _ = io.read()
-                aborted = hold(q_hold, guard.hold_s, "retreat")
+                aborted = hold(q_hold, guard.hold_s if guard is not None else 0.0, "retreat", soft)
                 if approach_driver is None:
                     k = way_in.stopped_at + 1
                     made = JointTrajectory(approach.t[:k], approach.q[:k], approach.dq[:k], approach.ddq[:k])
                     frac = float(made.t[-1] / approach.t[-1]) if approach.t[-1] > 0 else 1.0
-                    aborted = aborted or arm(made.reversed(), "retreat", line_bound * frac).aborted
+                    aborted = aborted or arm(made.reversed(), "retreat", line_bound * frac, gains=soft).aborted
                 else:
-                    aborted = aborted or move(q_hold, cut.q_pre, "retreat").aborted
+                    aborted = aborted or move(q_hold, cut.q_pre, "retreat", soft).aborted
             elif not aborted:
                 clear = before_close is None or before_close(cut)
                 waited = 0.0

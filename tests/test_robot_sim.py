@@ -562,9 +562,9 @@ def test_a_tool_check_before_ik_leaves_the_plan_as_it_was(monkeypatch):
     assert n_with < n_without
 
 
-def _blocked_approach(guard):
+def _blocked_approach(guard, phase="approach"):
     """A cut whose straight approach runs into a fixed block 3 cm before the cutting point; returns the cut's
-    record and the largest torque demand over the URDF limit [-] during the approach."""
+    record and the largest torque demand over the URDF limit [-] during ``phase``."""
     from control.description import SHEAR
     from sim.scene import TIMESTEP_S
 
@@ -584,7 +584,7 @@ def _blocked_approach(guard):
     peak = [0.0]
 
     def on_step(info):
-        if info.phase == "approach":
+        if info.phase == phase:
             peak[0] = max(peak[0], float(np.max(np.abs(info.tau_demand) / robot.tau_max)))
 
     kw = {} if guard == "default" else {"guard": guard}
@@ -601,3 +601,18 @@ def test_the_collision_reflex_stops_an_approach_that_presses_before_a_joint_is_o
     stopped, peak_with = _blocked_approach("default")
     assert stopped.stopped and not stopped.closed and not stopped.aborted
     assert peak_with < 1.0
+
+
+
+def test_the_reflex_backs_out_with_softer_gains_than_it_tracks_with():
+    """After the reflex stops the approach against the block, the arm holds and backs out with the guard's
+    softer gains: it asks its joints for less than with the tracking gains, and still gets back out."""
+    from control.computed_torque import Gains
+    from control.executor import ApproachGuard
+
+    soft = ApproachGuard()
+    assert soft.back_out_gains.kp < Gains().kp and soft.back_out_gains.kd < Gains().kd
+    stopped, peak_soft = _blocked_approach(soft, "retreat")
+    stiff_cut, peak_stiff = _blocked_approach(ApproachGuard(back_out_gains=Gains()), "retreat")
+    assert stopped.stopped and stiff_cut.stopped and not stopped.aborted
+    assert peak_soft < peak_stiff and peak_soft < 1.0
