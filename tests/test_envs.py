@@ -268,3 +268,24 @@ def test_many_vines_draws_vines_and_episodes_from_its_own_generator():
     obs_b, _ = b.reset(seed=9)
     for k in obs_a:
         np.testing.assert_array_equal(obs_a[k], obs_b[k])
+
+
+def test_the_environments_plan_with_the_trials_checks_closing_sweep_included():
+    """The environments' cut poses pass the trial's checks (``vinebench.sim_execution.planner_checks``): on the
+    small vine of seed 0 a check without the closing blade's sweep accepts a cut pose whose closing blade
+    would strike kept wood; the environment's own plan has none, and every cut it plans passes."""
+    from control.planner import Planner
+    from sim.robot import collision_checker
+    from vinebench.envs.cut_world import cut_targets
+    from vinebench.sim_execution import CLOSING, jaw_clear_check
+
+    env = ApproachCutEnv(vine_seed=0)
+    w = env.world
+    check = w.checks["collision_check"]
+    assert all(check(c.q_cut, c.base_x, c.target) is None for c in env.cuts)
+    _, targets = cut_targets(env.vine)
+    no_sweep = jaw_clear_check(w.sim_world, collision_checker(w.sim_world.sim, scene=w.sim_world.scene))
+    plan = Planner(env.robot, collision_check=no_sweep, rng=np.random.default_rng(0)).plan(targets, w.base_x)
+    struck = [check(c.q_cut, c.base_x, c.target) for c in plan.cuts]
+    assert any(v is not None and v.startswith(CLOSING) and "would touch vine/" in v for v in struck), struck
+    env.close()

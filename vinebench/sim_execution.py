@@ -434,6 +434,41 @@ def tool_pose_check(world: SimWorld, base_tool_check, soft_depth_m: float = 0.0,
     return check
 
 
+def planner_checks(world: SimWorld, params=None) -> dict[str, Any]:
+    """The trial's collision checks on ``world`` as :class:`control.planner.Planner` keyword arguments
+    (``params``: a :class:`control.planner_params.PlannerParams`, None: the defaults), so that a trial and
+    an environment judge a cut pose alike.
+
+    * ``collision_check``: :func:`jaw_clear_check` around :func:`sim.robot.collision_checker`, with
+      ``soft_depth_m`` and, with ``close_sweep``, the closing blade at positions ``sweep_step_m`` apart
+      keeping ``sweep_clearance_m`` from the cordon and the trellis;
+    * ``tool_check``: :func:`tool_pose_check` around :func:`sim.robot.tool_checker`, the same verdicts on
+      the tool alone; ``tool_blocked``: :func:`tool_pose_blocked`;
+    * ``transfer_check``: :func:`transfer_clear_check` with ``transfer_clearance_m``;
+    * ``plough_check`` (with ``prefer_clean_approach``): the contacts with only the target's own organ
+      excused, the wood the plan removes counting;
+    * ``clearance``: :func:`sim.robot.clearance_meter`, the closing blade's gap to kept wood counting
+      with ``sweep_room``."""
+    from control.planner_params import PlannerParams
+    from sim.robot import clearance_meter, collision_checker, tool_checker
+
+    params = PlannerParams() if params is None else params
+    contacts = collision_checker(world.sim, scene=world.scene)
+    closing = world.robot.tool.moving.sweep(params.sweep_step_m) if params.close_sweep else ()
+    plough = ((lambda q, x, t: contacts(q, x, dataclasses.replace(t, touch_ok=(), touch_beyond=())))
+              if params.prefer_clean_approach else None)
+    return {
+        "collision_check": jaw_clear_check(world, contacts, params.soft_depth_m, sweep=closing,
+                                           sweep_clearance_m=params.sweep_clearance_m),
+        "tool_check": tool_pose_check(world, tool_checker(world.sim, scene=world.scene), params.soft_depth_m,
+                                      sweep=closing, sweep_clearance_m=params.sweep_clearance_m),
+        "tool_blocked": tool_pose_blocked,
+        "transfer_check": transfer_clear_check(world, contacts, params.transfer_clearance_m, params.soft_depth_m),
+        "plough_check": plough,
+        "clearance": clearance_meter(world.sim, scene=world.scene, sweep=closing if params.sweep_room else ()),
+    }
+
+
 def tool_pose_blocked(msg: str) -> bool:
     """Whether a refusal of :func:`jaw_clear_check` (over :func:`sim.robot.collision_checker`) comes from a
     part rigid with the tool: the shear's housing or blade touching something (open or closing), or

@@ -449,31 +449,16 @@ def make_planner(world, cuts: list[CutRequest], params: PlannerParams, approach,
     """The arm's :class:`control.planner.Planner` in ``world`` (a :class:`vinebench.sim_execution.SimWorld`,
     its platform on its own side of the row), its collision checks on that world's MuJoCo model."""
     from control.planner import Planner
-    from sim.robot import clearance_meter, collision_checker, tool_checker
-    from vinebench.sim_execution import jaw_clear_check, tool_pose_blocked, tool_pose_check, transfer_clear_check
+    from vinebench.sim_execution import planner_checks
 
-    contacts = collision_checker(world.sim, scene=world.scene)
-    closing = world.robot.tool.moving.sweep(params.sweep_step_m) if params.close_sweep else ()
-    checker = jaw_clear_check(world, contacts, params.soft_depth_m, sweep=closing,
-                              sweep_clearance_m=params.sweep_clearance_m)
-    # the same contacts with only the target's own organ excused: the wood the plan removes counts
-    plough = ((lambda q, x, t: contacts(q, x, dataclasses.replace(t, touch_ok=(), touch_beyond=())))
-              if params.prefer_clean_approach else None)
-    # the closing blade's gap to kept wood counts in a cut pose's room, as its contacts count in the check
-    sweep = closing if params.sweep_room else ()
     return Planner(
-        world.robot, world.mount, collision_check=checker, rng=rng, tilt_deg=params.tilt_deg,
-        steep_tilt_deg=params.steep_tilt_deg, plough_check=plough, tool_blocked=tool_pose_blocked,
+        world.robot, world.mount, rng=rng, tilt_deg=params.tilt_deg, steep_tilt_deg=params.steep_tilt_deg,
         order_key=removal_order(world.scene.vine, cuts) if params.removed_first else None,
-        clearance=clearance_meter(world.sim, scene=world.scene, sweep=sweep),
         side_deg=params.side_deg, refine_steps=params.refine_steps, shallow_m=params.shallow_m,
         n_seeds=params.ik_seeds, clear_back=params.clear_back_m, roomy_m=params.roomy_m,
         tilt_turns_deg=params.tilt_turns_deg, cut_pose_stall_iter=params.cut_pose_stall_iter,
         transfer_step_rad=params.transfer_step_rad, executed_step_rad=params.executed_step_rad,
-        tool_check=tool_pose_check(world, tool_checker(world.sim, scene=world.scene), params.soft_depth_m,
-                                   sweep=closing, sweep_clearance_m=params.sweep_clearance_m),
-        # off the approach the shear also keeps its clearance from the cordon and the trellis
-        transfer_check=transfer_clear_check(world, contacts, params.transfer_clearance_m, params.soft_depth_m),
+        **planner_checks(world, params),
         **(approach.planner_kwargs() if approach is not None else {}))
 
 

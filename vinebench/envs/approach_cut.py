@@ -1,7 +1,7 @@
 """``vinebench/ApproachCut-v0``: approach and cut one pruning target on a vine, closed loop.
 
 Episode. ``reset`` picks one planned ground-truth cut of the vine (planned once per
-environment by :class:`control.planner.Planner` with the MuJoCo collision checker)
+environment by :class:`control.planner.Planner` with the trial's collision checks)
 and starts the arm still, a random 2-6 cm behind (and up to ~1 cm beside) its pre-cut
 pose, the platform at the cut's stop. The agent drives the shear to the pre-cut pose,
 then along the approach to the cut pose.
@@ -201,7 +201,7 @@ class ApproachCutEnv(gym.Env):
         if key not in _PLANS:
             from control.planner import Planner
 
-            planner = Planner(self.robot, collision_check=self.world.checker, transfer_check=self.world.transfer_checker,
+            planner = Planner(self.robot, **self.world.checks,
                               rng=np.random.default_rng(0))
             _PLANS[key] = planner.plan(targets, self.world.base_x).cuts
         self.cuts = _PLANS[key]

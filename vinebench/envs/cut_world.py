@@ -58,36 +58,32 @@ def vine_key(vine: VineSpec) -> str:
 
 @dataclass
 class CutWorld:
-    """A vine's MuJoCo world with the robot and the planner's collision check (the trial's:
-    :func:`vinebench.sim_execution.jaw_clear_check` around :func:`sim.robot.collision_checker`); ``base_x``: platform start [m].
+    """A vine's MuJoCo world with the robot and the trial's collision checks (``checks``:
+    :func:`vinebench.sim_execution.planner_checks` with the default :class:`control.planner_params.PlannerParams`:
+    no other organ in the jaw, the closing blade's sweep clear of kept wood and keeping its clearance from the
+    cordon and the trellis, the shear's clearance off the approach); ``base_x``: platform start [m].
 
     Built once per environment; :meth:`restore` brings it back to its first state between episodes.
     """
 
     vine: VineSpec
     sim_world: Any  # vinebench.sim_execution.SimWorld
-    checker: Any  # planner collision check
+    #: :class:`control.planner.Planner` keyword arguments: the collision, tool-pose and transfer checks
+    checks: dict[str, Any]
     base_x: float
     geom_rest: tuple[np.ndarray, ...] = ()  # the geom fields a cut changes (sim.cutting._make_inert), as built
-    #: the planner's check off the approach (``control.planner.Planner(transfer_check=...)``): the trial's, with
-    #: the shear's clearance from the cordon and the trellis (``PlannerParams.transfer_clearance_m``)
-    transfer_checker: Any = None
 
     @classmethod
     def build(cls, vine: VineSpec, robot: str, rng: np.random.Generator, tool=None) -> "CutWorld":
         """Arena looks from ``rng``; the arm carrying ``tool`` (:class:`control.tool_spec.ToolSpec`, None: the
         default shear) at home, the platform at the cordon's centre (as in a trial)."""
-        from sim.robot import collision_checker
-        from vinebench.sim_execution import build_sim_world, jaw_clear_check, transfer_clear_check
+        from vinebench.sim_execution import build_sim_world, planner_checks
 
         x = float(np.mean(vine.main_cordon.points[:, 0]))
         world = build_sim_world(vine, robot, rng, x, tool)
         m = world.model
         rest = (m.geom_contype.copy(), m.geom_conaffinity.copy(), m.geom_matid.copy(), m.geom_rgba.copy())
-        # The trial's check (vinebench.trial, brushing off): no other organ between the blades at the cut.
-        contacts = collision_checker(world.sim, scene=world.scene)
-        return cls(vine, world, jaw_clear_check(world, contacts), x, rest,
-                   transfer_clear_check(world, contacts, PlannerParams.transfer_clearance_m))
+        return cls(vine, world, planner_checks(world, PlannerParams()), x, rest)
 
     def restore(self) -> None:
         """Cut parts back, physics reset, the arm at home and the platform at :attr:`base_x`."""

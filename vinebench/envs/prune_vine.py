@@ -123,7 +123,7 @@ class PruneVineEnv(gym.Env):
 
         w = self.world
         target = params.tilt(self.targets[k])
-        planner = Planner(w.sim_world.robot, collision_check=w.checker, transfer_check=w.transfer_checker,
+        planner = Planner(w.sim_world.robot, **w.checks,
                           rng=np.random.default_rng(int(self.np_random.integers(2**62))), **params.planner_kwargs())
         plan = planner.plan([target], w.sim_world.sim.base_x())
         attempts = execute_in_sim(w.sim_world, plan, params=params.to_motion_params(), index_of={target.id: k})
