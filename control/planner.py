@@ -44,6 +44,9 @@ class CutTarget:
     diameter: float  # [m] organ diameter at the cut
     organ_id: int | None = None  # the organ the shear may touch (MuJoCo geoms vine/o{id}/...)
     touch_ok: tuple[int, ...] = ()  # other organs the shear may brush (e.g. the parent at a spur cut)
+    #: other organs that may lie between the blades, closing on them too (siblings the plan cuts at their
+    #: base): only in the jaw; elsewhere the shear keeps off their wood up to their cut (``touch_beyond``)
+    jaw_ok: tuple[int, ...] = ()
     #: (organ id, s [m]): that organ's part beyond arc length s may be touched (the plan removes it anyway)
     touch_beyond: tuple[tuple[int, float], ...] = ()
     #: Other cutting points [m, world] on the same organ that the pruning side accepts, in order of

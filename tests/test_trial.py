@@ -306,6 +306,26 @@ def test_removed_wood_starts_at_each_cuts_farthest_fallback_point():
     assert out[3] is targets[3]
 
 
+def test_organs_cut_clean_may_be_in_the_jaw_but_are_touched_only_beyond_their_cut():
+    """An organ the plan cuts clean at its base may lie between the blades of another cut (``jaw_ok``: the
+    closing cuts it too), but its stub below its farthest cut point stays, and the scoring counts pressing
+    it as pressing a kept cane: the shear may touch it only beyond that point (``touch_beyond``)."""
+    from control.planner import CutTarget
+    from pruning.cut_request import CutRequest
+    from sim.robot import touch_rule
+    from vinebench.sim_execution import jaw_organs
+    from vinebench.sim_targets import farthest_removal
+
+    vine = load_spec(VINE)
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    cuts = [CutRequest("clean", tuple(vine.organ(o).point_at(s).tolist()), tuple(q), organ=o) for o, s in ((4, 0.1), (7, 0.1))]
+    targets = [CutTarget(f"cut{i}", c.position, q, 0.01, organ_id=c.organ) for i, c in enumerate(cuts)]
+    out = farthest_removal(vine, cuts, targets)
+    assert out[1].touch_ok == () and out[1].jaw_ok == (4,) and jaw_organs(out[1]) == {7, 4}
+    may_touch = touch_rule(out[1])
+    assert not may_touch(4, 0.05) and may_touch(4, 0.1) and may_touch(7, 0.0)
+
+
 def test_the_shears_own_blocks_are_told_from_the_arms():
     """A tool pose the shear's housing, blade or jaw blocks is blocked from anywhere (the planner tries it
     from one platform position only); a block by an arm link or the arm itself depends on the joints."""

@@ -329,6 +329,12 @@ STOPPED = "not closed: the approach stopped, a joint's torque demand near its li
 CLOSING = "closing: "
 
 
+def jaw_organs(target) -> set:
+    """The organs that may lie between the blades when cutting ``target`` (a :class:`control.planner.CutTarget`):
+    its own, those it may touch (``touch_ok``) and those the closing may cut along with it (``jaw_ok``)."""
+    return {target.organ_id, *target.touch_ok, *target.jaw_ok}
+
+
 def jaw_clear_check(world: SimWorld, base_check, soft_depth_m: float = 0.0, tol_m: float = 0.003,
                     soft_radius_m: float = 0.11, sweep: tuple[float, ...] = (), sweep_clearance_m: float = 0.0):
     """Wrap a planner collision check (``check(q, base_x, target)``) for a compliant vine.
@@ -340,7 +346,7 @@ def jaw_clear_check(world: SimWorld, base_check, soft_depth_m: float = 0.0, tol_
       and so does everything on transfers between cuts.
     * A configuration that puts the cutting point on the target (within ``tol_m`` [m]) is refused
       when another organ lies between the blades (:func:`jaw_others`): closing would cut it too.
-      The target's own organ and its ``touch_ok`` organs do not count there.
+      The target's own organ and the others it may close on (:func:`jaw_organs`) do not count there.
     * With ``sweep`` (moving-part positions [rad or m], e.g. :meth:`control.tool_spec.MovingPart.sweep`;
       ``base_check`` then takes ``blade=`` and ``blade_clearance_m=``, as :func:`sim.robot.collision_checker`
       does) the moving blade is also checked at each of them at the cut pose: its sweep must not strike kept
@@ -386,7 +392,7 @@ def jaw_clear_check(world: SimWorld, base_check, soft_depth_m: float = 0.0, tol_
             msg = base_check(q, base_x, target)
         if msg is not None or dist > tol_m:
             return msg
-        return _jaw_verdict(world, T, own, sweep, lambda blade: base_check(
+        return _jaw_verdict(world, T, jaw_organs(target), sweep, lambda blade: base_check(
             q, base_x, target, blade=blade, blade_clearance_m=sweep_clearance_m))
 
     return check
@@ -428,7 +434,7 @@ def tool_pose_check(world: SimWorld, base_tool_check, soft_depth_m: float = 0.0,
 
     def check(T: np.ndarray, target) -> str | None:
         return base_tool_check(T, target) or _jaw_verdict(
-            world, T, {target.organ_id, *target.touch_ok}, sweep,
+            world, T, jaw_organs(target), sweep,
             lambda blade: base_tool_check(T, target, blade=blade, blade_clearance_m=sweep_clearance_m))
 
     return check
@@ -487,7 +493,7 @@ def jaw_clear_target(world: SimWorld, target, along: np.ndarray, shifts_m: tuple
     The blade plane's normal is the target's tool x axis (the organ's axis), so the move keeps the
     cut square to the organ."""
     R = target.pose()[:3, :3]
-    own = {target.organ_id, *target.touch_ok}
+    own = jaw_organs(target)
     for d in (0.0, *shifts_m):
         p = np.asarray(target.position, float) + d * np.asarray(along, float)
         if not jaw_others(world, p, R[:, 0], own):
@@ -639,8 +645,8 @@ def execute_in_sim(world: SimWorld, plan, *, params: MotionParams = MotionParams
     Returns one attempt record per target (executed or refused; see :mod:`vinebench.scoring`),
     in execution order, refusals last. ``on_frame(data)`` is called every control step
     (the video writer subsamples). ``index_of`` maps target ids to attempt indices. ``verify_jaw``: at
-    the end of each approach the shear closes only if no organ but the target's (and its ``touch_ok``)
-    lies between the blades (:func:`jaw_others` on the vine as the approach left it); otherwise the
+    the end of each approach the shear closes only if no organ but the target's (and its
+    :func:`jaw_organs`) lies between the blades (:func:`jaw_others` on the vine as the approach left it); otherwise the
     attempt is executed without a cut and says why in ``withheld``. ``telemetry``: a
     :class:`vinebench.telemetry.Telemetry` that samples the steps (None: none kept).
     """
@@ -662,7 +668,7 @@ def execute_in_sim(world: SimWorld, plan, *, params: MotionParams = MotionParams
         if not verify_jaw:
             return True
         T = sim.tool_pose()
-        others = jaw_others(world, T[:3, 3], T[:3, 0], {cut.target.organ_id, *cut.target.touch_ok})
+        others = jaw_others(world, T[:3, 3], T[:3, 0], jaw_organs(cut.target))
         if others:
             withheld[cut.target.id] = others
         else:  # clear now (it may have settled while the arm held)

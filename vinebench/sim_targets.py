@@ -80,7 +80,8 @@ def plan_targets(cuts: list[CutRequest], models: list, frames: list, instances: 
 
     Targets on the perceived main cordon are refused as damaging. Wood the other cuts remove
     (:func:`plan_removal`, from each cut's farthest fallback point: :func:`farthest_removal`) may be
-    touched and may be in the jaw (``touch_ok``, ``touch_beyond``). A target with another organ between the blades
+    touched and may be in the jaw (``touch_ok``, ``touch_beyond``); organs cut clean at their base may be in
+    the jaw (``jaw_ok``) but are touched only beyond their cut. A target with another organ between the blades
     is moved along its organ to the first clear spot (``params.jaw_shifts_m``); if none is clear it
     stays, and the planner's jaw check refuses it.
     """
@@ -99,9 +100,9 @@ def plan_targets(cuts: list[CutRequest], models: list, frames: list, instances: 
         tid = f"cut{i}"
         own = c.organ
         kind = cut_kind(c.rule or "")
-        touch_ok, touch_beyond = _touch_sets(world.scene.vine, c, pos, near, clean)
+        touch_ok, jaw_ok, touch_beyond = _touch_sets(world.scene.vine, c, pos, near, clean)
         target = CutTarget(tid, pos, facing_arm(c.orientation_wxyz), diameter, organ_id=own,
-                           touch_ok=touch_ok, touch_beyond=touch_beyond)
+                           touch_ok=touch_ok, jaw_ok=jaw_ok, touch_beyond=touch_beyond)
         if on_main[i]:
             refused.append(CutAttempt.refused(i, TargetRecord.of(target), "damaging", "the target lies on the main cordon"))
             continue
@@ -142,17 +143,21 @@ def _removed_wood_of(vine: VineSpec, cuts: list[CutRequest]) -> tuple[list[tuple
 
 
 def _touch_sets(vine: VineSpec, cut: CutRequest, position: np.ndarray, near: list[tuple[int, float]],
-                clean: set[int]) -> tuple[tuple[int, ...], tuple[tuple[int, float], ...]]:
-    """(``touch_ok``, ``touch_beyond``) of ``cut`` made at ``position`` [m, world], from :func:`_removed_wood_of`."""
+                clean: set[int]) -> tuple[tuple[int, ...], tuple[int, ...], tuple[tuple[int, float], ...]]:
+    """(``touch_ok``, ``jaw_ok``, ``touch_beyond``) of ``cut`` made at ``position`` [m, world], from
+    :func:`_removed_wood_of`. The organs cut clean at their base may lie in the jaw (``jaw_ok``), but are
+    touched only beyond their cut (``near``): their stub stays, and the scoring counts pressing it as
+    pressing a kept cane."""
     from sim.cutting import removed_by_cut
 
     own = cut.organ
-    ok = {o for o in clean if o != own}
+    ok: set[int] = set()
     if (cut.rule or "").endswith(":parent") and own is not None:
-        # what this very cut takes off (the organs beyond it on the parent) may be in its jaw
+        # what this very cut takes off (the organs beyond it on the parent) goes with it: in its jaw and touched
         organ = vine.organ(int(own))
         ok |= removed_by_cut(vine, organ.id, float(organ.project(np.asarray(position, float))[0]))[0] - {organ.id}
-    return tuple(sorted(ok)), tuple((o, s) for o, s in near if o != own)
+    jaw = {o for o in clean if o != own} - ok
+    return tuple(sorted(ok)), tuple(sorted(jaw)), tuple((o, s) for o, s in near if o != own)
 
 
 def farthest_removal(vine: VineSpec, cuts: list[CutRequest], targets: list) -> list:
@@ -179,8 +184,8 @@ def farthest_removal(vine: VineSpec, cuts: list[CutRequest], targets: list) -> l
         if c is None:
             out.append(t)
             continue
-        touch_ok, touch_beyond = _touch_sets(vine, c, c.position, near, clean)
-        out.append(dataclasses.replace(t, touch_ok=touch_ok, touch_beyond=touch_beyond))
+        touch_ok, jaw_ok, touch_beyond = _touch_sets(vine, c, c.position, near, clean)
+        out.append(dataclasses.replace(t, touch_ok=touch_ok, jaw_ok=jaw_ok, touch_beyond=touch_beyond))
     return out
 
 
