@@ -26,6 +26,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from control.planner_params import PlannerParams
 from sim.cutting import CutEvent, ShearCutter
 from vinebench.attempts import CutAttempt, TargetRecord
 
@@ -329,7 +330,7 @@ STOPPED = "not closed: the approach stopped, a joint's torque demand near its li
 CLOSING = "closing: "
 
 
-def jaw_organs(target) -> set:
+def jaw_organs(target) -> set[int | None]:
     """The organs that may lie between the blades when cutting ``target`` (a :class:`control.planner.CutTarget`):
     its own, those it may touch (``touch_ok``) and those the closing may cut along with it (``jaw_ok``)."""
     return {target.organ_id, *target.touch_ok, *target.jaw_ok}
@@ -440,7 +441,7 @@ def tool_pose_check(world: SimWorld, base_tool_check, soft_depth_m: float = 0.0,
     return check
 
 
-def planner_checks(world: SimWorld, params=None) -> dict[str, Any]:
+def planner_checks(world: SimWorld, params: PlannerParams | None = None) -> dict[str, Any]:
     """The trial's collision checks on ``world`` as :class:`control.planner.Planner` keyword arguments
     (``params``: a :class:`control.planner_params.PlannerParams`, None: the defaults), so that a trial and
     an environment judge a cut pose alike.
@@ -455,7 +456,6 @@ def planner_checks(world: SimWorld, params=None) -> dict[str, Any]:
       excused, the wood the plan removes counting;
     * ``clearance``: :func:`sim.robot.clearance_meter`, the closing blade's gap to kept wood counting
       with ``sweep_room``."""
-    from control.planner_params import PlannerParams
     from sim.robot import clearance_meter, collision_checker, tool_checker
 
     params = PlannerParams() if params is None else params
