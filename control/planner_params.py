@@ -69,6 +69,11 @@ class PlannerParams:
     #: them, for the arm giving about a millimetre while the blade goes through the wood. 0: touching is all
     #: that counts.
     sweep_clearance_m: float = 0.003
+    #: [m] at a cut pose, another organ counts as between the blades when its centreline crosses the blade
+    #: plane within the jaw (half the opening around the cutting point) or this much beyond it: between the
+    #: plan and the cut the approach and the blade's push sway a neighbour by tenths of a mm, and one planned
+    #: at the jaw's edge is cut with the target. 0: the cut's own jaw.
+    jaw_margin_m: float = 0.002
     #: [m] how far the shear may press into canes near the target (0: any contact is a collision).
     soft_depth_m: float = 0.0
     #: After the plan, plan the targets it refused as collision again on the vine as the cuts left it, and
@@ -203,7 +208,7 @@ def _check(p: PlannerParams) -> None:
     if not 0 <= p.refine_steps <= 10:
         raise PlannerParamsError(f"refine_steps {p.refine_steps}: expected 0 to 10")
     for key, hi in (("shallow_m", 0.02), ("soft_depth_m", 0.02), ("room_margin_m", 0.02), ("transfer_clearance_m", 0.02),
-                    ("sweep_clearance_m", 0.02)):
+                    ("sweep_clearance_m", 0.02), ("jaw_margin_m", 0.02)):
         if not 0.0 <= getattr(p, key) <= hi:
             raise PlannerParamsError(f"{key} {getattr(p, key)}: expected 0 to {hi} m")
     if not 0.0005 <= p.sweep_step_m <= 0.05:

@@ -199,13 +199,16 @@ class ShearCutter:
             return True
         return s is not None and organ_id in self.cut_at and s > self.cut_at[organ_id]
 
-    def crossings(self, model, data, tool_pos: np.ndarray, blade_normal: np.ndarray) -> list[tuple[Segment, float, np.ndarray]]:
+    def crossings(self, model, data, tool_pos: np.ndarray, blade_normal: np.ndarray,
+                  margin_m: float = 0.0) -> list[tuple[Segment, float, np.ndarray]]:
         """Vine centrelines crossing the blade plane within the jaw: (segment, s m, point m world).
 
         ``tool_pos`` is the cutting point [m, world], ``blade_normal`` the unit normal
         of the blade plane. Only the nearest crossing per organ is kept: one closing
-        cuts an organ once.
+        cuts an organ once. ``margin_m`` [m] widens the jaw's radius, for a check made before the cut
+        (the vine sways a little before the blade meets it); the cut itself takes 0.
         """
+        radius = self.jaw_radius_m + margin_m
         best: dict[int, tuple[float, Segment, float, np.ndarray]] = {}
         n = np.asarray(blade_normal, dtype=float)
         p = np.asarray(tool_pos, dtype=float)
@@ -213,7 +216,7 @@ class ShearCutter:
         # less the half-length from p (the slack keeps every capsule the exact test below could keep).
         geoms = self._geom_ids()
         reach = np.linalg.norm(data.geom_xpos[geoms] - p, axis=1) - model.geom_size[geoms, 1]
-        for k in np.flatnonzero(reach <= self.jaw_radius_m + 1e-6):
+        for k in np.flatnonzero(reach <= radius + 1e-6):
             seg = self.segments[k]
             if self.is_detached(seg.organ_id) or (seg.organ_id in self.cut_at and seg.s0 >= self.cut_at[seg.organ_id]):
                 continue
@@ -228,7 +231,7 @@ class ShearCutter:
             t = float(np.clip(da / (da - db), 0.0, 1.0))
             x = a + t * (b - a)
             dist = float(np.linalg.norm(x - p))
-            if dist > self.jaw_radius_m:
+            if dist > radius:
                 continue
             s = seg.s0 + t * (seg.s1 - seg.s0)
             if s >= self.cut_at.get(seg.organ_id, math.inf) - 1e-6:

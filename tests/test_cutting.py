@@ -180,6 +180,22 @@ def test_crossings_keep_a_long_capsule_whose_centre_lies_beyond_the_jaw(scene):
                for o, s in found), found
 
 
+def test_a_checks_margin_widens_the_jaw_and_the_cut_keeps_its_own(scene):
+    """A crossing 1 mm outside the jaw is not cut, but a check with a 2 mm margin (made before the cut,
+    while the vine may still sway) counts it as between the blades."""
+    data = mujoco.MjData(scene.model)
+    mujoco.mj_forward(scene.model, data)
+    cutter = ShearCutter.from_scene(scene)
+    cane, s = scene.vine.organ(3), 0.1
+    axis = cane.tangent_at(s)
+    side = np.cross(axis, [0.0, 0.0, 1.0] if abs(axis[2]) < 0.9 else [1.0, 0.0, 0.0])
+    tool = cane.point_at(s) + (cutter.jaw_radius_m + 0.001) * side / np.linalg.norm(side)
+    assert 3 not in [g.organ_id for g, _, _ in cutter.crossings(scene.model, data, tool, axis)]
+    widened = [(g.organ_id, round(x, 4)) for g, x, _ in cutter.crossings(scene.model, data, tool, axis, margin_m=0.002)]
+    assert (3, round(s, 4)) in widened
+    assert 3 not in [e.organ for e in cutter.close(scene.model, data, tool, axis)]
+
+
 def _reaction_world(tool_name: str, s: float, feed_limit_n: float | None = None):
     """The small vine's world with ``tool_name`` and a cut just made on cane 3 at arc length ``s`` [m]."""
     from control.tool_spec import load_tool

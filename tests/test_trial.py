@@ -326,6 +326,36 @@ def test_organs_cut_clean_may_be_in_the_jaw_but_are_touched_only_beyond_their_cu
     assert not may_touch(4, 0.05) and may_touch(4, 0.1) and may_touch(7, 0.0)
 
 
+def test_a_cut_pose_with_another_organ_just_outside_the_jaw_is_refused_with_the_planners_margin():
+    """The trial's jaw check counts an organ 1 mm outside the jaw (``PlannerParams.jaw_margin_m``, 2 mm):
+    the approach and the blade's push sway it by tenths of a mm before the cut. Without the margin the
+    same pose passes."""
+    from control.planner import CutTarget
+    from control.planner_params import PlannerParams
+    from vinebench.sim_execution import JAW_OTHERS, build_sim_world, planner_checks
+
+    vine = load_spec(VINE)
+    world = build_sim_world(vine, "panda", np.random.default_rng(0), 0.0)
+    cane, s = vine.organ(3), 0.1
+    x = cane.tangent_at(s) / np.linalg.norm(cane.tangent_at(s))
+    y = np.cross(x, [0.0, 0.0, 1.0])
+    y /= np.linalg.norm(y)
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([x, y, np.cross(x, y)])
+    T[:3, 3] = cane.point_at(s) + (world.cutter.jaw_radius_m + 0.001) * y  # the cutting point 1 mm beyond cane 3
+    target = CutTarget("cut0", tuple(T[:3, 3]), (1.0, 0.0, 0.0, 0.0), 0.005, organ_id=99)
+    # cane 3's contacts off: the shear's body would touch it here; the jaw's verdict reads centrelines
+    geoms = [seg.geom_id for seg in world.cutter.segments if seg.organ_id == 3]
+    world.model.geom_contype[geoms] = world.model.geom_conaffinity[geoms] = 0
+    from vinebench.sim_execution import MotionParams
+
+    assert PlannerParams().jaw_margin_m == 0.002
+    # the check before closing has a narrower margin: a pose planned clear is not withheld unless the vine moved
+    assert 0.0 < MotionParams().close_jaw_margin_m < PlannerParams().jaw_margin_m
+    assert planner_checks(world)["tool_check"](T, target).startswith(f"{JAW_OTHERS} organ(s) [3]")
+    assert planner_checks(world, PlannerParams(jaw_margin_m=0.0))["tool_check"](T, target) is None
+
+
 def test_the_shears_own_blocks_are_told_from_the_arms():
     """A tool pose the shear's housing, blade or jaw blocks is blocked from anywhere (the planner tries it
     from one platform position only); a block by an arm link or the arm itself depends on the joints."""

@@ -308,17 +308,21 @@ def build_sim_world(vine, robot_name: str, rng: np.random.Generator, base_x: flo
     return SimWorld(scene, data, robot, sim, cutter, monitor, trigger, robot_geoms, mount or robot.info.mount)
 
 
-def jaw_others(world: SimWorld, point: np.ndarray, normal: np.ndarray, own: set, beyond=()) -> list[int]:
+def jaw_others(world: SimWorld, point: np.ndarray, normal: np.ndarray, own: set, beyond=(),
+               margin_m: float = 0.0) -> list[int]:
     """Organs other than ``own`` whose centreline crosses the blade plane (unit ``normal``) between the
     blades around the cutting point ``point`` [m, world]: what closing there would cut too.
     A crossing beyond ``s`` of an ``(organ, s)`` in ``beyond`` does not count (wood the plan removes).
+    ``margin_m`` [m]: the jaw taken that much wider (:meth:`sim.cutting.ShearCutter.crossings`), for a check
+    made before the cut.
 
     Reads the simulated vine where it is now; on a robot the same test runs on the perceived
     plant model.
     """
     from sim.robot import beyond_ok
 
-    found = world.cutter.crossings(world.model, world.data, np.asarray(point, float), np.asarray(normal, float))
+    found = world.cutter.crossings(world.model, world.data, np.asarray(point, float), np.asarray(normal, float),
+                                   margin_m)
     return sorted({seg.organ_id for seg, s, _ in found if not beyond_ok(beyond, seg.organ_id, s)} - own)
 
 
@@ -337,7 +341,8 @@ def jaw_organs(target) -> set[int | None]:
 
 
 def jaw_clear_check(world: SimWorld, base_check, soft_depth_m: float = 0.0, tol_m: float = 0.003,
-                    soft_radius_m: float = 0.11, sweep: tuple[float, ...] = (), sweep_clearance_m: float = 0.0):
+                    soft_radius_m: float = 0.11, sweep: tuple[float, ...] = (), sweep_clearance_m: float = 0.0,
+                    jaw_margin_m: float = 0.0):
     """Wrap a planner collision check (``check(q, base_x, target)``) for a compliant vine.
 
     * Near the target (cutting point within ``soft_radius_m`` [m] of it: the approach from the
@@ -347,7 +352,8 @@ def jaw_clear_check(world: SimWorld, base_check, soft_depth_m: float = 0.0, tol_
       and so does everything on transfers between cuts.
     * A configuration that puts the cutting point on the target (within ``tol_m`` [m]) is refused
       when another organ lies between the blades (:func:`jaw_others`): closing would cut it too.
-      The target's own organ and the others it may close on (:func:`jaw_organs`) do not count there.
+      The target's own organ and the others it may close on (:func:`jaw_organs`) do not count there; the
+      jaw is taken ``jaw_margin_m`` [m] wider than the cut's (the vine moves before the blade meets it).
     * With ``sweep`` (moving-part positions [rad or m], e.g. :meth:`control.tool_spec.MovingPart.sweep`;
       ``base_check`` then takes ``blade=`` and ``blade_clearance_m=``, as :func:`sim.robot.collision_checker`
       does) the moving blade is also checked at each of them at the cut pose: its sweep must not strike kept
@@ -394,16 +400,18 @@ def jaw_clear_check(world: SimWorld, base_check, soft_depth_m: float = 0.0, tol_
         if msg is not None or dist > tol_m:
             return msg
         return _jaw_verdict(world, T, jaw_organs(target), sweep, lambda blade: base_check(
-            q, base_x, target, blade=blade, blade_clearance_m=sweep_clearance_m))
+            q, base_x, target, blade=blade, blade_clearance_m=sweep_clearance_m), jaw_margin_m)
 
     return check
 
 
-def _jaw_verdict(world: SimWorld, T: np.ndarray, own: set, sweep: tuple[float, ...], closing) -> str | None:
+def _jaw_verdict(world: SimWorld, T: np.ndarray, own: set, sweep: tuple[float, ...], closing,
+                 jaw_margin_m: float = 0.0) -> str | None:
     """At a cut pose ``T`` (world), why closing there is refused: another organ than ``own`` between the
-    blades, else the first report of ``closing(blade)`` (the check with the moving blade at ``blade`` [rad or m],
-    None when clear) at each position of ``sweep``; None when neither."""
-    others = jaw_others(world, T[:3, 3], T[:3, 0], own)
+    blades (the jaw taken ``jaw_margin_m`` [m] wider), else the first report of ``closing(blade)`` (the check
+    with the moving blade at ``blade`` [rad or m], None when clear) at each position of ``sweep``; None when
+    neither."""
+    others = jaw_others(world, T[:3, 3], T[:3, 0], own, margin_m=jaw_margin_m)
     if others:
         return f"{JAW_OTHERS} organ(s) {others} (inside the jaw)"
     for blade in sweep:
@@ -424,11 +432,12 @@ def transfer_clear_check(world: SimWorld, contacts, clearance_m: float, soft_dep
 
 
 def tool_pose_check(world: SimWorld, base_tool_check, soft_depth_m: float = 0.0, sweep: tuple[float, ...] = (),
-                    sweep_clearance_m: float = 0.0):
+                    sweep_clearance_m: float = 0.0, jaw_margin_m: float = 0.0):
     """A planner ``tool_check(T, target)`` (``control.planner.Planner(tool_check=...)``): the verdict of
     :func:`jaw_clear_check` on a cut pose that needs the tool's world pose ``T`` (4x4) alone: the shear's
     housing or open blade touching something (``base_tool_check``, :func:`sim.robot.tool_checker`), another
-    organ between the blades, the closing blade's ``sweep`` with its ``sweep_clearance_m``. None when
+    organ between the blades (the jaw ``jaw_margin_m`` wider), the closing blade's ``sweep`` with its
+    ``sweep_clearance_m``. None when
     ``soft_depth_m`` > 0: pressing into canes is judged with the whole robot placed, so no pose is dropped early."""
     if soft_depth_m > 0:
         return None
@@ -436,7 +445,7 @@ def tool_pose_check(world: SimWorld, base_tool_check, soft_depth_m: float = 0.0,
     def check(T: np.ndarray, target) -> str | None:
         return base_tool_check(T, target) or _jaw_verdict(
             world, T, jaw_organs(target), sweep,
-            lambda blade: base_tool_check(T, target, blade=blade, blade_clearance_m=sweep_clearance_m))
+            lambda blade: base_tool_check(T, target, blade=blade, blade_clearance_m=sweep_clearance_m), jaw_margin_m)
 
     return check
 
@@ -448,7 +457,8 @@ def planner_checks(world: SimWorld, params: PlannerParams | None = None) -> dict
 
     * ``collision_check``: :func:`jaw_clear_check` around :func:`sim.robot.collision_checker`, with
       ``soft_depth_m`` and, with ``close_sweep``, the closing blade at positions ``sweep_step_m`` apart
-      keeping ``sweep_clearance_m`` from the cordon and the trellis;
+      keeping ``sweep_clearance_m`` from the cordon and the trellis, and another organ in the jaw counting
+      within ``jaw_margin_m`` of it;
     * ``tool_check``: :func:`tool_pose_check` around :func:`sim.robot.tool_checker`, the same verdicts on
       the tool alone; ``tool_blocked``: :func:`tool_pose_blocked`;
     * ``transfer_check``: :func:`transfer_clear_check` with ``transfer_clearance_m``;
@@ -465,9 +475,11 @@ def planner_checks(world: SimWorld, params: PlannerParams | None = None) -> dict
               if params.prefer_clean_approach else None)
     return {
         "collision_check": jaw_clear_check(world, contacts, params.soft_depth_m, sweep=closing,
-                                           sweep_clearance_m=params.sweep_clearance_m),
+                                           sweep_clearance_m=params.sweep_clearance_m,
+                                           jaw_margin_m=params.jaw_margin_m),
         "tool_check": tool_pose_check(world, tool_checker(world.sim, scene=world.scene), params.soft_depth_m,
-                                      sweep=closing, sweep_clearance_m=params.sweep_clearance_m),
+                                      sweep=closing, sweep_clearance_m=params.sweep_clearance_m,
+                                      jaw_margin_m=params.jaw_margin_m),
         "tool_blocked": tool_pose_blocked,
         "transfer_check": transfer_clear_check(world, contacts, params.transfer_clearance_m, params.soft_depth_m),
         "plough_check": plough,
@@ -486,9 +498,11 @@ def tool_pose_blocked(msg: str) -> bool:
     return msg.startswith(JAW_OTHERS) or touching_body(msg) in (f"{DEFAULT_PREFIX}shear", f"{DEFAULT_PREFIX}shear_blade")
 
 
-def jaw_clear_target(world: SimWorld, target, along: np.ndarray, shifts_m: tuple[float, ...]):
+def jaw_clear_target(world: SimWorld, target, along: np.ndarray, shifts_m: tuple[float, ...],
+                     margin_m: float = 0.0):
     """``target`` moved along the organ direction ``along`` (unit, world) by the first of ``shifts_m`` [m]
-    that leaves no other organ between the blades (0 first: unmoved if already clear); None if none does.
+    that leaves no other organ between the blades, the jaw ``margin_m`` [m] wider (0 first: unmoved if
+    already clear); None if none does.
 
     The blade plane's normal is the target's tool x axis (the organ's axis), so the move keeps the
     cut square to the organ."""
@@ -496,7 +510,7 @@ def jaw_clear_target(world: SimWorld, target, along: np.ndarray, shifts_m: tuple
     own = jaw_organs(target)
     for d in (0.0, *shifts_m):
         p = np.asarray(target.position, float) + d * np.asarray(along, float)
-        if not jaw_others(world, p, R[:, 0], own):
+        if not jaw_others(world, p, R[:, 0], own, margin_m=margin_m):
             return target if d == 0.0 else dataclasses.replace(target, position=p)
     return None
 
@@ -536,6 +550,8 @@ class MotionParams:
     near_wood_m [m] / near_wood_speed [m/s]: the stretch of the approach and the retreat next to the cut
     pose runs at no more than near_wood_speed (0 m: none; :class:`control.executor.CutMotion`);
     settle_timeout_s [s]: longest hold at the cut pose for a neighbour pushed into the jaw to swing out;
+    close_jaw_margin_m [m]: at the check before closing, another organ counts as in the jaw within this of it
+    (the blade's push and the arm's give move the vine a little more before the blade meets it);
     approach_driver: a :class:`control.executor.ApproachDriver` that drives each approach instead of the
     straight line (None: the line; e.g. :class:`vinebench.policy_driver.PolicyApproach`)."""
 
@@ -552,6 +568,7 @@ class MotionParams:
     near_wood_m: float = 0.02
     near_wood_speed: float = 0.15
     settle_timeout_s: float = 0.3
+    close_jaw_margin_m: float = 0.001
     approach_driver: Any = None
 
     def limits(self, robot):
@@ -668,7 +685,7 @@ def execute_in_sim(world: SimWorld, plan, *, params: MotionParams = MotionParams
         if not verify_jaw:
             return True
         T = sim.tool_pose()
-        others = jaw_others(world, T[:3, 3], T[:3, 0], jaw_organs(cut.target))
+        others = jaw_others(world, T[:3, 3], T[:3, 0], jaw_organs(cut.target), margin_m=params.close_jaw_margin_m)
         if others:
             withheld[cut.target.id] = others
         else:  # clear now (it may have settled while the arm held)

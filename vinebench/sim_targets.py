@@ -114,7 +114,7 @@ def plan_targets(cuts: list[CutRequest], models: list, frames: list, instances: 
         if np.linalg.norm(along) > 1e-6:
             unit = along / np.linalg.norm(along)
             room = c.room_m
-            clear = jaw_clear_target(world, target, unit, jaw_shifts(kind, room, params))
+            clear = jaw_clear_target(world, target, unit, jaw_shifts(kind, room, params), params.jaw_margin_m)
             shift = 0.0
             if clear is not None and clear is not target:
                 shift = float(np.dot(clear.position - target.position, unit))
