@@ -506,10 +506,18 @@ def clearance_meter(robot_sim: MujocoRobot, scene=None, reach_m: float = 0.02, s
     return clearance
 
 
-def geom_arc_lengths(scene, ngeom: int) -> np.ndarray:
-    """Per geom the arc length [m] on its organ where it starts (capsule) or sits (bud); NaN if not vine.
+#: [m] how far past its planned point a cut may land on its organ: the approach bends the cane, and the
+#: blade crosses it a little further along (benchmarks/RESULTS.md gives the measured spread).
+CUT_LANDING_M = 0.003
 
-    A capsule counts as beyond a cut only when it starts there: its part below the cut is the kept stub."""
+
+def geom_arc_lengths(scene, ngeom: int) -> np.ndarray:
+    """Per geom the arc length [m] on its organ from which it counts as beyond a cut: where it starts
+    (capsule), or :data:`CUT_LANDING_M` before where it sits (bud); NaN if not vine.
+
+    A capsule counts as beyond a cut only when it starts there: its part below the cut is the kept stub.
+    A bud counts so only when it sits :data:`CUT_LANDING_M` or more beyond: a cut that lands a little past
+    its point keeps a bud just beyond it, and an approach planned as if it went presses into it."""
     out = np.full(ngeom, np.nan)
     for segs in scene.organ_segments.values():
         for _, g, s0, _ in segs:
@@ -517,7 +525,7 @@ def geom_arc_lengths(scene, ngeom: int) -> np.ndarray:
     for organ_id, geoms in scene.node_geoms.items():
         nodes = scene.vine.organ(organ_id).nodes
         for j, g in enumerate(geoms):
-            out[g] = nodes[j]
+            out[g] = nodes[j] - CUT_LANDING_M
     return out
 
 

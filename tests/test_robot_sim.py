@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import mujoco
 import numpy as np
 import pytest
@@ -377,6 +379,29 @@ def test_collision_checker_lets_the_shear_touch_only_wood_beyond_a_planned_cut()
     assert f"vine/o{organ}/s{k}" not in (freed or "")
     assert f"vine/o{organ}/s{k}" in check(q, 0.0, dataclasses.replace(t, touch_beyond=((organ, s1),)))
     assert f"vine/o{organ}/s{k}" in check(q, 0.0, dataclasses.replace(t, touch_beyond=((organ + 1, -1.0),)))
+
+
+def test_a_bud_just_past_a_planned_cut_stays_an_obstacle():
+    """A bud counts as wood the plan removes only when it sits ``CUT_LANDING_M`` or more beyond the cut: a cut
+    that lands a little past its point keeps a bud just beyond it. A capsule counts from where it starts."""
+    from sim.robot import CUT_LANDING_M, _excused, geom_arc_lengths
+    from sim.scene import geom_maps, scene_from_model
+
+    vine, robot, sim = _vine_world("panda")
+    scene = scene_from_model(sim.model, vine)
+    geom_s = geom_arc_lengths(scene, sim.model.ngeom)
+    geom_organ, _ = geom_maps(sim.model)
+    organ_id, buds = next((o, g) for o, g in scene.node_geoms.items() if len([b for b in g if b >= 0]) > 1)
+    j, bud = next((j, b) for j, b in enumerate(buds) if b >= 0)
+    node = vine.organ(organ_id).nodes[j]
+    assert geom_s[bud] == pytest.approx(node - CUT_LANDING_M)
+    target = target_from_axes("t", [0.0, 0.0, 1.0], [1, 0, 0], [0, 1, 0], 0.005)
+    just = dataclasses.replace(target, touch_beyond=((organ_id, node - 0.001),))
+    well = dataclasses.replace(target, touch_beyond=((organ_id, node - CUT_LANDING_M - 0.001),))
+    assert not _excused(just, geom_organ, geom_s)(bud)
+    assert _excused(well, geom_organ, geom_s)(bud)
+    _, g, s0, _ = scene.organ_segments[organ_id][-1]
+    assert geom_s[g] == s0 and _excused(dataclasses.replace(target, touch_beyond=((organ_id, s0),)), geom_organ, geom_s)(g)
 
 
 def test_touch_rule_frees_an_organ_beyond_its_nearest_cut_as_beyond_ok_does():
