@@ -191,7 +191,7 @@ def test_a_checks_margin_widens_the_jaw_and_the_cut_keeps_its_own(scene):
     side = np.cross(axis, [0.0, 0.0, 1.0] if abs(axis[2]) < 0.9 else [1.0, 0.0, 0.0])
     tool = cane.point_at(s) + (cutter.jaw_radius_m + 0.001) * side / np.linalg.norm(side)
     assert 3 not in [g.organ_id for g, _, _ in cutter.crossings(scene.model, data, tool, axis)]
-    widened = [(g.organ_id, round(x, 4)) for g, x, _ in cutter.crossings(scene.model, data, tool, axis, margin_m=0.002)]
+    widened = [(g.organ_id, round(arc, 4)) for g, arc, _ in cutter.crossings(scene.model, data, tool, axis, margin_m=0.002)]
     assert (3, round(s, 4)) in widened
     assert 3 not in [e.organ for e in cutter.close(scene.model, data, tool, axis)]
 

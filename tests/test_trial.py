@@ -332,7 +332,7 @@ def test_a_cut_pose_with_another_organ_just_outside_the_jaw_is_refused_with_the_
     same pose passes."""
     from control.planner import CutTarget
     from control.planner_params import PlannerParams
-    from vinebench.sim_execution import JAW_OTHERS, build_sim_world, planner_checks
+    from vinebench.sim_execution import JAW_OTHERS, MotionParams, build_sim_world, planner_checks
 
     vine = load_spec(VINE)
     world = build_sim_world(vine, "panda", np.random.default_rng(0), 0.0)
@@ -347,8 +347,6 @@ def test_a_cut_pose_with_another_organ_just_outside_the_jaw_is_refused_with_the_
     # cane 3's contacts off: the shear's body would touch it here; the jaw's verdict reads centrelines
     geoms = [seg.geom_id for seg in world.cutter.segments if seg.organ_id == 3]
     world.model.geom_contype[geoms] = world.model.geom_conaffinity[geoms] = 0
-    from vinebench.sim_execution import MotionParams
-
     assert PlannerParams().jaw_margin_m == 0.002
     # the check before closing has a narrower margin: a pose planned clear is not withheld unless the vine moved
     assert 0.0 < MotionParams().close_jaw_margin_m < PlannerParams().jaw_margin_m
