@@ -286,6 +286,21 @@ def order_cuts(robot: RobotModel, cuts: Sequence[PlannedCut], q_start: np.ndarra
     return [cuts[k - 1] for k in tour[1:]]
 
 
+def precedence_order(cuts: Sequence[PlannedCut], precedes: Callable[[PlannedCut, PlannedCut], bool]) -> list[PlannedCut]:
+    """``cuts`` with each one after every cut ``b`` for which ``precedes(b, a)`` holds, and otherwise in their
+    given order: each place goes to the first cut left whose predecessors are all placed (in a cycle, the
+    first cut left)."""
+    rest = list(cuts)
+    before = {id(a): [b for b in rest if b is not a and precedes(b, a)] for a in rest}
+    out: list[PlannedCut] = []
+    while rest:
+        placed = {id(c) for c in out}
+        nxt = next((a for a in rest if all(id(b) in placed for b in before[id(a)])), rest[0])
+        rest.remove(nxt)
+        out.append(nxt)
+    return out
+
+
 
 
 class Planner:
@@ -298,6 +313,8 @@ class Planner:
     False. ``rng`` draws the IK restart seeds. ``tilt_deg`` [deg]: blade-plane tilts away from square
     tried when the square cut is refused (:meth:`plan_at`); empty = square cuts only. ``order_key(target)``:
     cuts of a stop run in increasing key (ties in the short joint-travel order), e.g. wood-removing cuts first.
+    ``precedes(b, a)``: cut ``b`` of a stop must run before cut ``a`` (:func:`precedence_order`), e.g. ``b``
+    takes off wood that ``a``'s approach pushes through.
     """
 
     def __init__(self, robot: RobotModel, mount: BaseMount | None = None, *, standoff: float = 0.08,
@@ -314,7 +331,8 @@ class Planner:
                  cut_pose_stall_iter: int = PlannerParams.cut_pose_stall_iter,
                  transfer_step_rad: float = PlannerParams.transfer_step_rad,
                  executed_step_rad: float = PlannerParams.executed_step_rad,
-                 transfer_check: CollisionCheck | None = None) -> None:
+                 transfer_check: CollisionCheck | None = None,
+                 precedes: Callable[[PlannedCut, PlannedCut], bool] | None = None) -> None:
         if standoff <= 0:
             raise ValueError(f"standoff {standoff} m: must be positive")
         self.robot = robot
@@ -336,6 +354,7 @@ class Planner:
         # its line by mm at the cut. Of two clear approaches, one that passes it by is taken first.
         self.plough_check = plough_check
         self.order_key = order_key
+        self.precedes = precedes
         self.clearance = clearance  # [m] distance from the robot to what it must not touch (e.g. sim.robot.clearance_meter)
         self.roomy_m = roomy_m  # [m] cut poses with less clearance are tried after the roomier ones
         self.tilt_turns = tuple(np.deg2rad(list(tilt_turns_deg)))  # [rad] rotations tried for a tilted blade
@@ -666,6 +685,8 @@ class Planner:
             sequence = order_cuts(robot, stops[x], robot.q_home)
             if self.order_key is not None:  # stable: the short order stays among equal keys
                 sequence.sort(key=lambda c: self.order_key(c.target))
+            if self.precedes is not None:
+                sequence = precedence_order(sequence, self.precedes)
             for cut in sequence:
                 via = self.connect(q, q_back, cut.q_pre, cut.q_back, x, cut.target, self.executed_step_rad)
                 if via is None:
@@ -722,5 +743,5 @@ class Planner:
 __all__ = [
     "COLLISION", "INSUFFICIENT_FORCE", "REFUSAL_REASONS", "UNREACHABLE", "BaseStop", "CollisionCheck", "Plan", "CutTarget",
     "PlanSummary", "PlannedCut", "Planner", "Refusal", "RefusalSummary", "StopSummary", "ToolCheck",
-    "joint_limits_check", "order_cuts", "target_from_axes",
+    "joint_limits_check", "order_cuts", "precedence_order", "target_from_axes",
 ]

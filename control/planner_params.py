@@ -81,6 +81,10 @@ class PlannerParams:
     replan: bool = True
     #: Per platform stop, cuts that remove more buds first (default: the shortest joint travel).
     removed_first: bool = False
+    #: Per platform stop, a cut that takes off wood another cut's approach pushes through runs before that
+    #: cut (the stop's order otherwise kept): the approach then finds the way clear instead of pressing the
+    #: wood, which pushes back, tens to hundreds of N, while it is still on the vine.
+    clear_the_way: bool = True
     #: [m] moves along the organ (towards its tip) tried when another organ lies in the jaw at the pruning
     #: point: parent cuts may go up to their window's far end, the others stay near the point.
     jaw_shifts_m: dict[str, tuple[float, ...]] = field(default_factory=lambda: dict(

@@ -371,6 +371,34 @@ def collision_checker(robot_sim: MujocoRobot, scene=None) -> Callable[[np.ndarra
     return check
 
 
+def vine_touches(robot_sim: MujocoRobot, scene) -> Callable[[np.ndarray, float], set[tuple[int, float]]]:
+    """``touches(q, base_x)``: the vine geoms the robot at arm joints ``q`` [rad] with the platform at ``base_x``
+    [m] and the moving part open would touch, as ``(organ id, s)`` with ``s`` [m] the arc length from which each
+    counts as beyond a cut (:func:`geom_arc_lengths`), in a scratch copy of the scene as it is now."""
+    from sim.scene import geom_maps
+
+    model = robot_sim.model
+    scratch = mujoco.MjData(model)
+    geom_organ, _ = geom_maps(model)
+    is_robot = np.zeros(model.ngeom, bool)
+    is_robot[robot_sim.robot_geoms()] = True
+    geom_s = geom_arc_lengths(scene, model.ngeom)
+
+    def touches(q: np.ndarray, base_x: float) -> set[tuple[int, float]]:
+        _place(robot_sim, scratch, q, base_x)
+        mujoco.mj_collision(model, scratch)
+        n = scratch.ncon
+        g1, g2 = scratch.contact.geom1[:n], scratch.contact.geom2[:n]
+        out: set[tuple[int, float]] = set()
+        for k in np.flatnonzero((is_robot[g1] != is_robot[g2]) & (scratch.contact.dist[:n] < 0.0)):
+            other = int(g2[k]) if is_robot[g1[k]] else int(g1[k])
+            if geom_organ[other] >= 0:
+                out.add((int(geom_organ[other]), float(geom_s[other])))
+        return out
+
+    return touches
+
+
 def tool_checker(robot_sim: MujocoRobot, scene=None) -> Callable[..., str | None]:
     """``check(T, target, blade=0.0)``: what :func:`collision_checker` would report for the parts rigid
     with the tool (the shear's housing, its fixed and moving blades) with the tool frame at world pose
@@ -549,4 +577,4 @@ def _beyond(nearest: dict[int, float], organ_id: int, s: float) -> bool:
 
 
 __all__ = ["DEFAULT_PREFIX", "MujocoRobot", "PLATFORM_MASS", "attach_robot", "beyond_ok", "moving_geoms", "clearance_meter", "nearest_cuts", "collision_checker", "tool_checker", "touching_body",
-           "geom_arc_lengths", "touch_rule"]
+           "geom_arc_lengths", "touch_rule", "vine_touches"]

@@ -8,7 +8,7 @@ import pytest
 from control.description import SHEAR, robot_urdf
 from control.ik import solve_cut_pose, solve_from, pose_error
 from control.model import load_robot_model
-from control.planner import (COLLISION, INSUFFICIENT_FORCE, UNREACHABLE, Planner, order_cuts,
+from control.planner import (COLLISION, INSUFFICIENT_FORCE, UNREACHABLE, Planner, order_cuts, precedence_order,
                              target_from_axes)
 from control.planner_params import PlannerParams
 from control.robots import ROBOTS, RobotError, robot_info
@@ -691,6 +691,19 @@ def test_cut_order_is_no_longer_than_the_given_order():
     ordered = order_cuts(robot, cuts, robot.q_home)
     assert sorted(c.target.id for c in ordered) == sorted(t.id for t in targets)
     assert length(ordered) <= length(cuts) + 1e-12
+
+
+def test_precedence_order_places_a_cut_after_those_it_waits_for_and_keeps_the_order_otherwise():
+    a, b, c, d = (object() for _ in range(4))
+    names = {id(a): "a", id(b): "b", id(c): "c", id(d): "d"}
+
+    def order(cuts, pairs):
+        return "".join(names[id(x)] for x in precedence_order(cuts, lambda p, q: (names[id(p)], names[id(q)]) in pairs))
+
+    assert order([a, b, c, d], set()) == "abcd"
+    assert order([a, b, c, d], {("c", "a")}) == "bcad"  # a waits for c; b, free, is not held back
+    assert order([a, b, c, d], {("d", "c"), ("c", "b")}) == "adcb"
+    assert order([a, b], {("a", "b"), ("b", "a")}) == "ab"  # a cycle keeps the given order
 
 
 def test_planning_is_deterministic():

@@ -326,6 +326,53 @@ def test_organs_cut_clean_may_be_in_the_jaw_but_are_touched_only_beyond_their_cu
     assert not may_touch(4, 0.05) and may_touch(4, 0.1) and may_touch(7, 0.0)
 
 
+def _pose_beside(organ, s: float, offset_m: float) -> np.ndarray:
+    """A tool pose (4x4, world) square to ``organ`` at arc length ``s`` [m], its x along the organ, its cutting
+    point ``offset_m`` [m] beside the organ's centreline along its y (horizontal, across the organ)."""
+    x = organ.tangent_at(s) / np.linalg.norm(organ.tangent_at(s))
+    y = np.cross(x, [0.0, 0.0, 1.0])
+    y /= np.linalg.norm(y)
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([x, y, np.cross(x, y)])
+    T[:3, 3] = organ.point_at(s) + offset_m * y
+    return T
+
+
+def test_a_cut_that_takes_off_wood_another_approach_pushes_through_is_ordered_first():
+    """``clears_the_way(b, a)``: cut b takes off wood that cut a's approach touches (here a shear lying on cane 3):
+    the cane cut at its base, or its spur below the cane's origin; not a cut of cane 3 beyond the touched wood,
+    nor one of another organ. The stop's order then puts b first."""
+    from types import SimpleNamespace
+
+    from control.ik import cut_pose_candidates
+    from control.planner import CutTarget, precedence_order
+    from sim.robot import vine_touches
+    from vinebench.sim_execution import build_sim_world, clears_the_way
+
+    vine = load_spec(VINE)
+    world = build_sim_world(vine, "panda", np.random.default_rng(0), 0.0)
+    cane = vine.organ(3)
+    T = _pose_beside(cane, 0.1, world.cutter.jaw_radius_m)  # the fixed blade across cane 3
+    touches = vine_touches(world.sim, world.scene)
+    poses = cut_pose_candidates(world.robot, np.linalg.inv(world.mount.world_from_base(0.0)) @ T, world.robot.q_home)
+    q = next((p.ik.q for p in poses if {o for o, _ in touches(p.ik.q, 0.0)} == {3}), None)
+    assert q is not None, "no pose of the shear lying on cane 3 alone"
+
+    def cut(organ, cut_s, q=()):
+        target = CutTarget(f"cut-{organ}-{cut_s}", (0.0, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0), 0.005, organ_id=organ, cut_s=cut_s)
+        return SimpleNamespace(target=target, base_x=0.0, approach=SimpleNamespace(q=np.array(q)))
+
+    a = cut(7, 0.05, [q])  # a cut of cane 7 whose approach lies on cane 3
+    precedes = clears_the_way(world)
+    assert precedes(cut(3, 0.01), a)  # cane 3 cut clean at its base
+    assert precedes(cut(2, 0.0), a)  # its spur, below the cane's origin
+    assert not precedes(cut(3, cane.length - 0.01), a)  # cane 3 cut beyond the wood the shear lies on
+    assert not precedes(cut(6, 0.01), a)  # another cane
+    assert not precedes(a, cut(3, 0.01))  # an approach that touches nothing
+    first = cut(3, 0.01)
+    assert precedence_order([a, first], precedes) == [first, a]
+
+
 def test_a_cut_pose_with_another_organ_just_outside_the_jaw_is_refused_with_the_planners_margin():
     """The trial's jaw check counts an organ 1 mm outside the jaw (``PlannerParams.jaw_margin_m``, 2 mm):
     the approach and the blade's push sway it by tenths of a mm before the cut. Without the margin the
@@ -336,13 +383,7 @@ def test_a_cut_pose_with_another_organ_just_outside_the_jaw_is_refused_with_the_
 
     vine = load_spec(VINE)
     world = build_sim_world(vine, "panda", np.random.default_rng(0), 0.0)
-    cane, s = vine.organ(3), 0.1
-    x = cane.tangent_at(s) / np.linalg.norm(cane.tangent_at(s))
-    y = np.cross(x, [0.0, 0.0, 1.0])
-    y /= np.linalg.norm(y)
-    T = np.eye(4)
-    T[:3, :3] = np.column_stack([x, y, np.cross(x, y)])
-    T[:3, 3] = cane.point_at(s) + (world.cutter.jaw_radius_m + 0.001) * y  # the cutting point 1 mm beyond cane 3
+    T = _pose_beside(vine.organ(3), 0.1, world.cutter.jaw_radius_m + 0.001)  # the cutting point 1 mm beyond cane 3
     target = CutTarget("cut0", tuple(T[:3, 3]), (1.0, 0.0, 0.0, 0.0), 0.005, organ_id=99)
     # cane 3's contacts off: the shear's body would touch it here; the jaw's verdict reads centrelines
     geoms = [seg.geom_id for seg in world.cutter.segments if seg.organ_id == 3]

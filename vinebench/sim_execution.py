@@ -21,13 +21,13 @@ from __future__ import annotations
 import dataclasses
 import functools
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
 
 import mujoco
 import numpy as np
 
 from control.planner_params import PlannerParams
-from sim.cutting import CutEvent, ShearCutter
+from sim.cutting import CutEvent, ShearCutter, removed_by_cut
 from vinebench.attempts import CutAttempt, TargetRecord
 
 #: Structure names of static world geoms, from their ``arena/<kind>/...`` names (sim.arena).
@@ -465,7 +465,8 @@ def planner_checks(world: SimWorld, params: PlannerParams | None = None) -> dict
     * ``plough_check`` (with ``prefer_clean_approach``): the contacts with only the target's own organ
       excused, the wood the plan removes counting;
     * ``clearance``: :func:`sim.robot.clearance_meter`, the closing blade's gap to kept wood counting
-      with ``sweep_room``."""
+      with ``sweep_room``;
+    * ``precedes`` (with ``clear_the_way``): :func:`clears_the_way`."""
     from sim.robot import clearance_meter, collision_checker, tool_checker
 
     params = PlannerParams() if params is None else params
@@ -484,7 +485,36 @@ def planner_checks(world: SimWorld, params: PlannerParams | None = None) -> dict
         "transfer_check": transfer_clear_check(world, contacts, params.transfer_clearance_m, params.soft_depth_m),
         "plough_check": plough,
         "clearance": clearance_meter(world.sim, scene=world.scene, sweep=closing if params.sweep_room else ()),
+        "precedes": clears_the_way(world) if params.clear_the_way else None,
     }
+
+
+def clears_the_way(world: SimWorld) -> Callable[[Any, Any], bool]:
+    """A planner ``precedes(b, a)`` (:func:`control.planner.precedence_order`): True when cut ``b`` (a
+    :class:`control.planner.PlannedCut`) takes off wood that cut ``a``'s straight approach touches (its own
+    organ aside), on the vine as it is now: :func:`sim.robot.vine_touches` at every other waypoint, and
+    :func:`sim.cutting.removed_by_cut` of ``b``'s organ at its cut, its own organ beyond the cut included."""
+    from sim.robot import vine_touches
+
+    touches = vine_touches(world.sim, world.scene)
+    vine = world.scene.vine
+    seen: dict[int, tuple[Any, set[tuple[int, float]]]] = {}  # id(cut) -> (cut, what its approach touches)
+
+    def touched(a) -> set[tuple[int, float]]:
+        hit = seen.get(id(a))
+        if hit is None or hit[0] is not a:
+            found = {t for q in a.approach.q[::2] for t in touches(q, a.base_x) if t[0] != a.target.organ_id}
+            hit = seen[id(a)] = (a, found)
+        return hit[1]
+
+    def precedes(b, a) -> bool:
+        organ, s_cut = b.target.organ_id, b.target.cut_s
+        if organ is None or s_cut is None:
+            return False
+        gone, _ = removed_by_cut(vine, int(organ), float(s_cut))
+        return any(o in gone or (o == organ and s >= s_cut) for o, s in touched(a))
+
+    return precedes
 
 
 def tool_pose_blocked(msg: str) -> bool:
