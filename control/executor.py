@@ -176,11 +176,25 @@ class ApproachGuard:
     hold_s: float = 0.05
     #: critically damped at 20 rad/s, against the tracking gains' 50 rad/s
     back_out_gains: Gains = Gains(kp=400.0, kd=40.0)
+    #: [m] the tool's distance from where the reference puts it (the tool frame at the measured joints
+    #: against at the reference joints) that stops the approach too. On a free line the tracking keeps
+    #: the tool well within it and a brushed cane moves it a little (the wrist is the arm's softest
+    #: part); wood the tool cannot push aside holds it back this far before any joint's demand nears its
+    #: limit, while that wood has taken less load. None: the torque alone.
+    tracking_error_m: float | None = 0.002
 
     def tripped(self, robot, info: StepInfo) -> bool:
         """Whether the approach step ``info`` asks any joint for ``torque_ratio`` of the effort limit the
-        controller itself works to (``robot.tau_max``) or more."""
-        return info.phase == "approach" and bool(np.max(np.abs(info.demand) / robot.tau_max) >= self.torque_ratio)
+        controller itself works to (``robot.tau_max``) or more, or leaves the tool ``tracking_error_m`` or
+        more from its reference."""
+        if info.phase != "approach":
+            return False
+        if np.max(np.abs(info.demand) / robot.tau_max) >= self.torque_ratio:
+            return True
+        if self.tracking_error_m is None:
+            return False
+        err = robot.tool_pose(info.q)[:3, 3] - robot.tool_pose(info.q_ref)[:3, 3]
+        return bool(np.linalg.norm(err) >= self.tracking_error_m)
 
 
 #: [s] how often the arm, holding at the cut pose for a pushed neighbour to leave the jaw, looks again.

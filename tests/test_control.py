@@ -764,3 +764,34 @@ def test_a_cut_whose_blade_tips_would_touch_is_planned_shallower_with_shallow_m(
     back = t.position - cut.tool_pose[:3, 3]
     assert back @ cut.tool_pose[:3, 2] == pytest.approx(0.003, abs=1e-4)  # 3 mm back along its approach
     assert abs(back @ cut.tool_pose[:3, 0]) < 1e-4  # the blade plane through the cut point
+
+
+def test_the_reflex_trips_on_the_tools_deviation_from_its_line_before_any_torque_does():
+    """ApproachGuard stops an approach whose tool sits ``tracking_error_m`` or more from where the reference
+    puts it, whatever the torque demand; below that, or with ``tracking_error_m`` None, only the demand
+    counts; off the approach it never trips."""
+    from control.executor import ApproachGuard, StepInfo
+
+    robot = load_robot_model("panda")
+    q_ref = robot.q_home.copy()
+    guard = ApproachGuard()
+    quiet = np.zeros(robot.nq)  # no torque demand at all
+
+    def off_by(dq: float) -> tuple[np.ndarray, float]:
+        q = q_ref.copy()
+        q[0] += dq
+        return q, float(np.linalg.norm(robot.tool_pose(q)[:3, 3] - robot.tool_pose(q_ref)[:3, 3]))
+
+    step = 1e-4
+    dq = step
+    while off_by(dq)[1] < guard.tracking_error_m:
+        dq += step
+    q_over, err_over = off_by(dq)
+    q_under, err_under = off_by(dq - 2 * step)
+    assert err_under < guard.tracking_error_m <= err_over
+    info = lambda q, phase="approach", demand=quiet: StepInfo(0.0, q, quiet, q_ref, quiet, phase, demand)  # noqa: E731
+    assert guard.tripped(robot, info(q_over))
+    assert not guard.tripped(robot, info(q_under))
+    assert not ApproachGuard(tracking_error_m=None).tripped(robot, info(q_over))
+    assert not guard.tripped(robot, info(q_over, phase="to_pre"))
+    assert guard.tripped(robot, info(q_under, demand=0.95 * robot.tau_max))  # the torque demand still counts

@@ -629,6 +629,18 @@ def test_the_collision_reflex_stops_an_approach_that_presses_before_a_joint_is_o
 
 
 
+def test_the_reflex_stops_on_the_tools_deviation_before_the_torque_demand_climbs():
+    """Against the block, the tool is held off its line before any joint's demand nears its limit: the
+    default guard (which also trips on the tool's deviation) stops the approach with a lower peak demand
+    than the torque alone would."""
+    from control.executor import ApproachGuard
+
+    early, peak_early = _blocked_approach("default", "approach")
+    late, peak_late = _blocked_approach(ApproachGuard(tracking_error_m=None), "approach")
+    assert early.stopped and late.stopped
+    assert peak_late >= ApproachGuard().torque_ratio > peak_early
+
+
 def test_the_reflex_backs_out_with_softer_gains_than_it_tracks_with():
     """After the reflex stops the approach against the block, the arm holds and backs out with the guard's
     softer gains: it asks its joints for less than with the tracking gains, and still gets back out."""

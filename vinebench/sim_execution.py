@@ -330,7 +330,8 @@ def jaw_others(world: SimWorld, point: np.ndarray, normal: np.ndarray, own: set,
 #: collision of the closing blade (the collision checker's report after this prefix).
 JAW_OTHERS = "closing would also cut"
 #: an attempt whose approach the collision reflex stopped (control.executor.ApproachGuard)
-STOPPED = "not closed: the approach stopped, a joint's torque demand near its limit (the tool pressed on something)"
+STOPPED = ("not closed: the approach stopped, the tool held off its line or a joint's torque demand near its limit "
+           "(the tool pressed on something)")
 CLOSING = "closing: "
 
 
