@@ -17,7 +17,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, not an installed copy
 
 from control.computed_torque import ComputedTorque
-from control.executor import Executor
+from control.executor import ApproachGuard, Executor, StepInfo
 from control.ik import solve_cut_pose, solve_pose
 from control.model import load_robot_model
 from control.planner import Planner, target_from_axes
@@ -82,6 +82,10 @@ def main() -> None:
     law = ComputedTorque(robot)
     q, dq = robot.q_home, np.zeros(robot.nq)
     print(f"{args.robot}: computed-torque law (RNEA + PD): {_ms(lambda: law.torque(q, dq, q, dq, dq), 2000) * 1e3:.1f} us")
+    guard = ApproachGuard()
+    step_info = StepInfo(0.0, near[0], dq, qs[0], dq, "approach", dq)  # far from its reference: both checks run
+    print(f"{args.robot}: collision reflex check per approach step (torque demand and tool deviation): "
+          f"{_ms(lambda: guard.tripped(robot, step_info), 2000) * 1e3:.1f} us")
 
     for label, seed in (("bare world", None), ("vine scene seed 0", 0)):
         _, sim = _sim(args.robot, seed)
