@@ -43,6 +43,12 @@ class StepInfo:
 OnStep = Callable[[StepInfo], "bool | None"]
 
 
+def tool_tracking_error_m(robot, info: StepInfo) -> float:
+    """[m] the tool's distance between its pose at the measured joints and at the reference joints of the
+    step ``info`` (``robot``'s kinematic model: what a real arm's encoders give)."""
+    return float(np.linalg.norm(robot.tool_pose(info.q)[:3, 3] - robot.tool_pose(np.asarray(info.q_ref))[:3, 3]))
+
+
 @dataclass
 class TrackingLog:
     """Measured and reference joints per control step of one motion."""
@@ -193,8 +199,7 @@ class ApproachGuard:
             return True
         if self.tracking_error_m is None:
             return False
-        err = robot.tool_pose(info.q)[:3, 3] - robot.tool_pose(info.q_ref)[:3, 3]
-        return bool(np.linalg.norm(err) >= self.tracking_error_m)
+        return tool_tracking_error_m(robot, info) >= self.tracking_error_m
 
 
 #: [s] how often the arm, holding at the cut pose for a pushed neighbour to leave the jaw, looks again.

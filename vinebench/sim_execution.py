@@ -26,6 +26,7 @@ from typing import Any, Callable
 import mujoco
 import numpy as np
 
+from control.executor import tool_tracking_error_m
 from control.planner_params import PlannerParams
 from sim.cutting import CutEvent, ShearCutter, removed_by_cut
 from vinebench.attempts import CutAttempt, TargetRecord
@@ -642,11 +643,6 @@ class _AttemptLog:
         return {"contacts": [], "cuts": [], "phase_time": {},
                 "limits": LimitWatch(self.limits, self.world.self_collision.check)}
 
-    def _tool_error_m(self, info) -> float:
-        """[m] the tool's distance between the measured and the reference joints (kinematic model)."""
-        robot = self.world.robot
-        return float(np.linalg.norm(robot.tool_pose(info.q)[:3, 3] - robot.tool_pose(np.asarray(info.q_ref))[:3, 3]))
-
     def on_step(self, info) -> None:
         w = self.world
         if info.phase in self.ARM_PHASES and self.phase not in self.ARM_PHASES:
@@ -664,7 +660,7 @@ class _AttemptLog:
         ratio = current["limits"].step(info.q, info.demand)
         w.monitor.step(w.data, info.phase)
         if self.telemetry is not None:
-            self.telemetry.step(info.t, info.phase, lambda: self._tool_error_m(info), w.monitor.vine_force_n, ratio)
+            self.telemetry.step(info.t, info.phase, lambda: tool_tracking_error_m(w.robot, info), w.monitor.vine_force_n, ratio)
         if info.phase == "close":
             if self.phase != "close":
                 w.trigger.arm(w.model)
