@@ -20,7 +20,7 @@ Names carry ``prefix`` (default ``robot/``): bodies are ``robot/panda_link3``,
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Callable, Iterator
 
 import mujoco
 import numpy as np
@@ -311,6 +311,16 @@ def unyielding_geoms(robot_sim: MujocoRobot, scene) -> np.ndarray:
     return np.flatnonzero(keep)
 
 
+def _robot_contacts(scratch: mujoco.MjData, is_robot: np.ndarray) -> Iterator[tuple[int, int, float]]:
+    """``(robot geom, other geom, distance [m])`` of each contact in ``scratch`` between a robot geom
+    (``is_robot``) and anything else, in MuJoCo's order."""
+    n = scratch.ncon
+    g1, g2, dist = scratch.contact.geom1[:n], scratch.contact.geom2[:n], scratch.contact.dist[:n]
+    for k in np.flatnonzero(is_robot[g1] != is_robot[g2]):
+        mine, other = (int(g1[k]), int(g2[k])) if is_robot[g1[k]] else (int(g2[k]), int(g1[k]))
+        yield mine, other, float(dist[k])
+
+
 def collision_checker(robot_sim: MujocoRobot, scene=None) -> Callable[[np.ndarray, float, object], str | None]:
     """A planner ``collision_check(q, base_x, target)`` that places the robot in a scratch copy of the
     scene and reports the first robot contact with anything but the target's organ (vine geoms named
@@ -355,17 +365,14 @@ def collision_checker(robot_sim: MujocoRobot, scene=None) -> Callable[[np.ndarra
             mujoco.mj_collision(model, scratch)
         excused = _excused(target, geom_organ, geom_s)
         # the contacts between the robot and the rest, in MuJoCo's order (the first unexcused one is reported)
-        n = scratch.ncon
-        g1, g2, dist = scratch.contact.geom1[:n], scratch.contact.geom2[:n], scratch.contact.dist[:n]
         near = None
-        for k in np.flatnonzero(is_robot[g1] != is_robot[g2]):
-            mine, other = (int(g1[k]), int(g2[k])) if is_robot[g1[k]] else (int(g2[k]), int(g1[k]))
+        for mine, other, dist in _robot_contacts(scratch, is_robot):
             if excused(other):
                 continue
-            if dist[k] < 0.0 or keep[mine] <= 0:
+            if dist < 0.0 or keep[mine] <= 0:
                 return _touch_report(model, mine, other)
-            if near is None and hard[other] and dist[k] < keep[mine]:
-                near = (mine, other, float(dist[k]))
+            if near is None and hard[other] and dist < keep[mine]:
+                near = (mine, other, dist)
         return _touch_report(model, *near) if near is not None else None
 
     return check
@@ -387,14 +394,8 @@ def vine_touches(robot_sim: MujocoRobot, scene) -> Callable[[np.ndarray, float],
     def touches(q: np.ndarray, base_x: float) -> set[tuple[int, float]]:
         _place(robot_sim, scratch, q, base_x)
         mujoco.mj_collision(model, scratch)
-        n = scratch.ncon
-        g1, g2 = scratch.contact.geom1[:n], scratch.contact.geom2[:n]
-        out: set[tuple[int, float]] = set()
-        for k in np.flatnonzero((is_robot[g1] != is_robot[g2]) & (scratch.contact.dist[:n] < 0.0)):
-            other = int(g2[k]) if is_robot[g1[k]] else int(g1[k])
-            if geom_organ[other] >= 0:
-                out.add((int(geom_organ[other]), float(geom_s[other])))
-        return out
+        return {(int(geom_organ[other]), float(geom_s[other])) for _, other, dist in _robot_contacts(scratch, is_robot)
+                if dist < 0.0 and geom_organ[other] >= 0}
 
     return touches
 
